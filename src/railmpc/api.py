@@ -1,0 +1,89 @@
+"""The Python API: everything the CLI does, as function calls.
+
+>>> from railmpc import load_scenario, run, write_outputs
+>>> result = run(load_scenario("thesis-tp1-min-time-2.8"))   # doctest: +SKIP
+>>> result.metrics.stop_error_m                               # doctest: +SKIP
+>>> write_outputs(result, "out/")                             # doctest: +SKIP
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import os
+import tempfile
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from railmpc.closed_loop import TripLog, simulate
+from railmpc.metrics import Metrics, compute_metrics
+from railmpc.plant import Measurement
+from railmpc.scenario import ScenarioSpec, build, scenario_to_toml
+
+
+@dataclass(frozen=True)
+class RunResult:
+    spec: ScenarioSpec
+    log: TripLog
+    metrics: Metrics
+
+
+def run(spec: ScenarioSpec, on_period: Callable[[Measurement], None] | None = None) -> RunResult:
+    """Run one closed-loop trip of ``spec``; ``on_period`` sees every measurement."""
+    built = build(spec)
+    log = simulate(built.plant, built.controller, built.timeout_s, on_period)
+    sch = spec.schedule
+    metrics = compute_metrics(log, sch.destination_m, (sch.arrival_min_s, sch.arrival_max_s))
+    return RunResult(spec, log, metrics)
+
+
+TRAJECTORY_COLUMNS = (
+    "t_s",
+    "s_m",
+    "v_mps",
+    "a_mps2",
+    "traction_cmd_n",
+    "braking_cmd_n",
+    "traction_applied_n",
+    "braking_applied_n",
+    "speed_limit_mps",
+)
+
+
+def trajectory_csv(log: TripLog) -> str:
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(TRAJECTORY_COLUMNS)
+    cols = np.column_stack([getattr(log, c) for c in TRAJECTORY_COLUMNS])
+    for row in cols:
+        w.writerow([f"{x:.6g}" for x in row])
+    return buf.getvalue()
+
+
+def _write_atomic(path: Path, text: str) -> None:
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    with os.fdopen(fd, "w", encoding="utf-8") as fh:
+        fh.write(text)
+    os.replace(tmp, path)
+
+
+def write_outputs(result: RunResult, out_dir: str | Path, figures: bool = True) -> list[Path]:
+    """Write metrics.json, trajectory.csv, scenario.toml and the figures into ``out_dir``.
+
+    Each file is written under a temporary name and renamed when complete.
+    """
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = [out / "metrics.json", out / "trajectory.csv", out / "scenario.toml"]
+    _write_atomic(paths[0], json.dumps(result.metrics.to_dict(), indent=2) + "\n")
+    _write_atomic(paths[1], trajectory_csv(result.log))
+    _write_atomic(paths[2], scenario_to_toml(result.spec))
+    if figures:
+        from railmpc.report.figures import save_figures
+
+        paths += save_figures(result.log, result.metrics, result.spec.name, out)
+    return paths

@@ -1,0 +1,138 @@
+"""The ``railmpc`` command: a thin layer over :mod:`railmpc.api`."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.console import Console
+from rich.markup import escape
+from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.table import Table
+
+from railmpc.api import RunResult, run, write_outputs
+from railmpc.metrics import Metrics
+from railmpc.scenario import ScenarioError, builtin_names, load_scenario, scenario_to_toml
+from railmpc.scenario.builtins import DEFAULT_SCENARIO
+
+app = typer.Typer(
+    add_completion=False,
+    no_args_is_help=True,
+    help="Delay-compensating economic MPC for commuter trains.",
+    pretty_exceptions_enable=False,
+)
+err = Console(stderr=True)
+out = Console()
+
+
+def _fail(message: str) -> typer.Exit:
+    err.print(f"[bold red]error:[/] {message}", highlight=False, soft_wrap=True)
+    return typer.Exit(code=2)
+
+
+def _kpi_table(res: RunResult) -> Table:
+    m: Metrics = res.metrics
+    ref = res.spec.reference
+    table = Table(title=escape(f"{res.spec.name}  ({m.status})"), title_justify="left")
+    table.add_column("KPI")
+    table.add_column("railmpc", justify="right")
+    if ref is not None:
+        table.add_column(ref.source, justify="right")
+    hi = m.arrival_window_s[1]
+
+    def row(name: str, ours: str, theirs: float | None = None, fmt: str = "{:.2f}") -> None:
+        cells = [escape(name), ours]
+        if ref is not None:
+            cells.append("" if theirs is None else fmt.format(theirs))
+        table.add_row(*cells)
+
+    row("final position [m]", f"{m.final_position_m:.3f}", ref.final_position_m if ref else None)
+    row(
+        "stop error [m]",
+        f"{m.stop_error_m:+.3f}",
+        (ref.final_position_m - m.target_position_m) if ref and ref.final_position_m else None,
+        "{:+.2f}",
+    )
+    row("trip time [s]", f"{m.trip_time_s:.2f}", ref.trip_time_s if ref else None)
+    row(
+        f"lateness past {hi:g} s [s]",
+        f"{m.lateness_s:.2f}",
+        max(0.0, ref.trip_time_s - hi) if ref and ref.trip_time_s else None,
+    )
+    row("energy at the wheel [J]", f"{m.energy_j:.2f}", ref.energy_j if ref else None)
+    row("max overspeed [m/s]", f"{m.max_overspeed_mps:.3f}")
+    row("traction & braking together [s]", f"{m.both_applied_s:.2f}")
+    row("solves (failed)", f"{m.solves} ({m.failed_solves})")
+    row(
+        "solve time median / p95 / max [ms]",
+        f"{m.solve_time_median_s * 1e3:.1f} / {m.solve_time_p95_s * 1e3:.1f} / {m.solve_time_max_s * 1e3:.1f}",
+    )
+    row(f"first solve, {m.nodes_first} nodes [ms]", f"{m.solve_time_first_s * 1e3:.1f}")
+    row("worst relaxation gap |ρ·v̄ − 1|", f"{m.relaxation_gap_max:.1e}")
+    return table
+
+
+@app.command("run")
+def run_cmd(
+    scenario: Annotated[str, typer.Argument(help="A scenario TOML file or a built-in name.")] = DEFAULT_SCENARIO,
+    out_dir: Annotated[Path | None, typer.Option("--out", help="Output folder [default: railmpc-out/NAME].")] = None,
+    as_json: Annotated[bool, typer.Option("--json", help="Print the metrics as JSON on stdout.")] = False,
+    no_figures: Annotated[bool, typer.Option("--no-figures", help="Skip the PNG figures.")] = False,
+) -> None:
+    """Run one closed-loop trip; print its KPIs, write metrics, trajectory and figures."""
+    try:
+        spec = load_scenario(scenario)
+    except ScenarioError as e:
+        raise _fail(str(e)) from None
+    target = out_dir if out_dir is not None else Path("railmpc-out") / spec.name
+    dest = spec.schedule.destination_m - spec.schedule.origin_m
+    with Progress(
+        TextColumn("[bold]{task.description}"),
+        BarColumn(),
+        TextColumn("{task.fields[info]}"),
+        TimeElapsedColumn(),
+        console=err,
+        transient=True,
+        disable=not err.is_terminal,
+    ) as bar:
+        task = bar.add_task(spec.name, total=dest, info="")
+
+        def tick(y: object) -> None:
+            s, t, v = y.s, y.t, y.v  # type: ignore[attr-defined]
+            bar.update(task, completed=s - spec.schedule.origin_m, info=f"t={t:7.1f} s  v={v:5.2f} m/s")
+
+        result = run(spec, on_period=tick)
+    paths = write_outputs(result, target, figures=not no_figures)
+    if as_json:
+        out.print_json(json.dumps(result.metrics.to_dict()))
+    else:
+        out.print(_kpi_table(result))
+        out.print(f"wrote {', '.join(str(p) for p in paths)}", highlight=False, soft_wrap=True)
+
+
+@app.command("scenarios")
+def scenarios_cmd(
+    show: Annotated[str | None, typer.Option("--show", help="Print a built-in as a complete TOML file.")] = None,
+) -> None:
+    """List the built-in scenarios, or print one as TOML."""
+    if show is not None:
+        if show not in builtin_names():
+            raise _fail(f"{show}: not a built-in scenario (run 'railmpc scenarios' to list them)")
+        typer.echo(scenario_to_toml(load_scenario(show)), nl=False)
+        return
+    table = Table(title="built-in scenarios", title_justify="left")
+    table.add_column("name")
+    table.add_column("description")
+    for name in builtin_names():
+        table.add_row(escape(name), escape(load_scenario(name).description))
+    out.print(table)
+
+
+def main() -> None:
+    app()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,104 @@
+"""The closed loop: plant, controller, (estimator); nowhere else does the loop live."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from enum import StrEnum
+from typing import Protocol
+
+import numpy as np
+from numpy.typing import NDArray
+
+from railmpc.controllers.algorithm1 import SolveRecord
+from railmpc.plant import Command, Measurement, Plant
+
+FloatArray = NDArray[np.float64]
+
+
+class Controller(Protocol):
+    solves: list[SolveRecord]
+
+    def step(self, y: Measurement) -> Command: ...
+
+
+class RunStatus(StrEnum):
+    ARRIVED = "arrived"  # came to rest after departing
+    TIMEOUT = "timeout"  # still moving (or never left) at the time-out
+
+
+@dataclass
+class TripLog:
+    """Everything one closed-loop run produced, one row per control period."""
+
+    t_s: FloatArray
+    s_m: FloatArray
+    v_mps: FloatArray
+    a_mps2: FloatArray
+    traction_cmd_n: FloatArray
+    braking_cmd_n: FloatArray
+    traction_applied_n: FloatArray
+    braking_applied_n: FloatArray
+    speed_limit_mps: FloatArray
+    solves: list[SolveRecord]
+    status: RunStatus
+    final_t_s: float
+    final_s_m: float
+    energy_j: float
+    both_applied_s: float
+    max_overspeed_mps: float
+    extras: dict[str, float] = field(default_factory=dict)
+
+
+def simulate(
+    plant: Plant,
+    controller: Controller,
+    timeout_s: float,
+    on_period: Callable[[Measurement], None] | None = None,
+) -> TripLog:
+    """Run the loop until the train rests after departing or ``timeout_s`` passes.
+
+    ``on_period`` (optional) sees every measurement, e.g. to drive a progress bar.
+    """
+    rows: list[tuple[float, ...]] = []
+    while True:
+        y = plant.measure()
+        if plant.at_rest_after_departure or y.t >= timeout_s - 1e-9:
+            break
+        if on_period is not None:
+            on_period(y)
+        cmd = controller.step(y)
+        rec = plant.advance(cmd)
+        rows.append(
+            (
+                rec.t_start,
+                rec.s_start,
+                rec.v_start,
+                rec.acceleration_mps2,
+                cmd.traction_n,
+                cmd.braking_n,
+                rec.traction_applied_n,
+                rec.braking_applied_n,
+            )
+        )
+    arr = np.asarray(rows, dtype=float).reshape(-1, 8)
+    st, mon = plant.state, plant.monitor
+    arrived = plant.at_rest_after_departure
+    return TripLog(
+        t_s=arr[:, 0],
+        s_m=arr[:, 1],
+        v_mps=arr[:, 2],
+        a_mps2=arr[:, 3],
+        traction_cmd_n=arr[:, 4],
+        braking_cmd_n=arr[:, 5],
+        traction_applied_n=arr[:, 6],
+        braking_applied_n=arr[:, 7],
+        speed_limit_mps=plant.track.limit(arr[:, 1]),
+        solves=list(controller.solves),
+        status=RunStatus.ARRIVED if arrived else RunStatus.TIMEOUT,
+        final_t_s=st.stopped_at_s if arrived and st.stopped_at_s is not None else st.t,
+        final_s_m=st.s,
+        energy_j=mon.energy_j,
+        both_applied_s=mon.both_applied_s,
+        max_overspeed_mps=mon.max_overspeed_mps,
+    )

@@ -1,0 +1,119 @@
+"""Algorithm 1 of the thesis: equal-delay EMPC with model-based delay compensation.
+
+At every position node the train passes, the controller predicts the state at which a
+command issued now will act (the predictor rolls the model over the commands still in
+the delay buffers), re-solves the position-domain problem from that state, and then,
+every control period T_S, issues the plan's force at ``t + delay`` (the time-mean of
+the plan over the period the command will act). In ``ignore`` mode the predictor is
+off: the plan starts at the measured state and is read at ``t``, as a controller that
+does not know about the delay would.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import StrEnum
+
+import numpy as np
+
+from railmpc.formulations.base import Formulation, Plan, SolveStatus
+from railmpc.plant import Command, Measurement
+from railmpc.predictor import Predictor
+
+
+class DelayMode(StrEnum):
+    COMPENSATE = "compensate"
+    IGNORE = "ignore"
+
+
+@dataclass(frozen=True)
+class SolveRecord:
+    """One re-plan: when, from where, how it went."""
+
+    t_s: float  # measurement time
+    s_m: float  # measured position
+    t_pred_s: float  # predicted start of the plan
+    s_pred_m: float
+    v_pred_mps: float
+    status: SolveStatus
+    solve_time_s: float
+    iterations: int
+    relaxation_gap: float
+    nodes: int  # nodes in the re-solved problem (0 if none)
+
+
+class Algorithm1Controller:
+    """Args:
+    formulation: plans from a predicted state to the stop.
+    predictor: the delay compensator, with the controller's model of the train.
+    delay_s: the (equal) actuation delay the controller assumes [s].
+    nodes_m: the position nodes at which it re-plans.
+    period_s: T_S [s].
+    mode: compensate the delay, or ignore it.
+    hold_brake_n: braking force [N] issued once the plan is over (holding the train).
+    """
+
+    def __init__(
+        self,
+        formulation: Formulation,
+        predictor: Predictor,
+        delay_s: float,
+        nodes_m: np.ndarray,
+        period_s: float,
+        mode: DelayMode,
+        hold_brake_n: float,
+    ) -> None:
+        self.formulation = formulation
+        self.predictor = predictor
+        self.delay_s = delay_s
+        self.nodes = np.asarray(nodes_m, dtype=float)
+        self.period_s = period_s
+        self.mode = mode
+        self.hold_brake_n = hold_brake_n
+        self.plan: Plan | None = None
+        self.plan_over = False  # nothing left to plan: hold the brake
+        self.solves: list[SolveRecord] = []
+        self._next_node = -np.inf
+
+    @property
+    def horizon_s(self) -> float:
+        return self.delay_s if self.mode is DelayMode.COMPENSATE else 0.0
+
+    def step(self, y: Measurement) -> Command:
+        """The command to issue at the measurement's time."""
+        if y.s >= self._next_node and not self.plan_over:
+            self._replan(y)
+        tau = y.t + self.horizon_s
+        if self.plan is None or self.plan_over:
+            force = -self.hold_brake_n
+        else:
+            force = self.plan.mean_force(tau, tau + self.period_s, after_end_n=-self.hold_brake_n)
+        cmd = Command(max(force, 0.0), max(-force, 0.0))
+        self.predictor.record(y.t, cmd)
+        return cmd
+
+    def _replan(self, y: Measurement) -> None:
+        pred = self.predictor.predict(y, self.horizon_s)
+        res = self.formulation.solve(pred.t, pred.s, pred.v)
+        ahead = self.nodes[self.nodes > y.s]
+        self._next_node = float(ahead[0]) if ahead.size else np.inf
+        n_nodes = 0 if res.plan is None else int(res.plan.s_m.size)
+        self.solves.append(
+            SolveRecord(
+                y.t,
+                y.s,
+                pred.t,
+                pred.s,
+                pred.v,
+                res.status,
+                res.solve_time_s,
+                res.iterations,
+                res.relaxation_gap,
+                n_nodes,
+            )
+        )
+        if res.status is SolveStatus.NOTHING_TO_PLAN:
+            self.plan_over = True
+        elif res.ok:
+            self.plan = res.plan
+        # on failure the last good plan stays in force (it is read further along in time)

@@ -1,0 +1,246 @@
+"""Time-domain train dynamics: actuator delay lines and the RK4 integrator.
+
+The same code moves the simulated "real" train (:mod:`railmpc.plant`) and the
+controller's model in the predictor (:mod:`railmpc.predictor`), so a predictor
+with a perfect model reproduces the plant exactly.
+
+Physics (thesis Eq. 3.1.4.1, physically consistent reading, see
+``docs/thesis-interpretation.md``)::
+
+    m dv/dt = min(F_trk, F_max(v)) - F_brk - C(v) + F_grade(s)
+
+with the constant Davis term acting only while the train moves (static friction
+holds a train at rest unless the forward force exceeds it) and no rolling back.
+"""
+
+from __future__ import annotations
+
+import bisect
+import itertools
+import math
+from collections import deque
+from dataclasses import dataclass, field
+
+from railmpc.track import GRAVITY_MPS2, Track
+from railmpc.train import EnvelopeKind, Train
+
+
+@dataclass
+class Channel:
+    """One actuator: a pure delay line followed by an optional rate limiter.
+
+    A command issued at ``t`` reaches the actuator input at ``t + delay_s`` and holds
+    until the next one arrives (zero-order hold). Before the first command the input
+    is zero (the thesis's buffer "filled with zeros").
+    """
+
+    delay_s: float
+    rate_limit: float | None = None
+    target: float = 0.0  # actuator input now
+    applied: float = 0.0  # actuator output now (after the rate limiter)
+    queue: deque[tuple[float, float]] = field(default_factory=deque)
+
+    def issue(self, t: float, value: float) -> None:
+        self.queue.append((t + self.delay_s, value))
+
+    def next_arrival(self) -> float:
+        return self.queue[0][0] if self.queue else math.inf
+
+    def pull(self, t: float) -> None:
+        """Take every command whose arrival time is ``<= t`` (with a tolerance)."""
+        while self.queue and self.queue[0][0] <= t + 1e-9:
+            self.target = self.queue.popleft()[1]
+
+    def slew(self, dt: float) -> None:
+        if self.rate_limit is None:
+            self.applied = self.target
+        else:
+            step = self.rate_limit * dt
+            self.applied += min(max(self.target - self.applied, -step), step)
+
+    def pending(self) -> list[tuple[float, float]]:
+        """Commands issued but not yet acting, as (arrival time, value)."""
+        return list(self.queue)
+
+    def copy(self) -> Channel:
+        return Channel(self.delay_s, self.rate_limit, self.target, self.applied, deque(self.queue))
+
+
+@dataclass
+class Actuators:
+    """The traction and braking channels of one train (forces in N, both >= 0)."""
+
+    traction: Channel
+    braking: Channel
+
+    @classmethod
+    def for_train(cls, train: Train) -> Actuators:
+        return cls(
+            Channel(train.traction_delay_s, train.traction_rate_limit_n_per_s),
+            Channel(train.braking_delay_s, train.braking_rate_limit_n_per_s),
+        )
+
+    def issue(self, t: float, traction_n: float, braking_n: float) -> None:
+        self.traction.issue(t, traction_n)
+        self.braking.issue(t, braking_n)
+
+    def copy(self) -> Actuators:
+        return Actuators(self.traction.copy(), self.braking.copy())
+
+    def substeps(self, t0: float, duration: float, h_max: float) -> list[tuple[float, float]]:
+        """Split ``[t0, t0 + duration]`` into sub-steps (start, length) that end at every
+        command arrival, each at most ``h_max`` long."""
+        t_end = t0 + duration
+        cuts = [a for ch in (self.traction, self.braking) for a, _ in ch.queue if t0 + 1e-9 < a < t_end - 1e-9]
+        edges = [t0, *sorted(set(cuts)), t_end]
+        steps: list[tuple[float, float]] = []
+        for a, b in itertools.pairwise(edges):
+            n = max(1, math.ceil((b - a) / h_max - 1e-9))
+            h = (b - a) / n
+            steps.extend((a + i * h, h) for i in range(n))
+        return steps
+
+
+@dataclass
+class KinematicState:
+    """Where the train is: time [s], position [m], speed [m/s], and its motion flags."""
+
+    t: float
+    s: float
+    v: float
+    moving: bool = False
+    departed: bool = False
+    stopped_at_s: float | None = None  # the instant the train last came to rest
+
+    def copy(self) -> KinematicState:
+        return KinematicState(self.t, self.s, self.v, self.moving, self.departed, self.stopped_at_s)
+
+
+@dataclass
+class StepMonitor:
+    """Integrals and extremes the plant accumulates while it integrates."""
+
+    energy_j: float = 0.0  # ∫ F_trk_applied · v dt
+    both_applied_s: float = 0.0
+    max_overspeed_mps: float = -math.inf
+    traction_impulse: float = 0.0  # ∫ F_trk dt over the current period
+    braking_impulse: float = 0.0
+
+
+class _FastModel:
+    """Scalar (pure-Python float) evaluation of forces: the integrator's hot path."""
+
+    def __init__(self, train: Train, track: Track) -> None:
+        self.m = train.mass_kg
+        self.a, self.b, self.c = train.davis_a_n, train.davis_b_n_per_mps, train.davis_c_n_per_mps2
+        env = train.traction
+        self.kind = env.kind
+        self.cap = env.max_force_n
+        self.power = env.power_w or 0.0
+        self.fw = (env.field_weakening_speed_mps or 0.0) * self.power
+        self.coef = env.coefficients or (0.0, 0.0, 0.0)
+        self.env = env
+        self.g_starts = list(track.gradient.starts_m)
+        self.g_forces = [-self.m * GRAVITY_MPS2 * x for x in track.gradient.values]
+        self.l_starts = list(track.speed_limit.starts_m)
+        self.l_values = list(track.speed_limit.values)
+
+    def max_traction(self, v: float) -> float:
+        kind, cap = self.kind, self.cap
+        if kind is EnvelopeKind.CONSTANT:
+            return cap
+        if kind is EnvelopeKind.QUADRATIC:
+            r0, rv, rv2 = self.coef
+            return min(cap, max(r0 + rv * v + rv2 * v * v, 0.0))
+        if kind is EnvelopeKind.TABLE:
+            return float(self.env.max_force(v))
+        out = cap if v <= 0 else min(cap, self.power / v)
+        if kind is EnvelopeKind.FIELD_WEAKENING and v > 0:
+            out = min(out, self.fw / (v * v))
+        return out
+
+    def grade(self, s: float) -> float:
+        i = bisect.bisect_right(self.g_starts, s) - 1
+        return self.g_forces[max(i, 0)]
+
+    def limit(self, s: float) -> float:
+        i = bisect.bisect_right(self.l_starts, s) - 1
+        return self.l_values[max(i, 0)]
+
+    def accel(self, s: float, v: float, f_trk: float, f_brk: float) -> tuple[float, float]:
+        """(acceleration [m/s^2], applied traction [N]) of a moving train."""
+        trk = min(f_trk, self.max_traction(v)) if f_trk > 0 else 0.0
+        drag = self.a + self.b * v + self.c * v * v
+        return (trk - f_brk - drag + self.grade(s)) / self.m, trk
+
+
+def integrate(
+    model: _FastModel,
+    state: KinematicState,
+    actuators: Actuators,
+    duration: float,
+    h_max: float,
+    monitor: StepMonitor | None = None,
+) -> None:
+    """Advance ``state`` (in place) by ``duration`` seconds under the actuators' commands.
+
+    RK4 on (s, v) per sub-step with the actuator outputs held over the sub-step and the
+    traction envelope evaluated at every stage. A train whose speed would turn negative
+    stops where it reaches zero (constant deceleration over that sub-step) and stays at
+    rest until the forward force beats static friction.
+    """
+    for t_start, h in actuators.substeps(state.t, duration, h_max):
+        for ch in (actuators.traction, actuators.braking):
+            ch.pull(t_start)
+            ch.slew(h)
+        f_trk, f_brk = actuators.traction.applied, actuators.braking.applied
+        s, v = state.s, state.v
+        if not state.moving:
+            forward = (min(f_trk, model.max_traction(0.0)) if f_trk > 0 else 0.0) - f_brk
+            if forward + model.grade(s) > model.a:
+                state.moving = True
+                state.departed = True
+        if state.moving:
+            k1v, p1 = model.accel(s, v, f_trk, f_brk)
+            k2v, p2 = model.accel(s + 0.5 * h * v, v + 0.5 * h * k1v, f_trk, f_brk)
+            v2 = v + 0.5 * h * k2v
+            k3v, p3 = model.accel(s + 0.5 * h * (v + 0.5 * h * k1v), v2, f_trk, f_brk)
+            v3 = v + h * k3v
+            k4v, p4 = model.accel(s + h * v2, v3, f_trk, f_brk)
+            v_new = v + h / 6.0 * (k1v + 2 * k2v + 2 * k3v + k4v)
+            s_new = s + h / 6.0 * (v + 2 * (v + 0.5 * h * k1v) + 2 * v2 + v3)
+            if v_new <= 0.0:
+                frac = v / (v - v_new) if v > v_new else 0.0
+                s_new = s + 0.5 * v * frac * h
+                v_new = 0.0
+                state.moving = False
+                state.stopped_at_s = t_start + frac * h
+            if monitor is not None:
+                power = (p1 * v + 2 * p2 * (v + 0.5 * h * k1v) + 2 * p3 * v2 + p4 * v3) / 6.0
+                monitor.energy_j += max(power, 0.0) * h
+                monitor.traction_impulse += p1 * h
+        else:
+            s_new, v_new = s, 0.0
+            if monitor is not None and f_trk > 0:
+                monitor.traction_impulse += min(f_trk, model.max_traction(0.0)) * h
+        if monitor is not None:
+            monitor.braking_impulse += f_brk * h
+            if f_trk > 1e-9 and f_brk > 1e-9:
+                monitor.both_applied_s += h
+            over = max(v, v_new) - min(model.limit(s), model.limit(s_new))
+            monitor.max_overspeed_mps = max(monitor.max_overspeed_mps, over)
+        state.s, state.v, state.t = s_new, v_new, t_start + h
+
+
+def fast_model(train: Train, track: Track) -> _FastModel:
+    """The scalar force model of ``train`` on ``track`` used by :func:`integrate`."""
+    return _FastModel(train, track)
+
+
+def advance_actuators(actuators: Actuators, t0: float, duration: float, h_max: float) -> None:
+    """Move the actuators' inputs and rate limiters over ``[t0, t0 + duration]`` exactly as
+    :func:`integrate` does, without integrating any motion (the controller's mirror)."""
+    for t_start, h in actuators.substeps(t0, duration, h_max):
+        for ch in (actuators.traction, actuators.braking):
+            ch.pull(t_start)
+            ch.slew(h)

@@ -1,0 +1,411 @@
+"""The convex position-domain EMPC of thesis Eq. (5.2.1) / Appendix A, solved by Clarabel.
+
+Discretisation (the "midpoint" form, see ``docs/thesis-interpretation.md``): speeds
+``v_k`` live on the nodes, the inverse speed ``rho_k``, the control ``gamma_k = rho_k F_k / m``
+and the energy epigraph ``e_k`` live on the intervals, and every interval term uses the
+mean node speed ``v_bar_k = (v_k + v_{k+1}) / 2``::
+
+    v_{k+1} - v_k = ds_k [gamma_k - (A/m - g_k) rho_k - B/m - (C/m) v_bar_k]   (5.2.1.9)
+    t_{k+1} - t_k = ds_k rho_k                                                  (5.2.1.8)
+    || (2, v_bar_k - rho_k) ||_2 <= v_bar_k + rho_k   (rho_k v_bar_k >= 1)      (5.2.1.10)
+    -B_max rho_k <= gamma_k <= U rho_k,  gamma_k <= a_j rho_k + b_j + c_j v_bar_k (5.2.1.15-17)
+
+With ``rho_k v_bar_k = 1`` the first line is the exact kinetic-energy balance
+``(v_{k+1}^2 - v_k^2)/2 = ds_k (F_k - C(v_bar_k) + m g_k)/m`` and the second is the exact
+travel time of a constant-force interval. Because only ``v_bar`` enters the cone, the
+nodes at the two stops may hold ``v = 0`` exactly: the v = 0 singularity of the thesis
+form never arises (an interval with both ends at rest is infeasible and is never built).
+
+The sparse problem for the whole node grid is assembled once. Each re-solve takes the
+trailing block of the intervals still ahead and rebuilds only the first interval, whose
+start is the predicted node q (thesis: "prepended with an additional node s[q]").
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from enum import StrEnum
+
+import clarabel
+import numpy as np
+import scipy.sparse as sp
+from numpy.typing import NDArray
+
+from railmpc.formulations.base import Plan, SolveResult, SolveStatus
+from railmpc.formulations.envelope_fit import EnvelopeFit
+from railmpc.track import Track
+from railmpc.train import Train
+
+FloatArray = NDArray[np.float64]
+
+
+class EnergyTerm(StrEnum):
+    TRACTION = "traction"  # w_e sum gamma^+ ds        (thesis Eq. 5.2.1.1)
+    REGENERATIVE = "regenerative"  # w_e sum max(gamma, sigma gamma) ds  (thesis Eq. 4.1.2.14)
+
+
+@dataclass(frozen=True)
+class ConvexSettings:
+    """Args:
+    w_rho: weight on sum(rho) (time); the thesis uses 1000.
+    w_e: weight on the energy term.
+    energy_term: which energy term.
+    regen_factor: sigma in [0, 1), the recovered share of braking (regenerative term).
+    arrival_min_s, arrival_max_s: the arrival window [s].
+    lateness_weight: cost per second outside the window (the window is soft, so a late
+        train still gets a plan, with its lateness reported); None = automatic (1000 times
+        the largest marginal value of a second).
+    smoothing: weight of sum (gamma_{k+1} - gamma_k)^2 against the normalised objective.
+        The midpoint scheme leaves node speeds free to alternate (odd-even mode) at no
+        cost where traction is positive; a small weight picks the smooth plan among
+        equally good ones, a larger one trades optimality for smoother control.
+    tol: Clarabel's gap and feasibility tolerances.
+    time_limit_s: Clarabel's time limit per solve (None = no limit).
+    """
+
+    w_rho: float = 1000.0
+    w_e: float = 0.0
+    energy_term: EnergyTerm = EnergyTerm.TRACTION
+    regen_factor: float = 0.0
+    arrival_min_s: float = 0.0
+    arrival_max_s: float = float("inf")
+    lateness_weight: float | None = None
+    smoothing: float = 1e-2
+    tol: float = 1e-8
+    time_limit_s: float | None = None
+
+
+@dataclass
+class _Block:
+    """One cone block of the template: CSR rows grouped by interval, and its rhs."""
+
+    A: sp.csr_matrix
+    b: FloatArray
+    row_start: NDArray[np.int64]  # first row of each interval (len N + 1)
+
+
+class ConvexFormulation:
+    """Eq. (5.2.1) on a fixed node grid, re-solved from any predicted state.
+
+    Args:
+        model: the controller's model of the train.
+        track: the track.
+        nodes_m: position nodes, strictly increasing, from the origin to the stop.
+        envelope: the convex inner description of the traction envelope.
+        settings: weights, window and solver options.
+    """
+
+    def __init__(
+        self,
+        model: Train,
+        track: Track,
+        nodes_m: FloatArray,
+        envelope: EnvelopeFit,
+        settings: ConvexSettings,
+    ) -> None:
+        nodes = np.asarray(nodes_m, dtype=float)
+        if nodes.ndim != 1 or nodes.size < 2 or np.any(np.diff(nodes) <= 0):
+            raise ValueError("nodes_m must be strictly increasing with at least two nodes")
+        self.model = model
+        self.track = track
+        self.nodes = nodes
+        self.settings = settings
+        self.envelope = envelope
+        m = model.mass_kg
+        self._ca = model.davis_a_n / m
+        self._cb = model.davis_b_n_per_mps / m
+        self._cc = model.davis_c_n_per_mps2 / m
+        self._bmax = model.max_braking_force_n / m
+        self._cap = envelope.cap_n / m
+        self._pieces = [(p.a / m, p.b / m, p.c / m) for p in envelope.pieces]
+        self._use_e = settings.w_e != 0.0
+        self.n_per = 4 if self._use_e else 3
+        self.ds_ref = float((nodes[-1] - nodes[0]) / (nodes.size - 1))
+        ds = np.diff(nodes)
+        grade = track.mean_grade_force(nodes[:-1], nodes[1:], 1.0)
+        self._ds, self._grade = ds, grade
+        # speed limit at a node: the lowest limit on the intervals either side of it
+        lo = np.concatenate(([nodes[0]], nodes[:-1]))
+        hi = np.concatenate((nodes[1:], [nodes[-1]]))
+        self._vmax = track.speed_limit.minimum(lo, hi)
+        # objective scale: keeps Clarabel's cost vector O(1)
+        self._late_w = (
+            settings.lateness_weight
+            if settings.lateness_weight is not None
+            else 1e3 * (settings.w_rho / self.ds_ref + abs(settings.w_e) * max(self._cap, 1e-6))
+        )
+        self._qscale = 1.0 / max(settings.w_rho / self.ds_ref, abs(settings.w_e) * self._cap, 1e-12)
+        n_int = nodes.size - 1
+        cols = self.n_per * np.arange(n_int)
+        last = np.arange(n_int) == n_int - 1  # the stop: v_N = 0
+        self._Z, self._N, self._S = self._blocks(cols, ds, grade, self._vmax[:-1], first=False, rest_end=last)
+        self._q_template = self._cost(ds)
+        self._P_template = self._smoothing_matrix(n_int)
+        self._clarabel_settings = self._make_settings()
+        self._robust_settings = self._make_settings(robust=True)
+
+    # ------------------------------------------------------------------ assembly
+    def _blocks(
+        self,
+        cols: NDArray[np.int64],
+        ds: FloatArray,
+        grade: FloatArray,
+        vmax: FloatArray,
+        first: bool,
+        rest_start: NDArray[np.bool_] | None = None,
+        rest_end: NDArray[np.bool_] | None = None,
+    ) -> tuple[_Block, _Block, _Block]:
+        """COO -> CSR rows for the intervals whose groups start at ``cols``.
+
+        Each interval k references its own group (v_k, rho_k, gamma_k[, e_k]) and the next
+        node's speed at ``cols[k] + n_per``. With ``first`` the node speed v_k is fixed by
+        an initial-condition row instead of carrying speed-limit rows.
+        """
+        n = cols.size
+        npr = self.n_per
+        v0, rho, gam, e, v1 = cols, cols + 1, cols + 2, cols + 3, cols + npr
+        half_c = 0.5 * self._cc * ds
+        ncols = int(cols[-1]) + npr + 1
+        # --- equalities: dynamics (and the terminal condition for the full template)
+        # An interval with one end at rest has the exact mean resistance
+        # A + (2/3) B v_moving + (C/2) v_moving^2, still linear after dividing by v_bar:
+        # B/m -> (4/3) B/m and (C/m) v_bar -> (C/m) v_moving.
+        c_v1 = 1.0 + half_c
+        c_v0 = -(1.0 - half_c)
+        rhs = -ds * self._cb
+        if rest_start is not None:
+            c_v1 = np.where(rest_start, 1.0 + 2 * half_c, c_v1)
+            rhs = np.where(rest_start, rhs * 4.0 / 3.0, rhs)
+        if rest_end is not None:
+            c_v0 = np.where(rest_end, -(1.0 - 2 * half_c), c_v0)
+            rhs = np.where(rest_end, rhs * 4.0 / 3.0, rhs)
+        zr, zc, zv, zb = [], [], [], []
+        k = np.arange(n)
+        zr += [k, k, k, k]
+        zc += [v1, v0, gam, rho]
+        zv += [np.broadcast_to(c_v1, (n,)), np.broadcast_to(c_v0, (n,)), -ds, ds * (self._ca - grade)]
+        zb.append(rhs)
+        nz = n
+        if not first:
+            zr.append(np.array([n]))
+            zc.append(np.array([ncols - 1]))
+            zv.append(np.array([1.0]))
+            zb.append(np.array([0.0]))
+            nz = n + 1
+        Z = self._csr(zr, zc, zv, nz, ncols, np.concatenate(zb), rows_per=1, n=n)
+        # --- inequalities A x <= b, grouped by interval
+        groups: list[tuple[list[NDArray[np.int64]], list[FloatArray], FloatArray]] = []
+        one = np.ones(n)
+        groups.append(([rho, gam], [-self._bmax * one, -one], np.zeros(n)))  # brake limit
+        groups.append(([rho, gam], [-self._cap * one, one], np.zeros(n)))  # traction cap
+        for a, b, c in self._pieces:  # traction envelope pieces
+            groups.append(([rho, gam, v0, v1], [-a * one, one, -0.5 * c * one, -0.5 * c * one], b * one))
+        if self._use_e:
+            sigma = self.settings.regen_factor if self.settings.energy_term is EnergyTerm.REGENERATIVE else 0.0
+            groups.append(([gam, e], [one, -one], np.zeros(n)))  # e >= gamma
+            if sigma > 0:
+                groups.append(([gam, e], [sigma * one, -one], np.zeros(n)))  # e >= sigma gamma
+            else:
+                groups.append(([e], [-one], np.zeros(n)))  # e >= 0
+        if not first:
+            groups.append(([v0], [one], vmax))  # v_k <= vmax_k
+            groups.append(([v0], [-one], np.zeros(n)))  # v_k >= 0
+        per = len(groups)
+        nr, nc, nv, nb = [], [], [], np.empty(n * per)
+        for g, (gc, gv, gb) in enumerate(groups):
+            rows = k * per + g
+            for c_, v_ in zip(gc, gv, strict=True):
+                nr.append(rows)
+                nc.append(c_)
+                nv.append(v_)
+            nb[k * per + g] = gb
+        N = self._csr(nr, nc, nv, n * per, ncols, nb, rows_per=per, n=n)
+        # --- second-order cones (v_bar + rho, 2, v_bar - rho), 3 rows per interval
+        sr = [3 * k, 3 * k, 3 * k, 3 * k + 2, 3 * k + 2, 3 * k + 2]
+        sc = [v0, v1, rho, v0, v1, rho]
+        sv = [-0.5 * one, -0.5 * one, -one, -0.5 * one, -0.5 * one, one]
+        sb = np.zeros(3 * n)
+        sb[3 * k + 1] = 2.0
+        S = self._csr(sr, sc, sv, 3 * n, ncols, sb, rows_per=3, n=n)
+        return Z, N, S
+
+    @staticmethod
+    def _csr(
+        rows: list[NDArray[np.int64]],
+        cols: list[NDArray[np.int64]],
+        vals: list[FloatArray],
+        nrows: int,
+        ncols: int,
+        b: FloatArray,
+        rows_per: int,
+        n: int,
+    ) -> _Block:
+        A = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(nrows, ncols))
+        A.sort_indices()
+        return _Block(A, b, rows_per * np.arange(n + 1))
+
+    def _cost(self, ds: FloatArray) -> FloatArray:
+        n = ds.size
+        q = np.zeros(self.n_per * n + 1)
+        q[1 : self.n_per * n : self.n_per] = self.settings.w_rho * ds / self.ds_ref
+        if self._use_e:
+            q[3 : self.n_per * n : self.n_per] = self.settings.w_e * ds
+        return q * self._qscale
+
+    def _smoothing_matrix(self, n: int) -> sp.csc_matrix:
+        """Upper-triangular P of (1/2) x'Px = smoothing * sum_k (gamma_{k+1} - gamma_k)^2."""
+        size = self.n_per * n + 1
+        w = 2.0 * self.settings.smoothing
+        g = self.n_per * np.arange(n) + 2  # gamma columns
+        diag = np.full(n, 2.0 * w)
+        diag[0] = diag[-1] = w
+        rows = np.concatenate((g, g[:-1]))
+        cols = np.concatenate((g, g[1:]))
+        vals = np.concatenate((diag, np.full(n - 1, -w)))
+        return sp.csc_matrix((vals, (rows, cols)), shape=(size, size))
+
+    def _make_settings(self, robust: bool = False) -> clarabel.DefaultSettings:
+        """Clarabel settings. The fast path turns off equilibration and iterative refinement:
+        the problem is already scaled per unit mass with an O(1) cost vector, and on the
+        thesis problems this halves the solve time at the same optimum (objective within
+        1e-8 of the CVXPY reference, benchmarks/convex_resolve.py). ``robust`` restores
+        Clarabel's defaults for the retry of a solve that did not converge."""
+        st = clarabel.DefaultSettings()
+        st.verbose = False
+        tol = self.settings.tol
+        st.tol_gap_abs = st.tol_gap_rel = st.tol_feas = tol
+        if not robust:
+            st.equilibrate_enable = False
+            st.iterative_refinement_enable = False
+        if self.settings.time_limit_s is not None:
+            st.time_limit = float(self.settings.time_limit_s)
+        return st
+
+    # --------------------------------------------------------------------- solve
+    def solve(self, t0: float, s0: float, v0: float) -> SolveResult:
+        """Plan from the (predicted) state (t0 [s], s0 [m], v0 [m/s]) to the stop."""
+        wall0 = time.perf_counter()
+        nodes = self.nodes
+        min_gap = 0.02 * self.ds_ref
+        k0 = int(np.searchsorted(nodes, s0 + min_gap, side="right"))
+        if k0 >= nodes.size or (k0 == nodes.size - 1 and v0 <= 1e-6 and nodes[-1] - s0 < min_gap):
+            return SolveResult(SolveStatus.NOTHING_TO_PLAN, None, time.perf_counter() - wall0, 0.0, 0, 0.0, np.nan)
+        ds0 = np.array([nodes[k0] - s0])
+        g0 = self.track.mean_grade_force(np.array([s0]), np.array([nodes[k0]]), 1.0)
+        npr = self.n_per
+        # fresh first interval at columns 2.. (0, 1: lateness and earliness slacks)
+        fZ, fN, fS = self._blocks(
+            np.array([2]),
+            ds0,
+            g0,
+            np.zeros(1),
+            first=True,
+            rest_start=np.array([v0 <= 0.0]),
+            rest_end=np.array([k0 == nodes.size - 1]),
+        )
+        shift = npr * k0 - (2 + npr)  # template column -> sub-problem column
+        ncols = 2 + npr + (self.n_per * (nodes.size - 1) + 1 - npr * k0)
+        tail = [self._tail(blk, k0, shift, ncols) for blk in (self._Z, self._N, self._S)]
+        # initial condition v_q = v0
+        init = sp.csr_matrix(([1.0], ([0], [2])), shape=(1, ncols))
+        # arrival window over all rho: t0 + sum ds rho - late <= t_max ; >= t_min - early
+        ds_tail = self._ds[k0:]
+        rho_cols = np.concatenate(([3], 3 + npr * np.arange(1, ds_tail.size + 1)))
+        ds_all = np.concatenate((ds0, ds_tail))
+        win = sp.csr_matrix(
+            (
+                np.concatenate((ds_all, [-1.0], -ds_all, [-1.0], [-1.0], [-1.0])),
+                (
+                    np.concatenate((np.zeros(ds_all.size), [0], np.ones(ds_all.size), [1], [2], [3])).astype(int),
+                    np.concatenate((rho_cols, [0], rho_cols, [1], [0], [1])).astype(int),
+                ),
+            ),
+            shape=(4, ncols),
+        )
+        s = self.settings
+        win_b = np.array([s.arrival_max_s - t0, -(s.arrival_min_s - t0), 0.0, 0.0])
+        pad = lambda blk: sp.csr_matrix((blk.A.data, blk.A.indices, blk.A.indptr), shape=(blk.A.shape[0], ncols))  # noqa: E731
+        A = sp.vstack([init, pad(fZ), tail[0][0], win, pad(fN), tail[1][0], pad(fS), tail[2][0]], format="csc")
+        b = np.concatenate(([v0], fZ.b, tail[0][1], win_b, fN.b, tail[1][1], fS.b, tail[2][1]))
+        n_eq = 1 + fZ.A.shape[0] + tail[0][0].shape[0]
+        n_in = 4 + fN.A.shape[0] + tail[1][0].shape[0]
+        n_soc = (fS.A.shape[0] + tail[2][0].shape[0]) // 3
+        q = np.concatenate(
+            (
+                [self._late_w * self._qscale, self._late_w * self._qscale],
+                self._cost(ds0)[:npr],
+                self._q_template[npr * k0 :],
+            )
+        )
+        if not np.isfinite(s.arrival_max_s):
+            win_b[0] = 1e9
+            b[n_eq] = 1e9
+        cones = [clarabel.ZeroConeT(n_eq), clarabel.NonnegativeConeT(n_in)] + [clarabel.SecondOrderConeT(3)] * n_soc
+        P = self._sub_P(k0, ncols)
+        sol = clarabel.DefaultSolver(P, q, A, b, cones, self._clarabel_settings).solve()
+        status = _status(sol.status)
+        solver_time, iterations = float(sol.solve_time), int(sol.iterations)
+        if status is SolveStatus.FAILED:  # numerical trouble on the fast path: retry robustly
+            sol = clarabel.DefaultSolver(P, q, A, b, cones, self._robust_settings).solve()
+            status = _status(sol.status)
+            solver_time += float(sol.solve_time)
+            iterations += int(sol.iterations)
+        wall = time.perf_counter() - wall0
+        if status not in (SolveStatus.OPTIMAL, SolveStatus.INACCURATE):
+            return SolveResult(status, None, wall, solver_time, iterations, np.nan, np.nan)
+        x = np.asarray(sol.x)
+        plan, gap = self._extract(x, t0, s0, k0, ds_all)
+        return SolveResult(status, plan, wall, solver_time, iterations, float(sol.obj_val) / self._qscale, gap)
+
+    def _sub_P(self, k0: int, ncols: int) -> sp.csc_matrix:
+        """The smoothing term over [fresh first interval, template intervals k0..]."""
+        c = self.n_per * k0
+        tail = self._P_template[c:, c:].tocoo()
+        off = 2 + self.n_per
+        w = 2.0 * self.settings.smoothing
+        n_tail = self.nodes.size - 1 - k0
+        rows = [tail.row + off]
+        cols = [tail.col + off]
+        vals = [tail.data]
+        if n_tail > 0:  # the fresh gamma (column 4) and its neighbour, the template's gamma_k0
+            g0 = off + 2
+            rows.append(np.array([4, 4, g0]))
+            cols.append(np.array([4, g0, g0]))
+            # gamma_k0 keeps the template's diagonal (it trades neighbour k0-1 for the fresh
+            # gamma) unless k0 == 0, where it was an end of the chain and gains a neighbour
+            vals.append(np.array([w, -w, w if k0 == 0 else 0.0]))
+        return sp.csc_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(ncols, ncols))
+
+    def _tail(self, blk: _Block, k0: int, shift: int, ncols: int) -> tuple[sp.csr_matrix, FloatArray]:
+        r0 = int(blk.row_start[k0])
+        A = blk.A
+        lo = A.indptr[r0]
+        indptr = A.indptr[r0:] - lo
+        sub = sp.csr_matrix((A.data[lo:], A.indices[lo:] - shift, indptr), shape=(A.shape[0] - r0, ncols))
+        return sub, blk.b[r0:]
+
+    def _extract(self, x: FloatArray, t0: float, s0: float, k0: int, ds: FloatArray) -> tuple[Plan, float]:
+        npr = self.n_per
+        n = ds.size
+        body = x[2:]
+        v = np.concatenate((body[0 : npr * n : npr], [body[npr * n]]))
+        rho = body[1 : npr * n : npr]
+        gam = body[2 : npr * n : npr]
+        s_nodes = np.concatenate(([s0], self.nodes[k0:]))
+        vbar = 0.5 * (v[:-1] + v[1:])
+        gap = float(np.max(np.abs(rho * vbar - 1.0)))
+        t_nodes = t0 + np.concatenate(([0.0], np.cumsum(ds * rho)))
+        force = self.model.mass_kg * gam / rho
+        return Plan(s_nodes, t_nodes, np.maximum(v, 0.0), force, float(x[0])), gap
+
+
+def _status(st: object) -> SolveStatus:
+    name = str(st)
+    if name.endswith("AlmostSolved"):
+        return SolveStatus.INACCURATE
+    if name.endswith("Solved"):
+        return SolveStatus.OPTIMAL
+    if "Infeasible" in name:
+        return SolveStatus.INFEASIBLE
+    return SolveStatus.FAILED

@@ -1,0 +1,70 @@
+"""The key performance indicators of a closed-loop run (thesis Chapter 8, and more)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from railmpc.closed_loop import TripLog
+from railmpc.formulations.base import SolveStatus
+
+FAILED = (SolveStatus.INFEASIBLE, SolveStatus.FAILED)
+
+
+@dataclass(frozen=True)
+class Metrics:
+    """KPIs in SI. ``stop_error_m`` is final - target (positive = overshoot)."""
+
+    status: str
+    final_position_m: float
+    target_position_m: float
+    stop_error_m: float
+    trip_time_s: float
+    arrival_window_s: tuple[float, float]
+    lateness_s: float
+    energy_j: float
+    max_overspeed_mps: float
+    both_applied_s: float
+    solves: int
+    failed_solves: int
+    solve_time_median_s: float
+    solve_time_p95_s: float
+    solve_time_max_s: float
+    solve_time_first_s: float  # the departure solve, over the full node grid
+    nodes_first: int
+    relaxation_gap_max: float  # worst |rho v_bar - 1| over all accepted plans
+
+    def to_dict(self) -> dict[str, object]:
+        d = asdict(self)
+        d["arrival_window_s"] = list(self.arrival_window_s)
+        return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in d.items()}
+
+
+def compute_metrics(log: TripLog, target_m: float, window_s: tuple[float, float]) -> Metrics:
+    """KPIs of ``log`` for a stop at ``target_m`` [m] in the arrival ``window_s`` [s]."""
+    planned = [r for r in log.solves if r.status is not SolveStatus.NOTHING_TO_PLAN]
+    times = np.array([r.solve_time_s for r in planned]) if planned else np.array([np.nan])
+    gaps = [r.relaxation_gap for r in planned if r.status not in FAILED and math.isfinite(r.relaxation_gap)]
+    trip = log.final_t_s
+    return Metrics(
+        status=log.status.value,
+        final_position_m=log.final_s_m,
+        target_position_m=target_m,
+        stop_error_m=log.final_s_m - target_m,
+        trip_time_s=trip,
+        arrival_window_s=window_s,
+        lateness_s=max(0.0, trip - window_s[1]),
+        energy_j=log.energy_j,
+        max_overspeed_mps=log.max_overspeed_mps,
+        both_applied_s=log.both_applied_s,
+        solves=len(planned),
+        failed_solves=sum(r.status in FAILED for r in planned),
+        solve_time_median_s=float(np.median(times)),
+        solve_time_p95_s=float(np.percentile(times, 95)),
+        solve_time_max_s=float(np.max(times)),
+        solve_time_first_s=float(times[0]),
+        nodes_first=planned[0].nodes if planned else 0,
+        relaxation_gap_max=max(gaps) if gaps else math.nan,
+    )

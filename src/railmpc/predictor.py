@@ -1,0 +1,54 @@
+"""Delay compensation by model-based prediction (thesis Algorithm 1, steps 1-2).
+
+The predictor keeps a mirror of the train's actuators (delay lines and rate limiters),
+fed with every command the controller issues. From a measured (t, s, v) it rolls the
+controller's model of the train forward over the commands still in the buffers, to the
+time at which a command issued now will start to act.
+"""
+
+from __future__ import annotations
+
+import math
+
+from railmpc.dynamics import Actuators, KinematicState, advance_actuators, fast_model, integrate
+from railmpc.plant import Command, Measurement
+from railmpc.track import Track
+from railmpc.train import Train
+
+
+class Predictor:
+    """Args:
+    model: the controller's model of the train (its delays are the assumed delays).
+    track: the track.
+    period_s: T_S [s]; the prediction is integrated period by period on the same grid
+        as the plant, so a perfect model predicts the plant exactly.
+    substeps: RK4 sub-steps per period (as the plant's).
+    """
+
+    def __init__(self, model: Train, track: Track, period_s: float, substeps: int) -> None:
+        self.period_s = period_s
+        self.h_max = period_s / substeps
+        self._model = fast_model(model, track)
+        self.actuators = Actuators.for_train(model)
+
+    def record(self, t: float, command: Command) -> None:
+        """Tell the predictor that ``command`` was issued at ``t`` for one period."""
+        self.actuators.issue(t, max(command.traction_n, 0.0), max(command.braking_n, 0.0))
+        advance_actuators(self.actuators, t, self.period_s, self.h_max)
+
+    def predict(self, y: Measurement, horizon_s: float) -> KinematicState:
+        """State of the model ``horizon_s`` seconds after the measurement ``y``.
+
+        A zero horizon returns the measurement itself (the identity).
+        """
+        state = KinematicState(y.t, y.s, max(y.v, 0.0), moving=y.v > 0.0, departed=y.v > 0.0)
+        if horizon_s <= 0.0:
+            return state
+        acts = self.actuators.copy()
+        full = math.floor(horizon_s / self.period_s + 1e-9)
+        for _ in range(full):
+            integrate(self._model, state, acts, self.period_s, self.h_max)
+        rest = horizon_s - full * self.period_s
+        if rest > 1e-9:
+            integrate(self._model, state, acts, rest, self.h_max)
+        return state

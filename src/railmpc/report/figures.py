@@ -1,0 +1,108 @@
+"""Figures of one run, drawn like the thesis's Figs. 8.1-8.2.
+
+- the closed-loop response: position, velocity with the speed limit, acceleration,
+  traction and braking (commanded and applied) against time;
+- the computation time of every re-solve, failures marked.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")  # headless: figures are files
+import matplotlib.pyplot as plt
+import numpy as np
+from matplotlib.figure import Figure
+
+from railmpc.closed_loop import TripLog
+from railmpc.formulations.base import SolveStatus
+from railmpc.metrics import Metrics
+
+
+def _caption(m: Metrics) -> str:
+    late = f"{m.lateness_s:.2f} s" if m.lateness_s > 0 else "on time"
+    return (
+        f"Final position {m.final_position_m:.2f} m (stop error {m.stop_error_m:+.2f} m), "
+        f"trip time {m.trip_time_s:.2f} s ({late}), energy {m.energy_j:.2f} J"
+    )
+
+
+def response_figure(log: TripLog, metrics: Metrics, title: str) -> Figure:
+    """Position, velocity, acceleration, traction and braking against time."""
+    fig, ax = plt.subplots(5, 1, figsize=(9, 11), sharex=True, constrained_layout=True)
+    t = log.t_s
+    ax[0].plot(t, log.s_m, color="C0")
+    ax[0].axhline(metrics.target_position_m, color="k", lw=0.8, ls="--", label="stop")
+    ax[0].set_ylabel("position [m]")
+    ax[0].legend(loc="lower right")
+    ax[1].plot(t, log.v_mps, color="C0", label="velocity")
+    limit = log.speed_limit_mps
+    if np.nanmax(limit) < 3 * max(np.nanmax(log.v_mps), 1e-9):  # draw the limit when it is in view
+        ax[1].plot(t, limit, color="C3", lw=1.0, label="speed limit")
+    else:
+        lo, hi = np.nanmin(limit), np.nanmax(limit)
+        span = f"{lo:.0f}" if lo == hi else f"{lo:.0f}-{hi:.0f}"
+        ax[1].set_title(f"speed limit {span} m/s (off scale)", fontsize=8)
+    ax[1].set_ylabel("velocity [m/s]")
+    ax[1].legend(loc="upper right")
+    ax[2].plot(t, log.a_mps2, color="C0")
+    ax[2].set_ylabel("acceleration [m/s²]")
+    ax[3].plot(t, log.traction_cmd_n, color="C1", lw=0.8, label="commanded")
+    ax[3].plot(t, log.traction_applied_n, color="C2", lw=1.2, label="applied")
+    ax[3].set_ylabel("traction [N]")
+    ax[3].legend(loc="upper right")
+    ax[4].plot(t, log.braking_cmd_n, color="C1", lw=0.8, label="commanded")
+    ax[4].plot(t, log.braking_applied_n, color="C2", lw=1.2, label="applied")
+    ax[4].set_ylabel("braking [N]")
+    ax[4].set_xlabel("time [s]")
+    ax[4].legend(loc="upper left")
+    for a in ax:
+        a.grid(True, alpha=0.3)
+    fig.suptitle(f"{title}: closed-loop response\n{_caption(metrics)}", fontsize=10)
+    return fig
+
+
+def solve_time_figure(log: TripLog, metrics: Metrics, title: str) -> Figure:
+    """Wall time of every re-solve against the time it was made."""
+    fig, ax = plt.subplots(figsize=(9, 4), constrained_layout=True)
+    recs = [r for r in log.solves if r.status is not SolveStatus.NOTHING_TO_PLAN]
+    t = np.array([r.t_s for r in recs])
+    dt = np.array([r.solve_time_s for r in recs]) * 1e3
+    bad = np.array([r.status in (SolveStatus.INFEASIBLE, SolveStatus.FAILED) for r in recs], dtype=bool)
+    if t.size:
+        ax.plot(t[~bad], dt[~bad], ".", ms=3, color="C0", label="solved")
+        if bad.any():
+            ax.plot(t[bad], dt[bad], "x", ms=6, color="C3", label=f"failed ({int(bad.sum())})")
+        ax.axhline(
+            metrics.solve_time_median_s * 1e3,
+            color="k",
+            lw=0.8,
+            ls="--",
+            label=f"median {metrics.solve_time_median_s * 1e3:.1f} ms",
+        )
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("solve time [ms]")
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="upper right")
+    ax.set_title(
+        f"{title}: computation time of each solve\n{metrics.solves} solves, "
+        f"max {metrics.solve_time_max_s * 1e3:.1f} ms, p95 {metrics.solve_time_p95_s * 1e3:.1f} ms",
+        fontsize=10,
+    )
+    return fig
+
+
+def save_figures(log: TripLog, metrics: Metrics, title: str, out_dir: Path) -> list[Path]:
+    """Write ``response.png`` and ``solve_times.png`` into ``out_dir``; return the paths."""
+    paths = []
+    for name, make in (("response.png", response_figure), ("solve_times.png", solve_time_figure)):
+        fig = make(log, metrics, title)
+        path = out_dir / name
+        tmp = path.with_suffix(".tmp.png")
+        fig.savefig(tmp, dpi=110)
+        plt.close(fig)
+        tmp.replace(path)
+        paths.append(path)
+    return paths

@@ -1,0 +1,111 @@
+"""From a validated scenario to trains, track, plant, formulation and controller (SI)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from railmpc.controllers.algorithm1 import Algorithm1Controller, DelayMode
+from railmpc.formulations.convex import ConvexFormulation, ConvexSettings, EnergyTerm
+from railmpc.formulations.envelope_fit import EnvelopeFit, fit_envelope
+from railmpc.plant import Plant
+from railmpc.predictor import Predictor
+from railmpc.scenario.schema import ScenarioSpec, TractionSpec, TrainSpec
+from railmpc.track import PiecewiseConstant, Track
+from railmpc.train import EnvelopeKind, TractionEnvelope, Train
+
+
+def traction_envelope(spec: TractionSpec) -> TractionEnvelope:
+    kind = EnvelopeKind(spec.kind)
+    if spec.kind == "table":
+        return TractionEnvelope(
+            kind, max(spec.forces_n), speeds_mps=tuple(spec.speeds_mps), forces_n=tuple(spec.forces_n)
+        )
+    if spec.kind == "quadratic":
+        return TractionEnvelope(kind, spec.max_force_n, coefficients=spec.coefficients)
+    if spec.kind == "field_weakening":
+        return TractionEnvelope(
+            kind, spec.max_force_n, power_w=spec.power_w, field_weakening_speed_mps=spec.field_weakening_speed_mps
+        )
+    if spec.kind == "constant_power":
+        return TractionEnvelope(kind, spec.max_force_n, power_w=spec.power_w)
+    return TractionEnvelope(kind, spec.max_force_n)
+
+
+def make_train(spec: TrainSpec) -> Train:
+    return Train(
+        mass_kg=spec.mass_kg,
+        davis_a_n=spec.davis_a_n,
+        davis_b_n_per_mps=spec.davis_b_n_per_mps,
+        davis_c_n_per_mps2=spec.davis_c_n_per_mps2,
+        traction=traction_envelope(spec.traction),
+        max_braking_force_n=spec.max_braking_force_n,
+        traction_rate_limit_n_per_s=spec.traction_rate_limit_n_per_s,
+        braking_rate_limit_n_per_s=spec.braking_rate_limit_n_per_s,
+        traction_delay_s=spec.traction_delay_s,
+        braking_delay_s=spec.braking_delay_s,
+    )
+
+
+def make_track(spec: ScenarioSpec) -> Track:
+    t = spec.track
+    return Track(
+        length_m=t.length_m,
+        gradient=PiecewiseConstant(
+            tuple(g.start_m for g in t.gradients),
+            tuple(float(np.sin(np.arctan(g.gradient_permille / 1000.0))) for g in t.gradients),
+        ),
+        speed_limit=PiecewiseConstant(
+            tuple(s.start_m for s in t.speed_limits), tuple(s.limit_mps for s in t.speed_limits)
+        ),
+    )
+
+
+@dataclass
+class Built:
+    """Everything one closed-loop run needs, freshly built (runs never share state)."""
+
+    spec: ScenarioSpec
+    model: Train  # the controller's model
+    true_train: Train  # the plant's train
+    track: Track
+    nodes_m: np.ndarray
+    envelope: EnvelopeFit
+    plant: Plant
+    controller: Algorithm1Controller
+    timeout_s: float
+
+
+def build(spec: ScenarioSpec) -> Built:
+    """Build plant and controller for ``spec``."""
+    model = make_train(spec.train)
+    true_train = model.with_mass_factor(1.0 + spec.simulation.mass_error)
+    track = make_track(spec)
+    sch, ctl, sim = spec.schedule, spec.controller, spec.simulation
+    nodes = np.linspace(sch.origin_m, sch.destination_m, ctl.nodes)
+    v_top = min(track.max_limit_mps, 1.25 * model.balancing_speed(v_cap=max(track.max_limit_mps, 1.0)) + 1.0)
+    envelope = fit_envelope(model.traction, v_top, ctl.envelope_pieces)
+    settings = ConvexSettings(
+        w_rho=ctl.w_rho,
+        w_e=ctl.w_e,
+        energy_term=EnergyTerm(ctl.energy_term),
+        regen_factor=ctl.regen_factor,
+        arrival_min_s=sch.arrival_min_s,
+        arrival_max_s=sch.arrival_max_s,
+        tol=ctl.solver_tol,
+    )
+    formulation = ConvexFormulation(model, track, nodes, envelope, settings)
+    predictor = Predictor(model, track, sim.period_s, sim.substeps)
+    controller = Algorithm1Controller(
+        formulation,
+        predictor,
+        delay_s=model.traction_delay_s,
+        nodes_m=nodes,
+        period_s=sim.period_s,
+        mode=DelayMode(ctl.delay_mode),
+        hold_brake_n=model.max_braking_force_n,
+    )
+    plant = Plant(true_train, track, sim.period_s, sim.substeps, start_m=sch.origin_m)
+    timeout = sim.timeout_s if sim.timeout_s is not None else sch.arrival_max_s + 600.0
+    return Built(spec, model, true_train, track, nodes, envelope, plant, controller, timeout)

@@ -1,0 +1,100 @@
+"""Built-in scenarios: the thesis test problems (``thesis.md`` Section 8.2).
+
+Each builtin is a plain dict in the scenario-file format, so ``railmpc scenarios --show``
+prints exactly what ``railmpc run FILE`` would read. The ``reference`` block holds the
+thesis's published result (caption of the figure named) for comparison; it is never
+used by the run.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+Scenario = dict[str, Any]
+
+
+def _thesis_train(delay_s: float) -> dict[str, Any]:
+    """Test Problem 1 train (Sec. 8.2.2), m = 1 kg.
+
+    The thesis lists the Davis coefficients as negative (C_0 = -0.1, ...) but uses them
+    as resistance (Eq. 8.2.1.5: C(v) = 0.1 + 0.01 v + 0.001 v^2); braking and traction
+    limits +-1.25 N; the traction envelope of Test Problem 1 is the convex bound of
+    Eqs. (5.2.1.16-17): min{1.25, r0 + r_v v + r_v2 v^2}.
+    """
+    return {
+        "mass_kg": 1.0,
+        "davis_a_n": 0.1,
+        "davis_b_n_per_mps": 0.01,
+        "davis_c_n_per_mps2": 0.001,
+        "traction": {"kind": "quadratic", "max_force_n": 1.25, "coefficients": [1.327, -3.663e-2, 2.528e-4]},
+        "max_braking_force_n": 1.25,
+        "traction_delay_s": delay_s,
+        "braking_delay_s": delay_s,
+    }
+
+
+def _thesis_track() -> dict[str, Any]:
+    """10 km, level, v_max = 100 m/s (Sec. 8.2.2)."""
+    return {
+        "length_m": 10000.0,
+        "gradients": [{"start_m": 0.0, "gradient_permille": 0.0}],
+        "speed_limits": [{"start_m": 0.0, "limit_mps": 100.0}],
+    }
+
+
+# name: (thesis figure, delay [s], w_e, thesis final position [m], trip time [s], energy [J])
+_TP1: dict[str, tuple[str, float, float, float, float, float]] = {
+    "min-time-2.8": ("8.1", 2.8, 0.0, 10002.15, 564.41, 6568.42),
+    "min-time-7.0": ("8.3", 7.0, 0.0, 10001.51, 573.37, 6565.11),
+    "min-energy-2.8": ("8.5", 2.8, 10000.0, 10000.73, 1003.73, 3463.84),
+    "min-energy-7.0": ("8.7", 7.0, 568.97, 10001.15, 1005.69, 3626.36),
+}
+
+
+def _tp1(key: str, mode: str) -> Callable[[], Scenario]:
+    fig, delay, w_e, pos, trip, energy = _TP1[key]
+
+    def make() -> Scenario:
+        objective = "minimum time" if w_e == 0 else "minimum energy"
+        blind = mode == "ignore"
+        name = f"thesis-tp1-{key}" + ("-ignore" if blind else "")
+        desc = (
+            f"Thesis Test Problem 1 (Sec. 8.2.2, Fig. {fig}): convex EMPC (Algorithm 1), {objective}, "
+            f"equal traction/braking delays of {delay} s"
+            + (", delays ignored by the controller (the delay-blind baseline)." if blind else ", delay compensated.")
+        )
+        sc: Scenario = {
+            "name": name,
+            "description": desc,
+            "train": _thesis_train(delay),
+            "track": _thesis_track(),
+            "schedule": {"origin_m": 0.0, "destination_m": 10000.0, "arrival_min_s": 0.0, "arrival_max_s": 1000.0},
+            "controller": {
+                "formulation": "convex",
+                "delay_mode": mode,
+                "nodes": 401,
+                "w_rho": 1000.0,
+                "w_e": w_e,
+            },
+            "simulation": {"period_s": 0.07, "substeps": 4, "seed": 0},
+        }
+        if not blind:
+            sc["reference"] = {
+                "source": f"thesis Fig. {fig} caption",
+                "final_position_m": pos,
+                "trip_time_s": trip,
+                "energy_j": energy,
+            }
+        return sc
+
+    return make
+
+
+BUILTINS: dict[str, Callable[[], Scenario]] = {}
+for _key in _TP1:
+    BUILTINS[f"thesis-tp1-{_key}"] = _tp1(_key, "compensate")
+for _key in _TP1:
+    BUILTINS[f"thesis-tp1-{_key}-ignore"] = _tp1(_key, "ignore")
+
+DEFAULT_SCENARIO = "thesis-tp1-min-time-2.8"

@@ -1,0 +1,72 @@
+"""Loading scenarios from TOML files or by built-in name; writing them back as TOML."""
+
+from __future__ import annotations
+
+import tomllib
+from pathlib import Path
+from typing import Any
+
+import tomli_w
+from pydantic import ValidationError
+
+from railmpc.scenario.builtins import BUILTINS
+from railmpc.scenario.schema import ScenarioSpec
+
+
+class ScenarioError(ValueError):
+    """Bad scenario input; the message is one line naming the file, field and problem."""
+
+
+def _format_validation(source: str, err: ValidationError) -> str:
+    first = err.errors()[0]
+    loc = ".".join(str(p) for p in first["loc"] if not (isinstance(p, str) and p.startswith("function-")))
+    # discriminated unions put the tag in the path (traction.quadratic.coefficients): keep it readable
+    msg = first["msg"].removeprefix("Value error, ")
+    if first["type"] == "extra_forbidden":
+        msg = "unknown key"
+    elif first["type"] == "missing":
+        msg = "required field is missing"
+    more = err.error_count() - 1
+    tail = f" (and {more} more error{'s' if more > 1 else ''})" if more else ""
+    field = f"{loc}: " if loc else ""
+    return f"{source}: {field}{msg}{tail}"
+
+
+def scenario_from_dict(data: dict[str, Any], source: str) -> ScenarioSpec:
+    """Validate ``data``; errors name ``source``, the field and the problem."""
+    try:
+        return ScenarioSpec.model_validate(data)
+    except ValidationError as err:
+        raise ScenarioError(_format_validation(source, err)) from None
+
+
+def load_scenario(ref: str | Path) -> ScenarioSpec:
+    """A scenario from a TOML file path or a built-in name (see :func:`builtin_names`)."""
+    path = Path(ref)
+    if path.is_file():
+        try:
+            data = tomllib.loads(path.read_text(encoding="utf-8"))
+        except tomllib.TOMLDecodeError as err:
+            raise ScenarioError(f"{path}: not valid TOML: {err}") from None
+        except (OSError, UnicodeDecodeError) as err:
+            raise ScenarioError(f"{path}: cannot read: {err}") from None
+        return scenario_from_dict(data, str(path))
+    name = str(ref)
+    if name in BUILTINS:
+        return scenario_from_dict(BUILTINS[name](), f"built-in {name}")
+    if path.suffix == ".toml" or "/" in name:
+        raise ScenarioError(f"{name}: no such file")
+    raise ScenarioError(f"{name}: not a file and not a built-in scenario (run 'railmpc scenarios' to list them)")
+
+
+def builtin_names() -> list[str]:
+    return list(BUILTINS)
+
+
+def scenario_to_toml(spec: ScenarioSpec) -> str:
+    """The complete TOML text of ``spec``: ``railmpc run`` accepts it as a file."""
+    data = spec.model_dump(mode="json", exclude_none=True)
+    header = f"# railmpc scenario '{spec.name}'\n"
+    if spec.description:
+        header += "".join(f"# {line}\n" for line in spec.description.splitlines())
+    return header + tomli_w.dumps(data)

@@ -1,0 +1,193 @@
+"""The scenario file schema (TOML), validated with pydantic.
+
+Units are in the field names (``_m``, ``_s``, ``_mps``, ``_n``, ``_kg``, ``_w``,
+``_permille``). Unknown keys, NaN and infinities are errors.
+"""
+
+from __future__ import annotations
+
+import itertools
+from typing import Annotated, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+Positive = Annotated[float, Field(gt=0)]
+NonNegative = Annotated[float, Field(ge=0)]
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, frozen=True)
+
+
+class ConstantTraction(_Strict):
+    """F_max = max_force_n at every speed."""
+
+    kind: Literal["constant"]
+    max_force_n: Positive
+
+
+class ConstantPowerTraction(_Strict):
+    """F_max = min{max_force_n, power_w / v}."""
+
+    kind: Literal["constant_power"]
+    max_force_n: Positive
+    power_w: Positive
+
+
+class FieldWeakeningTraction(_Strict):
+    """F_max = min{U, P/v, k_P P/v^2} (thesis Eq. 3.3.1)."""
+
+    kind: Literal["field_weakening"]
+    max_force_n: Positive
+    power_w: Positive
+    field_weakening_speed_mps: Positive = Field(description="k_P [m/s]")
+
+
+class QuadraticTraction(_Strict):
+    """F_max = min{U, r0 + r_v v + r_v2 v^2} (thesis Test Problem 1)."""
+
+    kind: Literal["quadratic"]
+    max_force_n: Positive
+    coefficients: tuple[float, float, float] = Field(description="r0 [N], r_v [N s/m], r_v2 [N s^2/m^2]")
+
+
+class TableTraction(_Strict):
+    """F_max by linear interpolation in a (speed, force) table, held beyond the last point."""
+
+    kind: Literal["table"]
+    speeds_mps: list[NonNegative] = Field(min_length=2)
+    forces_n: list[NonNegative] = Field(min_length=2)
+
+    @model_validator(mode="after")
+    def _check(self) -> TableTraction:
+        if len(self.speeds_mps) != len(self.forces_n):
+            raise ValueError("speeds_mps and forces_n must have the same length")
+        if any(b <= a for a, b in zip(self.speeds_mps, self.speeds_mps[1:], strict=False)):
+            raise ValueError("speeds_mps must be strictly increasing")
+        if self.forces_n[0] <= 0:
+            raise ValueError("forces_n must start above zero (the train could not start)")
+        return self
+
+
+TractionSpec = Annotated[
+    ConstantTraction | ConstantPowerTraction | FieldWeakeningTraction | QuadraticTraction | TableTraction,
+    Field(discriminator="kind"),
+]
+
+
+class TrainSpec(_Strict):
+    mass_kg: Positive
+    davis_a_n: NonNegative = Field(description="constant resistance A [N]")
+    davis_b_n_per_mps: NonNegative = Field(description="linear resistance B [N s/m]")
+    davis_c_n_per_mps2: NonNegative = Field(description="quadratic resistance C [N s^2/m^2]")
+    traction: TractionSpec
+    max_braking_force_n: Positive
+    traction_rate_limit_n_per_s: Positive | None = None
+    braking_rate_limit_n_per_s: Positive | None = None
+    traction_delay_s: NonNegative = 0.0
+    braking_delay_s: NonNegative = 0.0
+
+
+class GradientSection(_Strict):
+    start_m: NonNegative
+    gradient_permille: float = Field(ge=-100, le=100, description="positive = uphill")
+
+
+class SpeedLimitSection(_Strict):
+    start_m: NonNegative
+    limit_mps: Positive
+
+
+def _check_sections(name: str, starts: list[float], length: float) -> None:
+    if not starts or starts[0] != 0.0:
+        raise ValueError(f"{name}[0].start_m must be 0 (the profile must cover the whole track)")
+    for i, (a, b) in enumerate(itertools.pairwise(starts), start=1):
+        if b <= a:
+            raise ValueError(f"{name}[{i}].start_m = {b} must be greater than the previous {a}")
+    if starts[-1] >= length:
+        raise ValueError(f"{name}[{len(starts) - 1}].start_m = {starts[-1]} is not before the track end {length}")
+
+
+class TrackSpec(_Strict):
+    length_m: Positive
+    gradients: list[GradientSection] = Field(
+        default_factory=lambda: [GradientSection(start_m=0.0, gradient_permille=0.0)]
+    )
+    speed_limits: list[SpeedLimitSection] = Field(min_length=1)
+
+    @model_validator(mode="after")
+    def _check(self) -> TrackSpec:
+        _check_sections("gradients", [g.start_m for g in self.gradients], self.length_m)
+        _check_sections("speed_limits", [s.start_m for s in self.speed_limits], self.length_m)
+        return self
+
+
+class ScheduleSpec(_Strict):
+    origin_m: NonNegative = 0.0
+    destination_m: Positive
+    arrival_min_s: NonNegative = 0.0
+    arrival_max_s: Positive
+
+    @model_validator(mode="after")
+    def _check(self) -> ScheduleSpec:
+        if self.destination_m <= self.origin_m:
+            raise ValueError("destination_m must be beyond origin_m")
+        if self.arrival_max_s <= self.arrival_min_s:
+            raise ValueError("arrival_max_s must be greater than arrival_min_s")
+        return self
+
+
+class ControllerSpec(_Strict):
+    formulation: Literal["convex"] = "convex"
+    delay_mode: Literal["compensate", "ignore"] = "compensate"
+    nodes: int = Field(401, ge=3, le=20001, description="position nodes from origin to destination")
+    w_rho: Positive = Field(1000.0, description="weight on sum(rho): time (thesis w_rho)")
+    w_e: NonNegative = Field(0.0, description="weight on the energy term (thesis w_e)")
+    energy_term: Literal["traction", "regenerative"] = "traction"
+    regen_factor: float = Field(0.0, ge=0.0, lt=1.0, description="sigma: recovered share of braking")
+    envelope_pieces: int = Field(3, ge=1, le=12, description="quadratics under a non-quadratic traction curve")
+    solver_tol: float = Field(1e-8, gt=0, le=1e-3)
+
+
+class SimulationSpec(_Strict):
+    period_s: Positive = Field(0.07, description="T_S, the control period")
+    substeps: int = Field(4, ge=1, le=1000, description="RK4 sub-steps per period")
+    timeout_s: Positive | None = Field(None, description="default: arrival_max_s + 600 s")
+    seed: int = 0
+    mass_error: float = Field(0.0, gt=-0.9, lt=10.0, description="true mass = model mass * (1 + mass_error)")
+
+
+class ReferenceSpec(_Strict):
+    """A published result this scenario reproduces (informational, never used by the run)."""
+
+    source: str
+    final_position_m: float | None = None
+    trip_time_s: float | None = None
+    energy_j: float | None = None
+
+
+class ScenarioSpec(_Strict):
+    name: str = Field(min_length=1)
+    description: str = ""
+    train: TrainSpec
+    track: TrackSpec
+    schedule: ScheduleSpec
+    controller: ControllerSpec = ControllerSpec()
+    simulation: SimulationSpec = SimulationSpec()
+    reference: ReferenceSpec | None = None
+
+    @model_validator(mode="after")
+    def _check(self) -> ScenarioSpec:
+        if self.schedule.destination_m > self.track.length_m:
+            raise ValueError(
+                f"schedule.destination_m = {self.schedule.destination_m} is beyond the track end "
+                f"(track.length_m = {self.track.length_m})"
+            )
+        if self.controller.delay_mode == "compensate" and self.controller.formulation == "convex":
+            t = self.train
+            if abs(t.traction_delay_s - t.braking_delay_s) > 1e-9:
+                raise ValueError(
+                    "train: the convex controller needs equal traction and braking delays "
+                    f"(got {t.traction_delay_s} s and {t.braking_delay_s} s)"
+                )
+        return self

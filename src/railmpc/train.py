@@ -1,0 +1,128 @@
+"""Train parameters: mass, Davis resistance, traction envelope, braking, delays.
+
+Everything is SI: kg, N, m/s, W, s. The thesis works per unit mass (m = 1 kg),
+which is the ordinary SI case with ``mass_kg = 1``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from enum import StrEnum
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+FloatArray = NDArray[np.float64]
+
+
+class EnvelopeKind(StrEnum):
+    """Shape of the maximum-traction-force curve ``F_max(v)``."""
+
+    CONSTANT = "constant"  # F_max = U
+    CONSTANT_POWER = "constant_power"  # min{U, P/v}
+    FIELD_WEAKENING = "field_weakening"  # min{U, P/v, k_P P / v^2}   (thesis Eq. 3.3.1)
+    QUADRATIC = "quadratic"  # min{U, r0 + r_v v + r_v2 v^2}  (thesis Test Problem 1)
+    TABLE = "table"  # piecewise-linear through (speed, force) points
+
+
+@dataclass(frozen=True)
+class TractionEnvelope:
+    """Maximum traction force as a function of speed.
+
+    Args:
+        kind: the curve's shape.
+        max_force_n: U, the force cap at low speed [N].
+        power_w: P, the power limit [W] (constant power, field weakening).
+        field_weakening_speed_mps: k_P [m/s], the speed where P/v meets k_P P/v^2.
+        coefficients: (r0 [N], r_v [N s/m], r_v2 [N s^2/m^2]) for the quadratic kind.
+        speeds_mps, forces_n: the table's points (speeds increasing), for the table kind;
+            held constant beyond the last point.
+    """
+
+    kind: EnvelopeKind
+    max_force_n: float
+    power_w: float | None = None
+    field_weakening_speed_mps: float | None = None
+    coefficients: tuple[float, float, float] | None = None
+    speeds_mps: tuple[float, ...] | None = None
+    forces_n: tuple[float, ...] | None = None
+
+    def max_force(self, v: ArrayLike) -> FloatArray:
+        """Maximum traction force [N] at speed ``v`` [m/s] (vectorised, v >= 0)."""
+        speed = np.maximum(np.asarray(v, dtype=float), 0.0)
+        cap = np.full_like(speed, self.max_force_n)
+        kind = self.kind
+        if kind is EnvelopeKind.CONSTANT:
+            return cap
+        if kind is EnvelopeKind.QUADRATIC:
+            assert self.coefficients is not None
+            r0, rv, rv2 = self.coefficients
+            return np.minimum(cap, np.maximum(r0 + rv * speed + rv2 * speed**2, 0.0))
+        if kind is EnvelopeKind.TABLE:
+            assert self.speeds_mps is not None and self.forces_n is not None
+            return np.minimum(cap, np.interp(speed, self.speeds_mps, self.forces_n))
+        assert self.power_w is not None
+        with np.errstate(divide="ignore"):
+            out = np.minimum(cap, np.where(speed > 0, self.power_w / speed, np.inf))
+            if kind is EnvelopeKind.FIELD_WEAKENING:
+                assert self.field_weakening_speed_mps is not None
+                fw = self.field_weakening_speed_mps * self.power_w
+                out = np.minimum(out, np.where(speed > 0, fw / speed**2, np.inf))
+        return out
+
+
+@dataclass(frozen=True)
+class Train:
+    """A point-mass train (thesis Chapter 3).
+
+    Resistance is the Davis formula ``C(v) = A + B v + C v^2`` with non-negative
+    coefficients, acting against the motion; the constant term ``A`` acts only while
+    the train moves (it is static friction at rest).
+
+    Args:
+        mass_kg: m [kg].
+        davis_a_n: A [N].
+        davis_b_n_per_mps: B [N s/m].
+        davis_c_n_per_mps2: C [N s^2/m^2].
+        traction: the maximum-traction curve.
+        max_braking_force_n: the braking limit [N] (a magnitude, > 0).
+        traction_rate_limit_n_per_s: max |dF_trk/dt| at the wheel [N/s], None = unlimited.
+        braking_rate_limit_n_per_s: max |dF_brk/dt| [N/s], None = unlimited.
+        traction_delay_s: time from a traction command to its effect [s].
+        braking_delay_s: time from a braking command to its effect [s].
+    """
+
+    mass_kg: float
+    davis_a_n: float
+    davis_b_n_per_mps: float
+    davis_c_n_per_mps2: float
+    traction: TractionEnvelope
+    max_braking_force_n: float
+    traction_rate_limit_n_per_s: float | None = None
+    braking_rate_limit_n_per_s: float | None = None
+    traction_delay_s: float = 0.0
+    braking_delay_s: float = 0.0
+
+    def resistance(self, v: ArrayLike) -> FloatArray:
+        """Running resistance C(v) [N] of a moving train at speed ``v`` [m/s]."""
+        speed = np.asarray(v, dtype=float)
+        return self.davis_a_n + self.davis_b_n_per_mps * speed + self.davis_c_n_per_mps2 * speed**2
+
+    def max_traction(self, v: ArrayLike) -> FloatArray:
+        """Maximum traction force [N] at speed ``v`` [m/s]."""
+        return self.traction.max_force(v)
+
+    @property
+    def delays_equal(self) -> bool:
+        return abs(self.traction_delay_s - self.braking_delay_s) < 1e-12
+
+    def with_mass_factor(self, factor: float) -> Train:
+        """The same train with its mass scaled by ``factor`` (model mismatch)."""
+        return replace(self, mass_kg=self.mass_kg * factor)
+
+    def balancing_speed(self, grade_force_n: float = 0.0, v_cap: float = 200.0) -> float:
+        """Speed [m/s] where full traction equals resistance minus ``grade_force_n``."""
+        speeds = np.linspace(0.0, v_cap, 20001)
+        net = self.max_traction(speeds) + grade_force_n - self.resistance(speeds)
+        negative = np.nonzero(net <= 0.0)[0]
+        return float(speeds[negative[0]]) if negative.size else v_cap

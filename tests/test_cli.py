@@ -1,0 +1,101 @@
+"""The command line, headless: run, --json, scenarios, and bad input (exit 2, one line)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from railmpc.cli import app
+
+runner = CliRunner()
+
+
+def _short_scenario(tmp_path: Path, **changes: str) -> Path:
+    """A 2 km version of the thesis scenario, so the CLI tests stay quick."""
+    res = runner.invoke(app, ["scenarios", "--show", "thesis-tp1-min-time-2.8"])
+    assert res.exit_code == 0
+    text = res.stdout.replace("length_m = 10000.0", "length_m = 2000.0")
+    text = text.replace("destination_m = 10000.0", "destination_m = 2000.0").replace("nodes = 401", "nodes = 81")
+    for old, new in changes.items():
+        assert old in text
+        text = text.replace(old, new)
+    path = tmp_path / "short.toml"
+    path.write_text(text)
+    return path
+
+
+def test_run_writes_metrics_trajectory_and_figures(tmp_path: Path) -> None:
+    scen = _short_scenario(tmp_path)
+    out = tmp_path / "out"
+    res = runner.invoke(app, ["run", str(scen), "--out", str(out), "--json"])
+    assert res.exit_code == 0, res.output
+    metrics = json.loads(res.stdout)
+    for key in (
+        "final_position_m",
+        "target_position_m",
+        "stop_error_m",
+        "trip_time_s",
+        "lateness_s",
+        "energy_j",
+        "max_overspeed_mps",
+        "both_applied_s",
+        "solves",
+        "failed_solves",
+        "solve_time_median_s",
+        "solve_time_p95_s",
+        "solve_time_max_s",
+    ):
+        assert key in metrics
+    assert abs(metrics["stop_error_m"]) < 0.3
+    assert json.loads((out / "metrics.json").read_text()) == metrics
+    header = (out / "trajectory.csv").read_text().splitlines()[0].split(",")
+    assert header[:3] == ["t_s", "s_m", "v_mps"]
+    assert "traction_cmd_n" in header and "braking_applied_n" in header
+    for fig in ("response.png", "solve_times.png"):
+        assert (out / fig).read_bytes()[:4] == b"\x89PNG"
+
+
+def test_run_prints_a_kpi_table(tmp_path: Path) -> None:
+    res = runner.invoke(app, ["run", str(_short_scenario(tmp_path)), "--out", str(tmp_path / "o"), "--no-figures"])
+    assert res.exit_code == 0, res.output
+    assert "final position [m]" in res.stdout and "stop error [m]" in res.stdout
+
+
+def test_scenarios_lists_the_builtins() -> None:
+    res = runner.invoke(app, ["scenarios"])
+    assert res.exit_code == 0
+    assert "thesis-tp1-min-energy-7.0-ignore" in res.stdout
+
+
+@pytest.mark.parametrize(
+    ("change", "expected"),
+    [
+        ({"mass_kg = 1.0": "mass_kg = -1.0"}, "train.mass_kg: Input should be greater than 0"),
+        ({"mass_kg = 1.0": "mass_kg = nan"}, "train.mass_kg"),
+        ({"w_rho = 1000.0": "w_rho = 1000.0\nw_x = 3"}, "controller.w_x: unknown key"),
+        ({"destination_m = 2000.0": "destination_m = 2500.0"}, "beyond the track end"),
+        ({'kind = "quadratic"': 'kind = "magic"'}, "train.traction"),
+        ({"braking_delay_s = 2.8": "braking_delay_s = 1.4"}, "equal traction and braking delays"),
+        ({"arrival_max_s = 1000.0": "arrival_max_s = 0.0"}, "schedule.arrival_max_s"),
+        ({"[schedule]": "[schedule"}, "not valid TOML"),
+    ],
+)
+def test_bad_input_is_one_line_exit_2_no_output(tmp_path: Path, change: dict[str, str], expected: str) -> None:
+    scen = _short_scenario(tmp_path, **change)
+    out = tmp_path / "never"
+    res = runner.invoke(app, ["run", str(scen), "--out", str(out)])
+    assert res.exit_code == 2
+    text = res.stderr.strip()
+    assert "Traceback" not in res.output
+    assert len(text.splitlines()) == 1, text
+    assert str(scen) in text and expected in text, text
+    assert not out.exists()
+
+
+def test_unknown_scenario_name() -> None:
+    res = runner.invoke(app, ["run", "no-such-scenario"])
+    assert res.exit_code == 2
+    assert "not a file and not a built-in" in res.stderr

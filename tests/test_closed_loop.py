@@ -1,0 +1,56 @@
+"""Closed-loop runs of the built-in scenarios: the figures issue #2 asks for.
+
+Targets (issue #2): compensate runs stop within +-0.3 m of 10 000 m, min-energy runs
+arrive no later than t_max + 0.5 s, never over the speed limit (<= 0.05 m/s), never
+traction and braking together; the ignore baselines overshoot visibly more.
+"""
+
+from __future__ import annotations
+
+import pytest
+
+from railmpc import builtin_names, load_scenario, run
+from railmpc.api import RunResult
+
+_CACHE: dict[str, RunResult] = {}
+
+
+def _run(name: str) -> RunResult:
+    if name not in _CACHE:
+        _CACHE[name] = run(load_scenario(name))
+    return _CACHE[name]
+
+
+COMPENSATE = [n for n in builtin_names() if n.startswith("thesis-tp1") and not n.endswith("-ignore")]
+
+
+@pytest.mark.parametrize("name", COMPENSATE)
+def test_compensated_run_stops_on_the_mark(name: str) -> None:
+    m = _run(name).metrics
+    assert m.status == "arrived"
+    assert abs(m.stop_error_m) <= 0.3, f"stop error {m.stop_error_m:+.3f} m"
+    assert m.lateness_s <= 0.5, f"{m.lateness_s:.2f} s late"
+    assert m.max_overspeed_mps <= 0.05
+    assert m.both_applied_s == 0.0
+    assert m.failed_solves == 0
+    assert m.solves >= 399  # a re-plan at (nearly) every one of the 401 nodes
+
+
+@pytest.mark.parametrize("name", COMPENSATE)
+def test_ignoring_the_delay_overshoots(name: str) -> None:
+    """The delay-blind baseline overshoots: outside the +-0.3 m the compensated run meets,
+    and at least ten times further from the mark."""
+    blind = _run(name + "-ignore").metrics
+    comp = _run(name).metrics
+    assert blind.stop_error_m > 0.3
+    assert blind.stop_error_m > 10 * abs(comp.stop_error_m)
+
+
+def test_every_builtin_is_valid_and_round_trips_through_toml(tmp_path: object) -> None:
+    from railmpc.scenario import scenario_to_toml
+
+    for name in builtin_names():
+        spec = load_scenario(name)
+        path = tmp_path / f"{name}.toml"  # type: ignore[operator]
+        path.write_text(scenario_to_toml(spec))
+        assert load_scenario(path) == spec

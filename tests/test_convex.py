@@ -1,0 +1,136 @@
+"""The convex SOCP against physics (bang-bang and cruise optima), an independent CVXPY
+formulation, and its own relaxation (rho * v_bar = 1 at the optimum)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from railmpc.formulations.base import SolveStatus
+from railmpc.formulations.convex import ConvexFormulation, ConvexSettings, EnergyTerm
+from railmpc.formulations.envelope_fit import fit_envelope
+from railmpc.formulations.reference_cvxpy import solve_cvxpy
+from railmpc.track import Track, flat_track
+from railmpc.train import EnvelopeKind, TractionEnvelope, Train
+
+NODES = np.linspace(0.0, 10000.0, 401)
+
+
+def _formulation(train: Train, track: Track, **kw: float) -> ConvexFormulation:
+    settings = ConvexSettings(**{"w_rho": 1000.0, "arrival_max_s": 1000.0, **kw})  # type: ignore[arg-type]
+    return ConvexFormulation(train, track, NODES, fit_envelope(train.traction, 40.0), settings)
+
+
+def _frictionless(accel: float, brake: float) -> Train:
+    return Train(1.0, 0.0, 0.0, 0.0, TractionEnvelope(EnvelopeKind.CONSTANT, accel), brake)
+
+
+def test_bang_bang_minimum_time_is_exact() -> None:
+    """No resistance, U = B = 1.25: accelerate to 5000 m then brake: T = 2 sqrt(L / a).
+
+    Constant force makes the midpoint form exact, and the switch falls on a node.
+    """
+    f = _formulation(_frictionless(1.25, 1.25), flat_track(10000.0, 1000.0))
+    res = f.solve(0.0, 0.0, 0.0)
+    assert res.status is SolveStatus.OPTIMAL
+    assert res.plan is not None
+    assert res.plan.arrival_s == pytest.approx(2 * math.sqrt(10000.0 / 1.25), abs=1e-4)
+    assert res.plan.v_mps.max() == pytest.approx(math.sqrt(2 * 1.25 * 5000.0), abs=1e-4)
+
+
+def test_speed_limited_minimum_time_is_exact() -> None:
+    """No resistance, a = b = 1, limit 10 m/s: T = L/v + v/(2a) + v/(2b) = 1010 s."""
+    f = _formulation(_frictionless(1.0, 1.0), flat_track(10000.0, 10.0), arrival_max_s=2000.0)
+    res = f.solve(0.0, 0.0, 0.0)
+    assert res.plan is not None
+    assert res.plan.arrival_s == pytest.approx(1010.0, abs=1e-4)
+    assert res.plan.v_mps.max() <= 10.0 + 1e-6
+
+
+def test_coasting_to_rest_uses_the_exact_mean_resistance() -> None:
+    """From v0, with constant resistance A only and nothing else, a train coasts v0^2 / (2A).
+
+    Plan the last interval only: the plan must neither brake nor pull (F = 0) when the
+    stop is exactly the coasting distance away.
+    """
+    tr = Train(1.0, 0.05, 0.0, 0.0, TractionEnvelope(EnvelopeKind.CONSTANT, 1.0), 1.0)
+    v0 = 1.5
+    dist = v0**2 / (2 * 0.05)  # 22.5 m
+    f = _formulation(tr, flat_track(10000.0, 100.0), w_e=1e4)
+    res = f.solve(0.0, 10000.0 - dist, v0)
+    assert res.plan is not None and res.plan.force_n.size == 1
+    assert res.plan.force_n[0] == pytest.approx(0.0, abs=1e-7)
+    assert res.plan.arrival_s == pytest.approx(v0 / 0.05, abs=1e-5)
+
+
+@pytest.mark.parametrize(
+    ("w_e", "energy_term", "state"),
+    [
+        (0.0, EnergyTerm.TRACTION, (0.0, 0.0, 0.0)),
+        (1e4, EnergyTerm.TRACTION, (0.0, 0.0, 0.0)),
+        (1e4, EnergyTerm.TRACTION, (350.0, 6012.3, 11.0)),
+        (568.97, EnergyTerm.TRACTION, (100.0, 2500.0, 18.0)),
+        (1e4, EnergyTerm.REGENERATIVE, (0.0, 0.0, 0.0)),
+    ],
+)
+def test_direct_clarabel_matches_independent_cvxpy(
+    train: Train, track: Track, w_e: float, energy_term: EnergyTerm, state: tuple[float, float, float]
+) -> None:
+    f = _formulation(train, track, w_e=w_e, energy_term=energy_term, regen_factor=0.6)
+    res = f.solve(*state)
+    assert res.ok and res.plan is not None
+    obj, s, t, v, _ = solve_cvxpy(train, track, NODES, f.envelope, f.settings, *state)
+    assert res.objective == pytest.approx(obj, rel=1e-6)
+    np.testing.assert_allclose(res.plan.s_m, s)
+    if w_e == 568.97:
+        # a mixed weight puts the arrival at an interior optimum of the time/energy trade-off,
+        # where the objective is flat to second order: solver tolerance (1e-8 relative in
+        # the objective) moves the arrival by ~0.03 s. Compare the arrival to 0.1 % of the trip.
+        assert res.plan.arrival_s == pytest.approx(t[-1], rel=1e-3)
+    else:
+        np.testing.assert_allclose(res.plan.t_s, t, atol=1e-3)
+        np.testing.assert_allclose(res.plan.v_mps, v, atol=1e-3)
+
+
+def test_relaxation_is_tight_at_the_optimum(train: Train, track: Track) -> None:
+    """rho * v_bar = 1 on every interval of the departure solves (min time and min energy)."""
+    worst = 0.0
+    for w_e in (0.0, 1e4):
+        res = _formulation(train, track, w_e=w_e).solve(0.0, 0.0, 0.0)
+        assert res.status is SolveStatus.OPTIMAL
+        worst = max(worst, res.relaxation_gap)
+    assert worst < 1e-6, f"worst relaxation gap {worst:.2e}"
+
+
+def test_regenerative_term_lowers_the_energy_objective(train: Train, track: Track) -> None:
+    """With sigma > 0 braking earns credit, so the optimum's energy term cannot be higher."""
+    plain = _formulation(train, track, w_e=1e4).solve(0.0, 0.0, 0.0)
+    regen = _formulation(train, track, w_e=1e4, energy_term=EnergyTerm.REGENERATIVE, regen_factor=0.6).solve(
+        0.0, 0.0, 0.0
+    )
+    assert regen.objective < plain.objective
+
+
+def test_arrival_window_is_met_and_lateness_is_reported(train: Train, track: Track) -> None:
+    res = _formulation(train, track, w_e=1e4, arrival_max_s=900.0).solve(0.0, 0.0, 0.0)
+    assert res.plan is not None
+    assert res.plan.arrival_s == pytest.approx(900.0, abs=1e-3)
+    # an impossible window (faster than the minimum time, ~523 s) is soft: late, with the lateness reported
+    res = _formulation(train, track, arrival_max_s=400.0).solve(0.0, 0.0, 0.0)
+    assert res.plan is not None
+    assert res.plan.planned_lateness_s == pytest.approx(res.plan.arrival_s - 400.0, abs=1e-4)
+    assert res.plan.arrival_s > 500.0
+
+
+def test_nothing_to_plan_at_the_stop(train: Train, track: Track) -> None:
+    assert _formulation(train, track).solve(0.0, 10000.0, 0.0).status is SolveStatus.NOTHING_TO_PLAN
+
+
+def test_field_weakening_fit_lies_under_the_curve() -> None:
+    env = TractionEnvelope(EnvelopeKind.FIELD_WEAKENING, 1.25, power_w=12.5, field_weakening_speed_mps=12.5)
+    fit = fit_envelope(env, 25.0, n_pieces=3)
+    v = np.linspace(0.0, 25.0, 2001)
+    assert np.all(fit.max_force(v) <= env.max_force(v) + 1e-9)
+    assert fit.worst_gap_n < 0.1
