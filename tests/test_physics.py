@@ -101,3 +101,20 @@ def test_field_weakening_envelope_values() -> None:
     v = np.array([0.0, 5.0, 10.0, 11.0, 12.5, 20.0])
     expected = [1.25, 1.25, 1.25, 12.5 / 11.0, 1.0, 12.5 * 12.5 / 400.0]
     np.testing.assert_allclose(env.max_force(v), expected)
+
+
+def test_rate_limited_traction_ramps_exactly() -> None:
+    """Rate limit mu on a traction step: F(t) = mu t until the command is reached, so with
+    no resistance v(t) = mu t^2 / (2 m) while ramping and the impulse is exact after it."""
+    env = TractionEnvelope(EnvelopeKind.CONSTANT, 10.0)
+    mu, m, target = 0.2, 2.0, 1.0  # reaches the command after 5 s
+    tr = Train(m, 0.0, 0.0, 0.0, env, 1.0, traction_rate_limit_n_per_s=mu)
+    plant = Plant(tr, flat_track(10000.0, 100.0), 0.07, 4)
+    plant.advance(Command(target, 0.0))
+    for _ in range(round(3.5 / 0.07) - 1):
+        plant.advance(Command(target, 0.0))
+    assert plant.state.v == pytest.approx(mu * 3.5**2 / (2 * m), abs=1e-12)
+    for _ in range(100):  # to t = 10.5 s: ramp ends at 5 s, impulse = target (t - 2.5)
+        plant.advance(Command(target, 0.0))
+    assert plant.state.t == pytest.approx(10.5)
+    assert plant.state.v == pytest.approx(target * (10.5 - 2.5) / m, abs=1e-12)

@@ -81,7 +81,11 @@ def run_cmd(
     as_json: Annotated[bool, typer.Option("--json", help="Print the metrics as JSON on stdout.")] = False,
     no_figures: Annotated[bool, typer.Option("--no-figures", help="Skip the PNG figures.")] = False,
 ) -> None:
-    """Run one closed-loop trip; print its KPIs, write metrics, trajectory and figures."""
+    """Run one closed-loop trip; print its KPIs, write metrics, trajectory and figures.
+
+    Exit codes: 0 the train arrived, 1 it did not come to rest in time (results are
+    still written), 2 bad input (nothing is written).
+    """
     try:
         spec = load_scenario(scenario)
     except ScenarioError as e:
@@ -105,11 +109,21 @@ def run_cmd(
 
         result = run(spec, on_period=tick)
     paths = write_outputs(result, target, figures=not no_figures)
+    m = result.metrics
     if as_json:
-        out.print_json(json.dumps(result.metrics.to_dict()))
+        out.print_json(json.dumps(m.to_dict()))
     else:
         out.print(_kpi_table(result))
         out.print(f"wrote {', '.join(str(p) for p in paths)}", highlight=False, soft_wrap=True)
+    if m.failed_solves:
+        err.print(f"[yellow]note:[/] {m.failed_solves} of {m.solves} re-solves failed; the last good plan was kept")
+    if m.status != "arrived":
+        err.print(
+            f"[bold yellow]warning:[/] the train did not come to rest within the time-out "
+            f"({result.log.final_t_s:.0f} s): it is at {m.final_position_m:.1f} m of {m.target_position_m:.1f} m",
+            highlight=False,
+        )
+        raise typer.Exit(code=1)
 
 
 @app.command("scenarios")

@@ -51,12 +51,20 @@ class Channel:
         while self.queue and self.queue[0][0] <= t + 1e-9:
             self.target = self.queue.popleft()[1]
 
-    def slew(self, dt: float) -> None:
-        if self.rate_limit is None:
+    def slew(self, dt: float) -> float:
+        """Move the output toward the input over ``dt``; return the output's exact time-mean
+        over the step (a linear ramp, then flat once the input is reached)."""
+        old = self.applied
+        if self.rate_limit is None or old == self.target:
             self.applied = self.target
-        else:
-            step = self.rate_limit * dt
-            self.applied += min(max(self.target - self.applied, -step), step)
+            return self.target
+        gap = self.target - old
+        reach = abs(gap) / self.rate_limit  # time to reach the input
+        if reach >= dt:
+            self.applied = old + math.copysign(self.rate_limit * dt, gap)
+            return 0.5 * (old + self.applied)
+        self.applied = self.target
+        return ((old + self.target) * 0.5 * reach + self.target * (dt - reach)) / dt
 
     def pending(self) -> list[tuple[float, float]]:
         """Commands issued but not yet acting, as (arrival time, value)."""
@@ -189,11 +197,11 @@ def integrate(
     stops where it reaches zero (constant deceleration over that sub-step) and stays at
     rest until the forward force beats static friction.
     """
+    trk_ch, brk_ch = actuators.traction, actuators.braking
     for t_start, h in actuators.substeps(state.t, duration, h_max):
-        for ch in (actuators.traction, actuators.braking):
-            ch.pull(t_start)
-            ch.slew(h)
-        f_trk, f_brk = actuators.traction.applied, actuators.braking.applied
+        trk_ch.pull(t_start)
+        brk_ch.pull(t_start)
+        f_trk, f_brk = trk_ch.slew(h), brk_ch.slew(h)  # held at their means over the sub-step
         s, v = state.s, state.v
         if not state.moving:
             forward = (min(f_trk, model.max_traction(0.0)) if f_trk > 0 else 0.0) - f_brk

@@ -85,7 +85,14 @@ def solve_time_figure(log: TripLog, metrics: Metrics, title: str) -> Figure:
     ax.set_xlabel("time [s]")
     ax.set_ylabel("solve time [ms]")
     ax.grid(True, alpha=0.3)
-    ax.legend(loc="upper right")
+    if t.size:
+        nodes = ax.twinx()
+        nodes.plot(t, [r.nodes for r in recs], color="C7", lw=0.8, alpha=0.7, label="nodes in the problem")
+        nodes.set_ylabel("nodes in the problem", color="C7")
+        nodes.set_ylim(bottom=0)
+        handles = ax.get_legend_handles_labels()
+        extra = nodes.get_legend_handles_labels()
+        ax.legend(handles[0] + extra[0], handles[1] + extra[1], loc="upper right")
     ax.set_title(
         f"{title}: computation time of each solve\n{metrics.solves} solves, "
         f"max {metrics.solve_time_max_s * 1e3:.1f} ms, p95 {metrics.solve_time_p95_s * 1e3:.1f} ms",
