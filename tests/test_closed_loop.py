@@ -54,3 +54,30 @@ def test_every_builtin_is_valid_and_round_trips_through_toml(tmp_path: object) -
         path = tmp_path / f"{name}.toml"  # type: ignore[operator]
         path.write_text(scenario_to_toml(spec))
         assert load_scenario(path) == spec
+
+
+def test_failed_solves_keep_the_last_plan_and_are_counted() -> None:
+    """Every third re-solve fails (injected): the controller keeps the last good plan, the
+    failures are counted, and the compensated train still stops on the mark."""
+    from railmpc.closed_loop import simulate
+    from railmpc.formulations.base import SolveResult, SolveStatus
+    from railmpc.metrics import compute_metrics
+    from railmpc.scenario import build
+
+    built = build(load_scenario("thesis-tp1-min-time-2.8"))
+    real = built.controller.formulation
+    calls = {"n": 0}
+
+    class Flaky:
+        def solve(self, t0: float, s0: float, v0: float) -> SolveResult:
+            calls["n"] += 1
+            if calls["n"] % 3 == 0 and s0 < 9900.0:
+                return SolveResult(SolveStatus.FAILED, None, 0.0, 0.0, 0, float("nan"), float("nan"))
+            return real.solve(t0, s0, v0)
+
+    built.controller.formulation = Flaky()
+    log = simulate(built.plant, built.controller, built.timeout_s)
+    m = compute_metrics(log, 10000.0, (0.0, 1000.0))
+    assert m.failed_solves == sum(1 for r in log.solves if r.status is SolveStatus.FAILED) > 100
+    assert abs(m.stop_error_m) <= 0.3
+    assert m.max_overspeed_mps <= 0.05
