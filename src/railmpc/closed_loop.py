@@ -17,7 +17,8 @@ FloatArray = NDArray[np.float64]
 
 
 class Controller(Protocol):
-    solves: list[SolveRecord]
+    @property
+    def solves(self) -> list[SolveRecord]: ...
 
     def step(self, y: Measurement) -> Command: ...
 

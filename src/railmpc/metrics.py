@@ -35,6 +35,9 @@ class Metrics:
     solve_time_first_s: float  # the departure solve, over the full node grid
     nodes_first: int
     relaxation_gap_max: float  # worst |rho v_bar - 1| over all accepted plans
+    budget_exceeded: int = 0  # re-solves stopped by their wall-clock budget
+    max_traction_cmd_rate_n_per_s: float = 0.0  # max |change of the issued command| / T_S
+    max_braking_cmd_rate_n_per_s: float = 0.0
 
     def to_dict(self) -> dict[str, object]:
         d = asdict(self)
@@ -42,12 +45,17 @@ class Metrics:
         return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in d.items()}
 
 
-def compute_metrics(log: TripLog, target_m: float, window_s: tuple[float, float]) -> Metrics:
+def compute_metrics(log: TripLog, target_m: float, window_s: tuple[float, float], budget_exceeded: int = 0) -> Metrics:
     """KPIs of ``log`` for a stop at ``target_m`` [m] in the arrival ``window_s`` [s]."""
     planned = [r for r in log.solves if r.status is not SolveStatus.NOTHING_TO_PLAN]
     times = np.array([r.solve_time_s for r in planned]) if planned else np.array([np.nan])
     gaps = [r.relaxation_gap for r in planned if r.status not in FAILED and math.isfinite(r.relaxation_gap)]
     trip = log.final_t_s
+    period = float(np.median(np.diff(log.t_s))) if log.t_s.size > 1 else 1.0
+
+    def max_rate(cmd: np.ndarray) -> float:
+        return float(np.max(np.abs(np.diff(cmd))) / period) if cmd.size > 1 else 0.0
+
     return Metrics(
         status=log.status.value,
         final_position_m=log.final_s_m,
@@ -67,4 +75,7 @@ def compute_metrics(log: TripLog, target_m: float, window_s: tuple[float, float]
         solve_time_first_s=float(times[0]),
         nodes_first=planned[0].nodes if planned else 0,
         relaxation_gap_max=max(gaps) if gaps else math.nan,
+        budget_exceeded=budget_exceeded,
+        max_traction_cmd_rate_n_per_s=max_rate(log.traction_cmd_n),
+        max_braking_cmd_rate_n_per_s=max_rate(log.braking_cmd_n),
     )

@@ -16,6 +16,22 @@ class Command:
     traction_n: float
     braking_n: float
 
+    def slewed(self, last: Command, max_step_n: float, exclusive: bool) -> Command:
+        """This command moved at most ``max_step_n`` per channel away from ``last``.
+
+        With ``exclusive`` (equal delays: commands issued together act together), if both
+        channels would then be on, the one being released goes first. With unequal delays
+        commands issued together act at different times, so both may be non-zero.
+        """
+        trk = min(max(self.traction_n, last.traction_n - max_step_n), last.traction_n + max_step_n)
+        brk = min(max(self.braking_n, last.braking_n - max_step_n), last.braking_n + max_step_n)
+        if exclusive and trk > 0.0 and brk > 0.0:
+            if self.braking_n > 0.0:
+                brk = 0.0
+            else:
+                trk = 0.0
+        return Command(trk, brk)
+
 
 @dataclass(frozen=True)
 class Measurement:

@@ -30,6 +30,7 @@ class Predictor:
         self.h_max = period_s / substeps
         self._model = fast_model(model, track)
         self.actuators = Actuators.for_train(model)
+        self.predicted_actuators = self.actuators  # the actuators at the end of the last prediction
 
     def record(self, t: float, command: Command) -> None:
         """Tell the predictor that ``command`` was issued at ``t`` for one period."""
@@ -42,9 +43,11 @@ class Predictor:
         A zero horizon returns the measurement itself (the identity).
         """
         state = KinematicState(y.t, y.s, max(y.v, 0.0), moving=y.v > 0.0, departed=y.v > 0.0)
+        self.predicted_actuators = self.actuators
         if horizon_s <= 0.0:
             return state
         acts = self.actuators.copy()
+        self.predicted_actuators = acts
         full = math.floor(horizon_s / self.period_s + 1e-9)
         for _ in range(full):
             integrate(self._model, state, acts, self.period_s, self.h_max)

@@ -24,6 +24,7 @@ from railmpc.predictor import Predictor
 class DelayMode(StrEnum):
     COMPENSATE = "compensate"
     IGNORE = "ignore"
+    EQUALIZE = "equalize"  # pad the shorter delay, then compensate (convex controller)
 
 
 @dataclass(frozen=True)
@@ -51,6 +52,8 @@ class Algorithm1Controller:
     period_s: T_S [s].
     mode: compensate the delay, or ignore it.
     hold_brake_n: braking force [N] issued once the plan is over (holding the train).
+    rate_limit_n_per_s: if set, each channel's issued command moves at most this much per
+        second (the SOCP cannot model rate limits; the predictor sees the limited commands).
     """
 
     def __init__(
@@ -62,8 +65,11 @@ class Algorithm1Controller:
         period_s: float,
         mode: DelayMode,
         hold_brake_n: float,
+        rate_limit_n_per_s: float | None = None,
     ) -> None:
         self.formulation = formulation
+        self.rate_limit = rate_limit_n_per_s
+        self._last = Command(0.0, 0.0)
         self.predictor = predictor
         self.delay_s = delay_s
         self.nodes = np.asarray(nodes_m, dtype=float)
@@ -89,6 +95,9 @@ class Algorithm1Controller:
         else:
             force = self.plan.mean_force(tau, tau + self.period_s, after_end_n=-self.hold_brake_n)
         cmd = Command(max(force, 0.0), max(-force, 0.0))
+        if self.rate_limit is not None:
+            cmd = cmd.slewed(self._last, self.rate_limit * self.period_s, exclusive=True)
+        self._last = cmd
         self.predictor.record(y.t, cmd)
         return cmd
 

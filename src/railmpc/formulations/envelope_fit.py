@@ -62,7 +62,8 @@ def fit_envelope(env: TractionEnvelope, v_top_mps: float, n_pieces: int = 3) -> 
     below_cap = grid[true < cap - 1e-9]
     if below_cap.size == 0:  # the curve never drops below the cap in range
         return EnvelopeFit(cap, (), v_top_mps, 0.0)
-    v_knee = float(below_cap[0])
+    # the curve leaves U somewhere in the grid cell before its first point below U
+    v_knee = max(float(below_cap[0]) - float(grid[1] - grid[0]), 0.0)
     edges = np.linspace(v_knee, v_top_mps, n_pieces + 1)
     basis = np.stack([np.ones_like(grid), grid, grid**2], axis=1)
     active = grid >= v_knee  # below the knee the cap U is the binding constraint

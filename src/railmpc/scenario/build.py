@@ -2,13 +2,16 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from railmpc.controllers.algorithm1 import Algorithm1Controller, DelayMode
+from railmpc.controllers.algorithm2 import Algorithm2Controller
+from railmpc.controllers.equalize import EqualizingController
 from railmpc.formulations.convex import ConvexFormulation, ConvexSettings, EnergyTerm
 from railmpc.formulations.envelope_fit import EnvelopeFit, fit_envelope
+from railmpc.formulations.nonconvex import NonconvexFormulation, NonconvexSettings
 from railmpc.plant import Plant
 from railmpc.predictor import Predictor
 from railmpc.scenario.schema import ScenarioSpec, TractionSpec, TrainSpec
@@ -70,10 +73,10 @@ class Built:
     model: Train  # the controller's model
     true_train: Train  # the plant's train
     track: Track
-    nodes_m: np.ndarray
-    envelope: EnvelopeFit
+    nodes_m: np.ndarray  # convex nodes or nonconvex mileposts
+    envelope: EnvelopeFit | None
     plant: Plant
-    controller: Algorithm1Controller
+    controller: Algorithm1Controller | Algorithm2Controller | EqualizingController
     timeout_s: float
 
 
@@ -83,6 +86,16 @@ def build(spec: ScenarioSpec) -> Built:
     true_train = model.with_mass_factor(1.0 + spec.simulation.mass_error)
     track = make_track(spec)
     sch, ctl, sim = spec.schedule, spec.controller, spec.simulation
+    mode = DelayMode(ctl.delay_mode)
+    plant = Plant(true_train, track, sim.period_s, sim.substeps, start_m=sch.origin_m)
+    timeout = sim.timeout_s if sim.timeout_s is not None else sch.arrival_max_s + 600.0
+    if ctl.formulation == "nonconvex":
+        return _build_nonconvex(spec, model, true_train, track, plant, timeout)
+    d_long = max(model.traction_delay_s, model.braking_delay_s)
+    pad = round(abs(model.traction_delay_s - model.braking_delay_s) / sim.period_s)
+    ctl_model = model
+    if mode is DelayMode.EQUALIZE:  # the controller sees both channels after the longer delay
+        ctl_model = replace(model, traction_delay_s=d_long, braking_delay_s=d_long)
     nodes = np.linspace(sch.origin_m, sch.destination_m, ctl.nodes)
     v_top = min(track.max_limit_mps, 1.25 * model.balancing_speed(v_cap=max(track.max_limit_mps, 1.0)) + 1.0)
     envelope = fit_envelope(model.traction, v_top, ctl.envelope_pieces)
@@ -95,17 +108,54 @@ def build(spec: ScenarioSpec) -> Built:
         arrival_max_s=sch.arrival_max_s,
         tol=ctl.solver_tol,
     )
-    formulation = ConvexFormulation(model, track, nodes, envelope, settings)
-    predictor = Predictor(model, track, sim.period_s, sim.substeps)
-    controller = Algorithm1Controller(
+    formulation = ConvexFormulation(ctl_model, track, nodes, envelope, settings)
+    predictor = Predictor(ctl_model, track, sim.period_s, sim.substeps)
+    rates = [r for r in (model.traction_rate_limit_n_per_s, model.braking_rate_limit_n_per_s) if r]
+    inner = Algorithm1Controller(
         formulation,
         predictor,
-        delay_s=model.traction_delay_s,
+        delay_s=ctl_model.traction_delay_s,
         nodes_m=nodes,
         period_s=sim.period_s,
-        mode=DelayMode(ctl.delay_mode),
+        mode=DelayMode.IGNORE if mode is DelayMode.IGNORE else DelayMode.COMPENSATE,
         hold_brake_n=model.max_braking_force_n,
+        rate_limit_n_per_s=min(rates) if rates else None,
     )
-    plant = Plant(true_train, track, sim.period_s, sim.substeps, start_m=sch.origin_m)
-    timeout = sim.timeout_s if sim.timeout_s is not None else sch.arrival_max_s + 600.0
+    controller: Algorithm1Controller | EqualizingController = inner
+    if mode is DelayMode.EQUALIZE and pad > 0:
+        shorter = "traction" if model.traction_delay_s < model.braking_delay_s else "braking"
+        controller = EqualizingController(inner, pad, shorter)
     return Built(spec, model, true_train, track, nodes, envelope, plant, controller, timeout)
+
+
+def _build_nonconvex(
+    spec: ScenarioSpec, model: Train, true_train: Train, track: Track, plant: Plant, timeout: float
+) -> Built:
+    sch, ctl, sim = spec.schedule, spec.controller, spec.simulation
+    mode = DelayMode(ctl.delay_mode)
+    blind = mode is DelayMode.IGNORE
+    diff = model.braking_delay_s - model.traction_delay_s
+    n_cc = 0 if blind else round(abs(diff) / sim.period_s)
+    settings = NonconvexSettings(
+        w_t=ctl.w_t,
+        w_e=ctl.w_e,
+        w_dctrl=ctl.w_dctrl,
+        arrival_min_s=sch.arrival_min_s,
+        arrival_max_s=sch.arrival_max_s,
+        budget_s=ctl.solve_budget_s,
+    )
+    formulation = NonconvexFormulation(
+        model, track, sch.destination_m, sim.period_s, n_cc, "traction" if diff >= 0 else "braking", settings
+    )
+    mileposts = np.linspace(sch.origin_m, sch.destination_m, ctl.mileposts)
+    controller = Algorithm2Controller(
+        formulation,
+        Predictor(model, track, sim.period_s, sim.substeps),
+        model.traction_delay_s,
+        model.braking_delay_s,
+        mileposts,
+        sim.period_s,
+        mode,
+        model.max_braking_force_n,
+    )
+    return Built(spec, model, true_train, track, mileposts, None, plant, controller, timeout)

@@ -91,10 +91,126 @@ def _tp1(key: str, mode: str) -> Callable[[], Scenario]:
     return make
 
 
+def _tp2_train(d_trk: float, d_brk: float) -> dict[str, Any]:
+    """Test Problem 2 train (Sec. 8.2.3): field-weakening traction min{U, P/v, k_P P/v^2}
+    with U = 1.25, P = 12.5, k_P = 12.5; rate limits +-0.2 on both channels."""
+    return {
+        "mass_kg": 1.0,
+        "davis_a_n": 0.1,
+        "davis_b_n_per_mps": 0.01,
+        "davis_c_n_per_mps2": 0.001,
+        "traction": {
+            "kind": "field_weakening",
+            "max_force_n": 1.25,
+            "power_w": 12.5,
+            "field_weakening_speed_mps": 12.5,
+        },
+        "max_braking_force_n": 1.25,
+        "traction_rate_limit_n_per_s": 0.2,
+        "braking_rate_limit_n_per_s": 0.2,
+        "traction_delay_s": d_trk,
+        "braking_delay_s": d_brk,
+    }
+
+
+# key: (fig compensate, fig ignore, delays, (w_t, w_e, w_dctrl), thesis compensate, thesis ignore)
+_TP2: dict[
+    str,
+    tuple[
+        str,
+        str,
+        tuple[float, float],
+        tuple[float, float, float],
+        tuple[float, float, float],
+        tuple[float, float, float],
+    ],
+] = {
+    "min-time-short": (
+        "8.11",
+        "8.9",
+        (1.4, 2.8),
+        (1.0, 0.0, 0.0),
+        (9999.73, 568.54, 6354.93),
+        (10025.57, 567.63, 6360.59),
+    ),
+    "min-time-long": (
+        "8.15",
+        "8.13",
+        (3.5, 7.0),
+        (1.0, 0.0, 0.0),
+        (9999.82, 598.43, 6130.40),
+        (10016.44, 578.55, 6205.31),
+    ),
+    "min-energy-short": (
+        "8.19",
+        "8.17",
+        (1.4, 2.8),
+        (0.0, 1.0, 1.0),
+        (10000.07, 1002.05, 3443.09),
+        (10005.89, 997.36, 3423.78),
+    ),
+    "min-energy-long": (
+        "8.23",
+        "8.21",
+        (3.5, 7.0),
+        (0.0, 1.0, 1.0),
+        (10000.34, 1003.24, 3550.94),
+        (10002.22, 997.29, 3451.66),
+    ),
+}
+
+
+def _tp2(key: str, mode: str) -> Callable[[], Scenario]:
+    fig_c, fig_i, (d_trk, d_brk), (w_t, w_e, w_d), ref_c, ref_i = _TP2[key]
+
+    def make() -> Scenario:
+        objective = "minimum time" if w_e == 0 else "minimum energy"
+        suffix = {"compensate": "", "ignore": "-ignore", "equalize": "-equalize"}[mode]
+        fig = fig_i if mode == "ignore" else fig_c
+        what = {
+            "compensate": "nonconvex EMPC (Algorithm 2), delays compensated",
+            "ignore": "nonconvex EMPC with the delays ignored (the delay-blind baseline)",
+            "equalize": f"convex EMPC (Algorithm 1) with the traction delay padded to {d_brk} s",
+        }[mode]
+        controller: dict[str, Any] = {
+            "formulation": "convex" if mode == "equalize" else "nonconvex",
+            "delay_mode": mode,
+        }
+        if mode == "equalize":  # the convex controller's weights (thesis TP1 values)
+            controller.update({"nodes": 401, "w_rho": 1000.0, "w_e": 0.0 if w_e == 0 else 10000.0})
+        else:
+            controller.update({"mileposts": 201, "w_t": w_t, "w_e": w_e, "w_dctrl": w_d})
+        sc: Scenario = {
+            "name": f"thesis-tp2-{key}{suffix}",
+            "description": (
+                f"Thesis Test Problem 2 (Sec. 8.2.3): {objective}, traction/braking delays {d_trk}/{d_brk} s, {what}."
+            ),
+            "train": _tp2_train(d_trk, d_brk),
+            "track": _thesis_track(),
+            "schedule": {"origin_m": 0.0, "destination_m": 10000.0, "arrival_min_s": 0.0, "arrival_max_s": 1000.0},
+            "controller": controller,
+            "simulation": {"period_s": 0.07, "substeps": 4, "seed": 0},
+        }
+        if mode != "equalize":
+            ref = ref_i if mode == "ignore" else ref_c
+            sc["reference"] = {
+                "source": f"thesis Fig. {fig} caption",
+                "final_position_m": ref[0],
+                "trip_time_s": ref[1],
+                "energy_j": ref[2],
+            }
+        return sc
+
+    return make
+
+
 BUILTINS: dict[str, Callable[[], Scenario]] = {}
 for _key in _TP1:
     BUILTINS[f"thesis-tp1-{_key}"] = _tp1(_key, "compensate")
 for _key in _TP1:
     BUILTINS[f"thesis-tp1-{_key}-ignore"] = _tp1(_key, "ignore")
+for _key in _TP2:
+    for _mode in ("ignore", "compensate", "equalize"):
+        BUILTINS[_tp2(_key, _mode)()["name"]] = _tp2(_key, _mode)
 
 DEFAULT_SCENARIO = "thesis-tp1-min-time-2.8"

@@ -138,11 +138,17 @@ class ScheduleSpec(_Strict):
 
 
 class ControllerSpec(_Strict):
-    formulation: Literal["convex"] = "convex"
-    delay_mode: Literal["compensate", "ignore"] = "compensate"
-    nodes: int = Field(401, ge=3, le=20001, description="position nodes from origin to destination")
-    w_rho: Positive = Field(1000.0, description="weight on sum(rho): time (thesis w_rho)")
-    w_e: NonNegative = Field(0.0, description="weight on the energy term (thesis w_e)")
+    formulation: Literal["convex", "nonconvex"] = "convex"
+    delay_mode: Literal["compensate", "ignore", "equalize"] = "compensate"
+    nodes: int = Field(401, ge=3, le=20001, description="convex: position nodes from origin to destination")
+    mileposts: int = Field(201, ge=3, le=5001, description="nonconvex: re-plan positions (tau nodes)")
+    w_rho: Positive = Field(1000.0, description="convex: weight on sum(rho), time (thesis w_rho)")
+    w_e: NonNegative = Field(
+        0.0, description="weight on energy (convex: the traction impulse of Eq. 5.2.1.1; nonconvex: J at the wheel)"
+    )
+    w_t: NonNegative = Field(1.0, description="nonconvex: weight on the arrival time (thesis w_t)")
+    w_dctrl: NonNegative = Field(0.0, description="nonconvex: weight on sum |dF/dt| (thesis w_dctrl)")
+    solve_budget_s: Positive = Field(2.0, description="nonconvex: wall-clock budget of one re-solve")
     energy_term: Literal["traction", "regenerative"] = "traction"
     regen_factor: float = Field(0.0, ge=0.0, lt=1.0, description="sigma: recovered share of braking")
     envelope_pieces: int = Field(3, ge=1, le=12, description="quadratics under a non-quadratic traction curve")
@@ -183,11 +189,21 @@ class ScenarioSpec(_Strict):
                 f"schedule.destination_m = {self.schedule.destination_m} is beyond the track end "
                 f"(track.length_m = {self.track.length_m})"
             )
-        if self.controller.delay_mode == "compensate" and self.controller.formulation == "convex":
-            t = self.train
-            if abs(t.traction_delay_s - t.braking_delay_s) > 1e-9:
+        ctl, t, period = self.controller, self.train, self.simulation.period_s
+        unequal = abs(t.traction_delay_s - t.braking_delay_s) > 1e-9
+        if ctl.delay_mode == "compensate" and ctl.formulation == "convex" and unequal:
+            raise ValueError(
+                "train: the convex controller needs equal traction and braking delays "
+                f'(got {t.traction_delay_s} s and {t.braking_delay_s} s); use delay_mode = "equalize" '
+                'or formulation = "nonconvex"'
+            )
+        if ctl.delay_mode == "equalize" and ctl.formulation != "convex":
+            raise ValueError('controller.delay_mode: "equalize" pads the shorter delay for the convex controller')
+        if ctl.delay_mode in ("equalize", "compensate") and unequal:
+            steps = abs(t.traction_delay_s - t.braking_delay_s) / period
+            if abs(steps - round(steps)) > 1e-6:
                 raise ValueError(
-                    "train: the convex controller needs equal traction and braking delays "
-                    f"(got {t.traction_delay_s} s and {t.braking_delay_s} s)"
+                    f"train: the delay difference {abs(t.traction_delay_s - t.braking_delay_s):g} s must be a whole "
+                    f"number of control periods (simulation.period_s = {period:g} s)"
                 )
         return self

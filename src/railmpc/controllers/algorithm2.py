@@ -1,0 +1,149 @@
+"""Algorithm 2 of the thesis: EMPC for unequal traction and braking delays.
+
+At every milepost the controller predicts the state over the *shorter* delay (both
+buffers known), takes the longer-delay channel's buffered commands as fixed over the
+time region, and re-solves the nonconvex problem (:mod:`railmpc.formulations.nonconvex`).
+Every T_S it issues each channel's plan value at ``t + that channel's delay`` (the value
+at the middle of the period in which the command will act). In ``ignore`` mode the
+delays are unknown to it: the plan starts at the measured state, with no time region,
+and both channels are read at ``t``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from railmpc.controllers.algorithm1 import DelayMode, SolveRecord
+from railmpc.formulations.base import SolveStatus
+from railmpc.formulations.nonconvex import NonconvexFormulation, TimePlan
+from railmpc.plant import Command, Measurement
+from railmpc.predictor import Predictor
+
+
+class Algorithm2Controller:
+    """Args:
+    formulation: the nonconvex problem (its ``n_cc`` and free channel match the delays).
+    predictor: with the controller's model; its actuator mirror holds both buffers.
+    traction_delay_s, braking_delay_s: the delays the controller assumes [s].
+    mileposts_m: positions at which it re-plans (the thesis uses 201 over the trip).
+    period_s: T_S [s].
+    mode: compensate or ignore.
+    hold_brake_n: braking [N] once the plan is over.
+    min_tau_intervals: the floor on the number of tau intervals.
+    """
+
+    def __init__(
+        self,
+        formulation: NonconvexFormulation,
+        predictor: Predictor,
+        traction_delay_s: float,
+        braking_delay_s: float,
+        mileposts_m: np.ndarray,
+        period_s: float,
+        mode: DelayMode,
+        hold_brake_n: float,
+        min_tau_intervals: int = 25,
+    ) -> None:
+        self.formulation = formulation
+        self.min_tau_intervals = min_tau_intervals
+        self.predictor = predictor
+        self.mode = mode
+        blind = mode is DelayMode.IGNORE
+        self.d_trk = 0.0 if blind else traction_delay_s
+        self.d_brk = 0.0 if blind else braking_delay_s
+        self.d_min = min(self.d_trk, self.d_brk)
+        self.mileposts = np.asarray(mileposts_m, dtype=float)
+        self.period_s = period_s
+        self.hold_brake_n = hold_brake_n
+        self.plan: TimePlan | None = None
+        self.plan_over = False
+        self.solves: list[SolveRecord] = []
+        self.budget_exceeded = 0
+        self._next = -np.inf
+        self._last = Command(0.0, 0.0)
+        rates = [
+            r
+            for r in (formulation.model.traction_rate_limit_n_per_s, formulation.model.braking_rate_limit_n_per_s)
+            if r
+        ]
+        self.rate_limit = min(rates) if rates else None
+
+    def step(self, y: Measurement) -> Command:
+        if y.s >= self._next and not self.plan_over:
+            self._replan(y)
+        if self.plan is None or self.plan_over:
+            cmd = Command(0.0, self.hold_brake_n)
+        else:
+            # a held command is read at the middle of the period it acts in; a rate-limited
+            # actuator reaches its command at the end of that period
+            lead = self.period_s if self.formulation.first_order_hold else 0.5 * self.period_s
+            trk = self.plan.sample(y.t + self.d_trk + lead, "traction")
+            brk = self.plan.sample(y.t + self.d_brk + lead, "braking")
+            if self.formulation.first_order_hold:
+                # a rate-limited actuator ramps over the period its command acts in: start a
+                # channel only once the other is off at the start of that period, so the two
+                # ramps never overlap where the plan's force crosses zero
+                if brk > 0.0 and self.plan.sample(y.t + self.d_brk, "traction") > 0.0:
+                    brk = 0.0
+                if trk > 0.0 and self.plan.sample(y.t + self.d_trk, "braking") > 0.0:
+                    trk = 0.0
+            if y.t + self.d_brk + lead >= self.plan.knots_t[-1]:
+                brk = self.hold_brake_n  # past the plan: hold the train
+            cmd = Command(max(trk, 0.0), max(brk, 0.0))
+        if self.rate_limit is not None:  # a safety net: the plans respect the limits already
+            cmd = cmd.slewed(self._last, self.rate_limit * self.period_s, exclusive=False)
+        self.predictor.record(y.t, cmd)
+        self._last = cmd
+        return cmd
+
+    def _fixed_buffer(self, t_pred: float) -> np.ndarray:
+        """The longer-delay channel's commands acting over the time region."""
+        f = self.formulation
+        n_cc, T = f.n_cc, self.period_s
+        ch = self.predictor.actuators.braking if f.free_channel == "traction" else self.predictor.actuators.traction
+        out = np.zeros(n_cc)
+        pending = ch.pending()
+        for j in range(n_cc):
+            tj = t_pred + (j + 0.5) * T
+            val = ch.target
+            for arrival, value in pending:
+                if arrival <= tj:
+                    val = value
+            out[j] = val
+        return out
+
+    def _replan(self, y: Measurement) -> None:
+        pred = self.predictor.predict(y, self.d_min)
+        ahead = self.mileposts[self.mileposts > y.s]
+        self._next = float(ahead[0]) if ahead.size else np.inf
+        # the thesis uses one tau interval per remaining milepost; near the stop that leaves
+        # a handful of first-order-hold pieces for the whole braking manoeuvre, too coarse
+        # to represent ramp-off / ramp-on / hold, so the count has a floor
+        n_tau = max(int(ahead.size), self.min_tau_intervals)
+        f = self.formulation
+        fixed = self._fixed_buffer(pred.t) if f.n_cc else np.zeros(0)
+        last_free = self._last.traction_n if f.free_channel == "traction" else self._last.braking_n
+        last_net = self._last.traction_n - self._last.braking_n
+        acts = self.predictor.predicted_actuators
+        start = (acts.traction.applied, acts.braking.applied)
+        res = f.solve(pred.t, pred.s, pred.v, n_tau, fixed, last_free, last_net, start)
+        if res.budget_exceeded:
+            self.budget_exceeded += 1
+        self.solves.append(
+            SolveRecord(
+                y.t,
+                y.s,
+                pred.t,
+                pred.s,
+                pred.v,
+                res.status,
+                res.solve_time_s,
+                res.iterations,
+                res.relaxation_gap,
+                0 if res.plan is None else int(res.plan.t_nodes.size),
+            )
+        )
+        if res.status is SolveStatus.NOTHING_TO_PLAN:
+            self.plan_over = True
+        elif res.ok:
+            self.plan = res.plan

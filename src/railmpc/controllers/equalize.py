@@ -1,0 +1,44 @@
+"""Equalising unequal delays (thesis Sec. 5.3 and 8.2.4-8.2.8).
+
+The shorter-delay channel gets an artificial delay so that both channels act after the
+longer delay; the convex controller of Algorithm 1, configured for that common delay,
+then applies. This adapter holds the artificial delay line (whole control periods).
+"""
+
+from __future__ import annotations
+
+from collections import deque
+
+from railmpc.controllers.algorithm1 import Algorithm1Controller, SolveRecord
+from railmpc.plant import Command, Measurement
+
+
+class EqualizingController:
+    """Args:
+    inner: Algorithm 1, with a model whose two delays both equal the longer delay.
+    pad_periods: the artificial delay, in control periods, on the shorter channel.
+    padded_channel: "traction" or "braking", the channel that gets the padding.
+    """
+
+    def __init__(self, inner: Algorithm1Controller, pad_periods: int, padded_channel: str) -> None:
+        self.inner = inner
+        self.padded_channel = padded_channel
+        self._line: deque[float] = deque([0.0] * pad_periods)
+
+    @property
+    def solves(self) -> list[SolveRecord]:
+        return self.inner.solves
+
+    @property
+    def budget_exceeded(self) -> int:
+        return 0
+
+    def step(self, y: Measurement) -> Command:
+        cmd = self.inner.step(y)
+        if not self._line:
+            return cmd
+        if self.padded_channel == "traction":
+            self._line.append(cmd.traction_n)
+            return Command(self._line.popleft(), cmd.braking_n)
+        self._line.append(cmd.braking_n)
+        return Command(cmd.traction_n, self._line.popleft())

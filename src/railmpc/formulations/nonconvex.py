@@ -1,0 +1,529 @@
+"""The nonconvex time / tau-domain EMPC of thesis Eq. (7.2.1), solved by IPOPT via CasADi.
+
+After prediction over the shorter delay, the horizon has two regions (thesis Fig. 7.1):
+
+* a **time region** of ``n_cc`` fixed steps of T_S, in which the longer-delay channel is
+  fixed to the commands already in its buffer and only the shorter-delay channel is free
+  (zero-order hold; trapezoidal dynamics, thesis Eqs. 8.2.1.1-2);
+* a **tau region** on [0, 1] with the free trip-time scale h: N intervals of h*dtau,
+  first-order hold on the force, trapezoidal dynamics (Eqs. 8.2.1.3-4).
+
+Traction and braking never act together. In the tau region the plan has a single signed
+force F (traction F > 0, braking F < 0), split after solving. The prototype found this
+the fastest and most reliable coupling; the exact complementarity u_trk u_brk = 0
+stalled IPOPT for up to 74 s (``../shared/notes/solver-prototype.md``). In the time
+region the free channel's upper bound is 0 wherever the buffered command of the other
+channel is non-zero, so exclusivity is exact there too.
+
+Resistance uses a static-friction form ``A tanh(v / 0.05)`` so that a train at rest is
+not pulled backwards by the model. Grade and speed limits are smooth steps of position.
+The NLP is built once per size (number of tau intervals); a problem with fewer intervals
+than its size is solved with the spare intervals collapsed to zero length at the start
+of the tau region. Every re-solve is warm-started from the previous solution shifted in
+time (primal warm start).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import casadi as ca
+import numpy as np
+from numpy.typing import NDArray
+
+from railmpc.formulations.base import SolveStatus
+from railmpc.track import GRAVITY_MPS2, Track
+from railmpc.train import EnvelopeKind, Train
+
+FloatArray = NDArray[np.float64]
+
+STATIC_FRICTION_SPEED_MPS = 0.05
+SIZE_TIERS = (3, 6, 10, 15, 25, 35, 50, 75, 100, 150, 200, 300, 400, 600, 800, 1200, 1600)
+
+
+@dataclass(frozen=True)
+class NonconvexSettings:
+    """Args:
+    w_t: weight on the arrival time [1/s] (thesis w_t).
+    w_e: weight on the traction energy at the wheel [1/J] (thesis w_e).
+    w_dctrl: weight on sum |dF/dt| over the plan (thesis w_dctrl, Eq. 7.2.1.29-30).
+    arrival_min_s, arrival_max_s: the arrival window [s] (soft, as in the convex case).
+    lateness_weight: cost per second outside the window; None = 1000 (w_t + w_e * P_max).
+    tol: IPOPT's tolerance.
+    budget_s: wall-clock limit of one solve [s] (IPOPT max_wall_time).
+    max_iter: IPOPT's iteration limit.
+    """
+
+    w_t: float = 1.0
+    w_e: float = 0.0
+    w_dctrl: float = 0.0
+    arrival_min_s: float = 0.0
+    arrival_max_s: float = math.inf
+    lateness_weight: float | None = None
+    tol: float = 1e-6
+    budget_s: float = 2.0
+    max_iter: int = 500
+
+
+@dataclass(frozen=True)
+class TimePlan:
+    """A plan in time: traction and braking [N] as piecewise-linear functions of time.
+
+    ``knots_t`` may repeat a time (a jump, e.g. between zero-order-hold steps).
+    """
+
+    knots_t: FloatArray
+    traction_n: FloatArray
+    braking_n: FloatArray
+    t_nodes: FloatArray  # state nodes
+    s_m: FloatArray
+    v_mps: FloatArray
+    planned_lateness_s: float = 0.0
+
+    @property
+    def arrival_s(self) -> float:
+        return float(self.t_nodes[-1])
+
+    def sample(self, t: float, channel: str) -> float:
+        """The channel's force at time ``t`` (right-continuous at jumps; 0 past the end for
+        traction, the final braking past the end for braking)."""
+        vals = self.traction_n if channel == "traction" else self.braking_n
+        if t >= self.knots_t[-1]:
+            return float(vals[-1])
+        if t <= self.knots_t[0]:
+            return float(vals[0])
+        i = int(np.searchsorted(self.knots_t, t, side="right")) - 1
+        t0, t1 = self.knots_t[i], self.knots_t[i + 1]
+        if t1 <= t0:
+            return float(vals[i + 1])
+        w = (t - t0) / (t1 - t0)
+        return float((1 - w) * vals[i] + w * vals[i + 1])
+
+
+@dataclass(frozen=True)
+class NonconvexResult:
+    status: SolveStatus
+    plan: TimePlan | None
+    solve_time_s: float
+    iterations: int
+    objective: float
+    budget_exceeded: bool = False
+    relaxation_gap: float = float("nan")
+
+    @property
+    def ok(self) -> bool:
+        return self.status in (SolveStatus.OPTIMAL, SolveStatus.INACCURATE) and self.plan is not None
+
+
+@dataclass
+class _Solver:
+    n_tau: int
+    solver: ca.Function
+    layout: dict[str, slice]
+    nx: int
+    ng: int
+    lbg: FloatArray
+    ubg: FloatArray
+
+
+@dataclass
+class _Warm:
+    t_nodes: FloatArray
+    s: FloatArray
+    v: FloatArray
+    force_t: FloatArray  # knots of the signed force
+    force: FloatArray
+    h: float
+    arrival: float
+
+
+@dataclass
+class NonconvexFormulation:
+    """Eq. (7.2.1) for one train, track, stop and delay split.
+
+    Args:
+        model: the controller's model of the train.
+        track: the track.
+        destination_m: the stop [m].
+        period_s: T_S [s].
+        n_cc: steps of the time region (longer minus shorter delay, in periods).
+        free_channel: the channel free in the time region ("traction" if braking has the
+            longer delay, else "braking").
+        settings: weights, window and solver options.
+    """
+
+    model: Train
+    track: Track
+    destination_m: float
+    period_s: float
+    n_cc: int
+    free_channel: str
+    settings: NonconvexSettings
+    _solvers: dict[int, _Solver] = field(default_factory=dict)
+    _warm: _Warm | None = None
+
+    # --------------------------------------------------------------- model pieces
+    def _accel(self, v: ca.SX, s: ca.SX, f: ca.SX) -> ca.SX:
+        tr = self.model
+        drag = tr.davis_a_n * ca.tanh(v / STATIC_FRICTION_SPEED_MPS) + tr.davis_b_n_per_mps * v
+        drag = drag + tr.davis_c_n_per_mps2 * v * v
+        return (f - drag + self._grade(s)) / tr.mass_kg
+
+    def _grade(self, s: ca.SX) -> ca.SX:
+        g = self.track.gradient
+        vals = [-self.model.mass_kg * GRAVITY_MPS2 * x for x in g.values]
+        out: Any = vals[0]
+        for start, a, b in zip(g.starts_m[1:], vals, vals[1:], strict=False):
+            out = out + (b - a) * 0.5 * (1 + ca.tanh((s - start) / 2.0))
+        return out
+
+    def _limit(self, s: ca.SX) -> ca.SX:
+        """Smooth speed limit, shifted so that a lower limit holds from its start."""
+        lim = self.track.speed_limit
+        out: Any = lim.values[0]
+        for start, a, b in zip(lim.starts_m[1:], lim.values, lim.values[1:], strict=False):
+            shift = -6.0 if b < a else 6.0  # reach the lower value before the change
+            out = out + (b - a) * 0.5 * (1 + ca.tanh((s - start - shift) / 1.5))
+        return out
+
+    def _traction_cons(self, f: ca.SX, v: ca.SX) -> list[ca.SX]:
+        """Expressions that must be <= 0 for traction f at speed v (f may be negative)."""
+        env = self.model.traction
+        out: list[ca.SX] = []
+        if env.kind in (EnvelopeKind.CONSTANT_POWER, EnvelopeKind.FIELD_WEAKENING):
+            assert env.power_w is not None
+            out.append(f * v - env.power_w)
+            if env.kind is EnvelopeKind.FIELD_WEAKENING:
+                assert env.field_weakening_speed_mps is not None
+                out.append(f * v * v - env.field_weakening_speed_mps * env.power_w)
+        elif env.kind is EnvelopeKind.QUADRATIC:
+            assert env.coefficients is not None
+            r0, rv, rv2 = env.coefficients
+            out.append(f - (r0 + rv * v + rv2 * v * v))
+        elif env.kind is EnvelopeKind.TABLE:
+            assert env.speeds_mps is not None and env.forces_n is not None
+            table = ca.interpolant("env", "linear", [list(env.speeds_mps)], list(env.forces_n))
+            out.append(f - table(v))
+        return out
+
+    @property
+    def _mu(self) -> float | None:
+        rates = [r for r in (self.model.traction_rate_limit_n_per_s, self.model.braking_rate_limit_n_per_s) if r]
+        return min(rates) if rates else None
+
+    # --------------------------------------------------------------------- build
+    def _build(self, n_tau: int) -> _Solver:
+        n_cc, T = self.n_cc, self.period_s
+        n_nodes = n_cc + n_tau + 1
+        st = self.settings
+        use_e, use_d = st.w_e != 0.0, st.w_dctrl != 0.0
+        sizes = {
+            "h": 1,
+            "s": n_nodes,
+            "v": n_nodes,
+            "u": n_cc,
+            "F": n_tau + 1,
+            "e": (n_tau + 1) if use_e else 0,
+            "d": (n_tau + n_cc) if use_d else 0,
+            "late": 1,
+            "early": 1,
+            "over": 1,
+        }
+        layout: dict[str, slice] = {}
+        off = 0
+        for name, n in sizes.items():
+            layout[name] = slice(off, off + n)
+            off += n
+        x = ca.SX.sym("x", off)
+        h = x[layout["h"]][0]
+        s, v, u, F = x[layout["s"]], x[layout["v"]], x[layout["u"]], x[layout["F"]]
+        e, d = x[layout["e"]], x[layout["d"]]
+        late, early = x[layout["late"]][0], x[layout["early"]][0]
+        over = x[layout["over"]][0]  # overshoot of the stop, when stopping on it is impossible
+        # parameters: t_pred, fixed other-channel commands (n_cc), last free command,
+        # last net force, dtau (n_tau), t_min, t_max
+        p = ca.SX.sym("p", 1 + n_cc + 2 + n_tau + 2 + 2)
+        t_pred, fixed = p[0], p[1 : 1 + n_cc]
+        last_free = p[1 + n_cc]  # p[2 + n_cc]: the last net force (kept in the layout, unused)
+        dtau = p[3 + n_cc : 3 + n_cc + n_tau]
+        t_min, t_max = p[3 + n_cc + n_tau], p[4 + n_cc + n_tau]
+        start_trk, start_brk = p[5 + n_cc + n_tau], p[6 + n_cc + n_tau]  # actuator outputs at t_pred
+        foh = self._mu is not None  # rate-limited actuators ramp between commands
+        sign = 1.0 if self.free_channel == "traction" else -1.0
+        eq: list[ca.SX] = []
+        ineq: list[ca.SX] = []  # <= 0
+        energy: Any = 0
+        # --- time region: ZOH (instant actuators) or FOH (rate-limited actuators reach each
+        # command at the end of its period, ramping from the previous one)
+        net_time = []
+        prev_net, prev_trk = start_trk - start_brk, start_trk
+        for j in range(n_cc):
+            fj = sign * u[j] + (-fixed[j] if self.free_channel == "traction" else fixed[j])
+            trk = u[j] if self.free_channel == "traction" else fixed[j]
+            net_time.append(fj)
+            f0, trk0 = (prev_net, prev_trk) if foh else (fj, trk)
+            eq.append(s[j + 1] - s[j] - 0.5 * (v[j] + v[j + 1]) * T)
+            eq.append(v[j + 1] - v[j] - 0.5 * (self._accel(v[j], s[j], f0) + self._accel(v[j + 1], s[j + 1], fj)) * T)
+            if self.free_channel == "traction":
+                for vv in (v[j + 1],) if foh else (v[j], v[j + 1]):
+                    ineq += self._traction_cons(u[j], vv)
+            energy = energy + 0.5 * (trk0 * v[j] + trk * v[j + 1]) * T
+            prev_net, prev_trk = fj, trk
+        # --- tau region (FOH)
+        for k in range(n_tau):
+            j = n_cc + k
+            dt = h * dtau[k]
+            eq.append(s[j + 1] - s[j] - 0.5 * (v[j] + v[j + 1]) * dt)
+            eq.append(
+                v[j + 1] - v[j] - 0.5 * (self._accel(v[j], s[j], F[k]) + self._accel(v[j + 1], s[j + 1], F[k + 1])) * dt
+            )
+        for k in range(n_tau + 1):
+            ineq += self._traction_cons(F[k], v[n_cc + k])
+        for j in range(1, n_nodes):
+            ineq.append(v[j] - self._limit(s[j]))
+        if use_e:
+            for k in range(n_tau + 1):
+                ineq.append(F[k] * v[n_cc + k] - e[k])
+            for k in range(n_tau):
+                energy = energy + 0.5 * (e[k] + e[k + 1]) * h * dtau[k]
+        # --- rate limits on the issued command sequences
+        mu = self._mu
+        if mu is not None:
+            if n_cc > 0:
+                ineq += [u[0] - last_free - mu * T, last_free - u[0] - mu * T]
+                for j in range(n_cc - 1):
+                    ineq += [u[j + 1] - u[j] - mu * T, u[j] - u[j + 1] - mu * T]
+            # the tau region starts from the actuators' output at its first node
+            eq.append(F[0] - (net_time[-1] if n_cc > 0 else start_trk - start_brk))
+            for k in range(n_tau):
+                ineq += [F[k + 1] - F[k] - mu * h * dtau[k], F[k] - F[k + 1] - mu * h * dtau[k]]
+        # --- change in control |dF/dt| (thesis Eq. 7.2.1.30)
+        dctrl: Any = 0
+        if use_d:
+            for j in range(n_cc):
+                nxt = u[j + 1] if j + 1 < n_cc else sign * (F[0] - (net_time[j] - sign * u[j]))
+                ineq += [(nxt - u[j]) - d[j] * T, (u[j] - nxt) - d[j] * T]
+            for k in range(n_tau):
+                ineq += [(F[k + 1] - F[k]) - d[n_cc + k] * h * dtau[k], (F[k] - F[k + 1]) - d[n_cc + k] * h * dtau[k]]
+            dctrl = ca.sum1(d)
+        arrival = t_pred + n_cc * T + h
+        ineq += [arrival - late - t_max, t_min - arrival - early]
+        eq.append(s[n_nodes - 1] - self.destination_m - over)
+        w_late = st.lateness_weight
+        if w_late is None:
+            w_late = 1e3 * (st.w_t + st.w_e * self.model.traction.max_force_n * 30.0)
+        w_over = 1e3 * w_late  # a metre past the stop costs more than any lateness
+        obj = st.w_t * arrival + st.w_e * energy + st.w_dctrl * dctrl + w_late * (late + early) + w_over * over
+        g = ca.vertcat(*eq, *ineq)
+        nlp = {"x": x, "p": p, "f": obj, "g": g}
+        opts: dict[str, Any] = {
+            "ipopt.print_level": 0,
+            "print_time": False,
+            "ipopt.sb": "yes",
+            "ipopt.tol": st.tol,
+            "ipopt.acceptable_tol": 1e-4,
+            "ipopt.max_iter": st.max_iter,
+            "ipopt.max_wall_time": st.budget_s,
+            "ipopt.mu_strategy": "adaptive",
+            "ipopt.linear_solver": "mumps",
+            "ipopt.warm_start_init_point": "no",
+        }
+        solver = ca.nlpsol(f"train_nlp_{n_tau}", "ipopt", nlp, opts)
+        lbg = np.concatenate((np.zeros(len(eq)), np.full(len(ineq), -np.inf)))
+        ubg = np.zeros(len(eq) + len(ineq))
+        return _Solver(n_tau, solver, layout, off, len(eq) + len(ineq), lbg, ubg)
+
+    def _solver_for(self, n_needed: int) -> _Solver:
+        tier = next((t for t in SIZE_TIERS if t >= n_needed), n_needed)
+        if tier not in self._solvers:
+            self._solvers[tier] = self._build(tier)
+        return self._solvers[tier]
+
+    # --------------------------------------------------------------------- solve
+    def solve(
+        self,
+        t0: float,
+        s0: float,
+        v0: float,
+        n_tau: int,
+        fixed: FloatArray,
+        last_free: float,
+        last_net: float,
+        start_applied: tuple[float, float] = (0.0, 0.0),
+    ) -> NonconvexResult:
+        """Plan from the predicted state (t0 [s], s0 [m], v0 [m/s]).
+
+        Args:
+            n_tau: tau intervals wanted (the remaining mileposts).
+            fixed: the other channel's buffered commands over the time region [N] (n_cc).
+            last_free: the last command issued on the free channel [N] (rate limit).
+            last_net: the last signed force issued [N] (unused; kept for the ZOH case).
+            start_applied: (traction, braking) actuator outputs at t0 [N], from the
+                predictor; with rate-limited actuators the plan starts from them.
+        """
+        wall0 = time.perf_counter()
+        if self.destination_m - s0 < 0.05:  # at (or predicted past) the stop: hold the brake
+            return NonconvexResult(SolveStatus.NOTHING_TO_PLAN, None, 0.0, 0, math.nan)
+        n_tau = max(n_tau, 2)
+        sol = self._solver_for(n_tau)
+        # the actuators cannot deliver more than the envelope at the start speed
+        cap0 = float(self.model.max_traction(max(v0, 0.0))) * (1.0 - 1e-9)
+        start_applied = (min(start_applied[0], cap0), start_applied[1])
+        N = sol.n_tau
+        dtau = np.zeros(N)
+        dtau[N - n_tau :] = 1.0 / n_tau
+        st = self.settings
+        t_max = st.arrival_max_s if math.isfinite(st.arrival_max_s) else t0 + 1e6
+        p = np.concatenate(
+            (
+                [t0],
+                np.asarray(fixed, dtype=float),
+                [last_free, last_net],
+                dtau,
+                [st.arrival_min_s, t_max],
+                list(start_applied),
+            )
+        )
+        lbx, ubx, x0 = self._bounds_and_guess(sol, t0, s0, v0, fixed, dtau)
+        try:
+            res = sol.solver(x0=x0, p=p, lbx=lbx, ubx=ubx, lbg=sol.lbg, ubg=sol.ubg)
+        except RuntimeError:  # IPOPT refused the problem (e.g. an evaluation error)
+            return NonconvexResult(SolveStatus.FAILED, None, time.perf_counter() - wall0, 0, math.nan)
+        stats = sol.solver.stats()
+        wall = time.perf_counter() - wall0
+        rs = stats.get("return_status", "")
+        iters = int(stats.get("iter_count", 0))
+        if rs in ("Solve_Succeeded",):
+            status = SolveStatus.OPTIMAL
+        elif rs in ("Solved_To_Acceptable_Level",):
+            status = SolveStatus.INACCURATE
+        elif "Infeasible" in rs:
+            status = SolveStatus.INFEASIBLE
+        else:
+            status = SolveStatus.FAILED
+        budget = rs in ("Maximum_WallTime_Exceeded", "Maximum_CpuTime_Exceeded")
+        if status not in (SolveStatus.OPTIMAL, SolveStatus.INACCURATE):
+            return NonconvexResult(status, None, wall, iters, math.nan, budget_exceeded=budget)
+        xo = np.asarray(res["x"]).ravel()
+        plan = self._plan(sol, xo, t0, fixed, dtau, start_applied)
+        return NonconvexResult(status, plan, wall, iters, float(res["f"]))
+
+    def _bounds_and_guess(
+        self, sol: _Solver, t0: float, s0: float, v0: float, fixed: FloatArray, dtau: FloatArray
+    ) -> tuple[FloatArray, FloatArray, FloatArray]:
+        L, nx = sol.layout, sol.nx
+        n_cc, T, N = self.n_cc, self.period_s, sol.n_tau
+        tr = self.model
+        lbx, ubx = np.full(nx, -np.inf), np.full(nx, np.inf)
+        lbx[L["h"]], ubx[L["h"]] = 1e-3, 1e5
+        lbx[L["s"]], ubx[L["s"]] = s0, self.destination_m + 1e3
+        lbx[L["v"]], ubx[L["v"]] = 0.0, np.inf
+        sS, vS = L["s"].start, L["v"].start
+        lbx[sS] = ubx[sS] = s0
+        lbx[vS] = ubx[vS] = v0
+        lbx[L["v"].stop - 1] = ubx[L["v"].stop - 1] = 0.0
+        cap = tr.traction.max_force_n
+        if n_cc:
+            hi = cap if self.free_channel == "traction" else tr.max_braking_force_n
+            ub_u = np.where(np.asarray(fixed) > 1e-9, 0.0, hi)  # never both channels at once
+            lbx[L["u"]], ubx[L["u"]] = 0.0, ub_u
+        lbx[L["F"]], ubx[L["F"]] = -tr.max_braking_force_n, cap
+        lbx[L["e"]] = 0.0
+        lbx[L["d"]] = 0.0
+        lbx[L["late"]] = lbx[L["early"]] = lbx[L["over"]] = 0.0
+        # --- initial guess: the previous plan shifted in time, or a trapezoid profile
+        t_nodes = np.concatenate((t0 + T * np.arange(n_cc + 1), np.zeros(N)))
+        w = self._warm
+        x0 = np.zeros(nx)
+        if w is not None and w.arrival > t0 + n_cc * T + 1.0:
+            h = w.arrival - (t0 + n_cc * T)
+        else:
+            h = max(1.5 * (self.destination_m - s0) / max(v0, 5.0) + 20.0, 10.0)
+            w = None
+        tq = t0 + n_cc * T
+        t_nodes[n_cc + 1 :] = tq + h * np.cumsum(dtau)
+        x0[L["h"]] = h
+        if w is not None:
+            x0[L["s"]] = np.interp(t_nodes, w.t_nodes, w.s)
+            x0[L["v"]] = np.interp(t_nodes, w.t_nodes, w.v)
+            x0[L["F"]] = np.interp(t_nodes[n_cc:], w.force_t, w.force)
+        else:
+            frac = (t_nodes - t0) / max(t_nodes[-1] - t0, 1e-9)
+            x0[L["s"]] = s0 + (self.destination_m - s0) * frac
+            vpk = 1.5 * (self.destination_m - s0) / h
+            x0[L["v"]] = np.minimum(vpk, np.minimum(v0 + 1.0 * (t_nodes - t0), 1.0 * (t_nodes[-1] - t_nodes)))
+            x0[L["F"]] = 0.0
+        x0[sS], x0[vS] = s0, v0
+        x0[L["s"].stop - 1], x0[L["v"].stop - 1] = self.destination_m, 0.0
+        if n_cc:
+            x0[L["u"]] = np.clip(x0[L["F"]][0], 0, None) * (ubx[L["u"]] > 0) if self.free_channel == "traction" else 0.0
+        x0[L["e"]] = np.maximum(x0[L["F"]] * x0[L["v"]][n_cc:], 0.0) if L["e"].stop > L["e"].start else x0[L["e"]]
+        return lbx, ubx, x0
+
+    @property
+    def first_order_hold(self) -> bool:
+        """True when the actuators are rate-limited: the applied force ramps linearly from
+        one command to the next, reaching each at the end of its period."""
+        return self._mu is not None
+
+    def _plan(
+        self,
+        sol: _Solver,
+        xo: FloatArray,
+        t0: float,
+        fixed: FloatArray,
+        dtau: FloatArray,
+        start_applied: tuple[float, float],
+    ) -> TimePlan:
+        L = sol.layout
+        n_cc, T = self.n_cc, self.period_s
+        h = float(xo[L["h"]][0])
+        s, v, F = xo[L["s"]], xo[L["v"]], xo[L["F"]]
+        u = xo[L["u"]]
+        tq = t0 + n_cc * T
+        t_tau = tq + h * np.concatenate(([0.0], np.cumsum(dtau)))
+        t_nodes = np.concatenate((t0 + T * np.arange(n_cc), t_tau))
+        # knots: ZOH steps in the time region (a jump at each step), then FOH in tau
+        kt: list[float] = []
+        ktrk: list[float] = []
+        kbrk: list[float] = []
+        foh = self.first_order_hold
+        if foh:
+            kt, ktrk, kbrk = [t0], [start_applied[0]], [start_applied[1]]
+        for j in range(n_cc):
+            trk = u[j] if self.free_channel == "traction" else fixed[j]
+            brk = fixed[j] if self.free_channel == "traction" else u[j]
+            if foh:  # the applied force reaches each command at the end of its period
+                kt.append(t0 + (j + 1) * T)
+                ktrk.append(trk)
+                kbrk.append(brk)
+            else:  # held over the period
+                kt += [t0 + j * T, t0 + (j + 1) * T]
+                ktrk += [trk, trk]
+                kbrk += [brk, brk]
+        keep = np.concatenate(([True], dtau > 0))  # drop collapsed tau nodes
+        if foh and kt:
+            keep[0] = False  # tau node 0 is the time region's last knot (continuity)
+        kt += list(t_tau[keep])
+        ktrk += list(np.maximum(F[keep], 0.0))
+        kbrk += list(np.maximum(-F[keep], 0.0))
+        keep[0] = True
+        self._warm = _Warm(
+            t_nodes=t_nodes[np.concatenate((np.ones(n_cc, bool), keep))],
+            s=s[np.concatenate((np.ones(n_cc, bool), keep))],
+            v=v[np.concatenate((np.ones(n_cc, bool), keep))],
+            force_t=t_tau[keep],
+            force=F[keep],
+            h=h,
+            arrival=float(t_tau[-1]),
+        )
+        late = float(xo[L["late"]][0])
+        return TimePlan(
+            np.asarray(kt), np.asarray(ktrk), np.asarray(kbrk), self._warm.t_nodes, self._warm.s, self._warm.v, late
+        )
+
+    def reset_warm_start(self) -> None:
+        self._warm = None

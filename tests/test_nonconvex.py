@@ -1,0 +1,93 @@
+"""The nonconvex time/tau NLP against an independent bang-bang computation and against the
+convex formulation on the same delay-free problem."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+from scipy.optimize import brentq
+
+from railmpc.formulations.base import SolveStatus
+from railmpc.formulations.convex import ConvexFormulation, ConvexSettings
+from railmpc.formulations.envelope_fit import fit_envelope
+from railmpc.formulations.nonconvex import NonconvexFormulation, NonconvexSettings
+from railmpc.track import flat_track
+from railmpc.train import EnvelopeKind, TractionEnvelope, Train
+
+
+def _nlp(train: Train, length: float, **kw: float) -> NonconvexFormulation:
+    settings = NonconvexSettings(**{"arrival_max_s": 5000.0, **kw})  # type: ignore[arg-type]
+    return NonconvexFormulation(train, flat_track(length, 1000.0), length, 0.07, 0, "traction", settings)
+
+
+def _bang_bang_time(U: float, B: float, mu: float, length: float) -> float:
+    """Minimum time from rest to rest over ``length`` with no resistance, traction <= U,
+    braking <= B, |dF/dt| <= mu: ramp up, hold U, ramp U -> -B, hold -B until rest.
+    The ramp-down start t1 is found by root-finding on the stopping position."""
+
+    def force(t: float, t1: float) -> float:
+        if t < t1:
+            return min(mu * t, U)
+        return max(min(mu * t, U) - mu * (t - t1), -B)
+
+    def stop(t1: float) -> tuple[float, float]:
+        def rhs(t: float, y: np.ndarray) -> list[float]:
+            return [y[1], force(t, t1)]
+
+        def rest(t: float, y: np.ndarray) -> float:
+            return y[1] if t > t1 else 1.0
+
+        rest.terminal = True  # type: ignore[attr-defined]
+        rest.direction = -1  # type: ignore[attr-defined]
+        sol = solve_ivp(rhs, (0.0, 10 * t1 + 100), [0.0, 0.0], events=rest, rtol=1e-11, atol=1e-11, max_step=0.05)
+        return float(sol.t_events[0][0]), float(sol.y_events[0][0][0])
+
+    t1 = brentq(lambda x: stop(x)[1] - length, U / mu + 1e-3, 200.0, xtol=1e-10)
+    return stop(t1)[0]
+
+
+def test_min_time_matches_an_independent_bang_bang_with_rate_limits() -> None:
+    U, B, mu, length = 1.0, 1.0, 0.5, 500.0
+    train = Train(1.0, 0.0, 0.0, 0.0, TractionEnvelope(EnvelopeKind.CONSTANT, U), B, mu, mu)
+    res = _nlp(train, length).solve(0.0, 0.0, 0.0, 200, np.zeros(0), 0.0, 0.0, (0.0, 0.0))
+    assert res.status is SolveStatus.OPTIMAL and res.plan is not None
+    expected = _bang_bang_time(U, B, mu, length)
+    # trapezoidal dynamics with a first-order hold over 200 intervals: 0.1 % of the trip
+    assert res.plan.arrival_s == pytest.approx(expected, rel=1e-3)
+    assert res.plan.traction_n.max() <= U + 1e-6 and res.plan.braking_n.max() <= B + 1e-6
+
+
+def test_tau_nlp_and_convex_agree_without_delays() -> None:
+    """Thesis TP1 train (quadratic envelope, no rate limits), minimum time, delay-free: the
+    position-domain SOCP and the tau-domain NLP give the same trip time and energy."""
+    env = TractionEnvelope(EnvelopeKind.QUADRATIC, 1.25, coefficients=(1.327, -3.663e-2, 2.528e-4))
+    train = Train(1.0, 0.1, 0.01, 0.001, env, 1.25)
+    track = flat_track(10000.0, 100.0)
+    nodes = np.linspace(0.0, 10000.0, 401)
+    convex = ConvexFormulation(train, track, nodes, fit_envelope(env, 40.0), ConvexSettings(arrival_max_s=1000.0))
+    cplan = convex.solve(0.0, 0.0, 0.0).plan
+    assert cplan is not None
+    c_energy = float(np.sum(np.maximum(cplan.force_n, 0.0) * np.diff(cplan.s_m)))
+    nlp = _nlp(train, 10000.0, w_t=1.0, arrival_max_s=1000.0)
+    res = nlp.solve(0.0, 0.0, 0.0, 400, np.zeros(0), 0.0, 0.0, (0.0, 0.0))
+    assert res.plan is not None
+    p = res.plan
+    power = np.maximum(np.interp(p.t_nodes, p.knots_t, p.traction_n), 0.0) * p.v_mps
+    n_energy = float(np.sum(0.5 * (power[1:] + power[:-1]) * np.diff(p.t_nodes)))
+    # two discretisations of the same continuous problem (25 m intervals vs 400 FOH steps)
+    assert p.arrival_s == pytest.approx(cplan.arrival_s, rel=2e-3)
+    assert n_energy == pytest.approx(c_energy, rel=1e-2)
+
+
+def test_a_solve_past_the_stop_has_nothing_to_plan() -> None:
+    train = Train(1.0, 0.1, 0.0, 0.0, TractionEnvelope(EnvelopeKind.CONSTANT, 1.0), 1.0)
+    res = _nlp(train, 1000.0).solve(0.0, 1000.2, 0.5, 25, np.zeros(0), 0.0, 0.0, (0.0, 0.0))
+    assert res.status is SolveStatus.NOTHING_TO_PLAN
+
+
+def test_the_budget_stops_a_solve_and_is_reported() -> None:
+    train = Train(1.0, 0.1, 0.01, 0.001, TractionEnvelope(EnvelopeKind.CONSTANT, 1.0), 1.0, 0.2, 0.2)
+    f = _nlp(train, 10000.0, budget_s=1e-4)
+    res = f.solve(0.0, 0.0, 0.0, 200, np.zeros(0), 0.0, 0.0, (0.0, 0.0))
+    assert not res.ok and res.budget_exceeded
