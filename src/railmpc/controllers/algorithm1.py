@@ -13,12 +13,27 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from enum import StrEnum
+from typing import Protocol
 
 import numpy as np
 
+from railmpc.dynamics import KinematicState
 from railmpc.formulations.base import Formulation, Plan, SolveStatus
 from railmpc.plant import Command, Measurement
 from railmpc.predictor import Predictor
+
+
+class _Result(Protocol):
+    """What a re-solve reports (both formulations' results have these)."""
+
+    @property
+    def status(self) -> SolveStatus: ...
+    @property
+    def solve_time_s(self) -> float: ...
+    @property
+    def iterations(self) -> int: ...
+    @property
+    def relaxation_gap(self) -> float: ...
 
 
 class DelayMode(StrEnum):
@@ -41,6 +56,13 @@ class SolveRecord:
     iterations: int
     relaxation_gap: float
     nodes: int  # nodes in the re-solved problem (0 if none)
+
+    @classmethod
+    def of(cls, y: Measurement, pred: KinematicState, res: _Result, nodes: int) -> SolveRecord:
+        """The record of re-solve ``res`` made at measurement ``y`` from prediction ``pred``."""
+        return cls(
+            y.t, y.s, pred.t, pred.s, pred.v, res.status, res.solve_time_s, res.iterations, res.relaxation_gap, nodes
+        )
 
 
 class Algorithm1Controller:
@@ -106,21 +128,7 @@ class Algorithm1Controller:
         res = self.formulation.solve(pred.t, pred.s, pred.v)
         ahead = self.nodes[self.nodes > y.s]
         self._next_node = float(ahead[0]) if ahead.size else np.inf
-        n_nodes = 0 if res.plan is None else int(res.plan.s_m.size)
-        self.solves.append(
-            SolveRecord(
-                y.t,
-                y.s,
-                pred.t,
-                pred.s,
-                pred.v,
-                res.status,
-                res.solve_time_s,
-                res.iterations,
-                res.relaxation_gap,
-                n_nodes,
-            )
-        )
+        self.solves.append(SolveRecord.of(y, pred, res, 0 if res.plan is None else int(res.plan.s_m.size)))
         if res.status is SolveStatus.NOTHING_TO_PLAN:
             self.plan_over = True
         elif res.ok:

@@ -129,20 +129,7 @@ class Algorithm2Controller:
         res = f.solve(pred.t, pred.s, pred.v, n_tau, fixed, last_free, last_net, start)
         if res.budget_exceeded:
             self.budget_exceeded += 1
-        self.solves.append(
-            SolveRecord(
-                y.t,
-                y.s,
-                pred.t,
-                pred.s,
-                pred.v,
-                res.status,
-                res.solve_time_s,
-                res.iterations,
-                res.relaxation_gap,
-                0 if res.plan is None else int(res.plan.t_nodes.size),
-            )
-        )
+        self.solves.append(SolveRecord.of(y, pred, res, 0 if res.plan is None else int(res.plan.t_nodes.size)))
         if res.status is SolveStatus.NOTHING_TO_PLAN:
             self.plan_over = True
         elif res.ok:
