@@ -43,7 +43,7 @@ def main() -> None:
     warm = [c[1] for c in calls]
     cold, warm_sub, cold_it, warm_it = [], [], [], []
     for a, t_warm, it in calls[:: args.every]:
-        f._warm = None
+        f.reset_warm_start()
         res = solve(*a)  # type: ignore[arg-type]
         cold.append(res.solve_time_s)
         cold_it.append(res.iterations)

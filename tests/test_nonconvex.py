@@ -50,7 +50,7 @@ def _bang_bang_time(U: float, B: float, mu: float, length: float) -> float:
 def test_min_time_matches_an_independent_bang_bang_with_rate_limits() -> None:
     U, B, mu, length = 1.0, 1.0, 0.5, 500.0
     train = Train(1.0, 0.0, 0.0, 0.0, TractionEnvelope(EnvelopeKind.CONSTANT, U), B, mu, mu)
-    res = _nlp(train, length).solve(0.0, 0.0, 0.0, 200, np.zeros(0), 0.0, 0.0, (0.0, 0.0))
+    res = _nlp(train, length).solve(0.0, 0.0, 0.0, 200, np.zeros(0), 0.0, (0.0, 0.0))
     assert res.status is SolveStatus.OPTIMAL and res.plan is not None
     expected = _bang_bang_time(U, B, mu, length)
     # trapezoidal dynamics with a first-order hold over 200 intervals: 0.1 % of the trip
@@ -70,7 +70,7 @@ def test_tau_nlp_and_convex_agree_without_delays() -> None:
     assert cplan is not None
     c_energy = float(np.sum(np.maximum(cplan.force_n, 0.0) * np.diff(cplan.s_m)))
     nlp = _nlp(train, 10000.0, w_t=1.0, arrival_max_s=1000.0)
-    res = nlp.solve(0.0, 0.0, 0.0, 400, np.zeros(0), 0.0, 0.0, (0.0, 0.0))
+    res = nlp.solve(0.0, 0.0, 0.0, 400, np.zeros(0), 0.0, (0.0, 0.0))
     assert res.plan is not None
     p = res.plan
     power = np.maximum(np.interp(p.t_nodes, p.knots_t, p.traction_n), 0.0) * p.v_mps
@@ -82,12 +82,12 @@ def test_tau_nlp_and_convex_agree_without_delays() -> None:
 
 def test_a_solve_past_the_stop_has_nothing_to_plan() -> None:
     train = Train(1.0, 0.1, 0.0, 0.0, TractionEnvelope(EnvelopeKind.CONSTANT, 1.0), 1.0)
-    res = _nlp(train, 1000.0).solve(0.0, 1000.2, 0.5, 25, np.zeros(0), 0.0, 0.0, (0.0, 0.0))
+    res = _nlp(train, 1000.0).solve(0.0, 1000.2, 0.5, 25, np.zeros(0), 0.0, (0.0, 0.0))
     assert res.status is SolveStatus.NOTHING_TO_PLAN
 
 
 def test_the_budget_stops_a_solve_and_is_reported() -> None:
     train = Train(1.0, 0.1, 0.01, 0.001, TractionEnvelope(EnvelopeKind.CONSTANT, 1.0), 1.0, 0.2, 0.2)
     f = _nlp(train, 10000.0, budget_s=1e-4)
-    res = f.solve(0.0, 0.0, 0.0, 200, np.zeros(0), 0.0, 0.0, (0.0, 0.0))
+    res = f.solve(0.0, 0.0, 0.0, 200, np.zeros(0), 0.0, (0.0, 0.0))
     assert not res.ok and res.budget_exceeded

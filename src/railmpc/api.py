@@ -37,8 +37,8 @@ def run(spec: ScenarioSpec, on_period: Callable[[Measurement], None] | None = No
     built = build(spec)
     log = simulate(built.plant, built.controller, built.timeout_s, on_period)
     sch = spec.schedule
-    budget = int(getattr(built.controller, "budget_exceeded", 0))
-    metrics = compute_metrics(log, sch.destination_m, (sch.arrival_min_s, sch.arrival_max_s), budget)
+    window = (sch.arrival_min_s, sch.arrival_max_s)
+    metrics = compute_metrics(log, sch.destination_m, window, built.controller.budget_exceeded)
     return RunResult(spec, log, metrics)
 
 

@@ -20,6 +20,9 @@ class Controller(Protocol):
     @property
     def solves(self) -> list[SolveRecord]: ...
 
+    @property
+    def budget_exceeded(self) -> int: ...  # re-solves stopped by their wall-clock budget
+
     def step(self, y: Measurement) -> Command: ...
 
 

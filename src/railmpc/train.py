@@ -113,6 +113,13 @@ class Train:
         return self.traction.max_force(v)
 
     @property
+    def command_rate_limit_n_per_s(self) -> float | None:
+        """The tightest rate limit of the two channels [N/s] (None if neither has one): the
+        bound on a single signed force that may switch from one channel to the other."""
+        rates = [r for r in (self.traction_rate_limit_n_per_s, self.braking_rate_limit_n_per_s) if r]
+        return min(rates) if rates else None
+
+    @property
     def delays_equal(self) -> bool:
         return abs(self.traction_delay_s - self.braking_delay_s) < 1e-12
 

@@ -101,6 +101,7 @@ class Algorithm1Controller:
         self.plan: Plan | None = None
         self.plan_over = False  # nothing left to plan: hold the brake
         self.solves: list[SolveRecord] = []
+        self.budget_exceeded = 0  # Clarabel runs without a budget here
         self._next_node = -np.inf
 
     @property

@@ -4,7 +4,8 @@ At every milepost the controller predicts the state over the *shorter* delay (bo
 buffers known), takes the longer-delay channel's buffered commands as fixed over the
 time region, and re-solves the nonconvex problem (:mod:`railmpc.formulations.nonconvex`).
 Every T_S it issues each channel's plan value at ``t + that channel's delay`` (the value
-at the middle of the period in which the command will act). In ``ignore`` mode the
+at the middle of the period in which the command will act, or at its end when the
+actuators are rate-limited and ramp to each command). In ``ignore`` mode the
 delays are unknown to it: the plan starts at the measured state, with no time region,
 and both channels are read at ``t``.
 """
@@ -61,12 +62,7 @@ class Algorithm2Controller:
         self.budget_exceeded = 0
         self._next = -np.inf
         self._last = Command(0.0, 0.0)
-        rates = [
-            r
-            for r in (formulation.model.traction_rate_limit_n_per_s, formulation.model.braking_rate_limit_n_per_s)
-            if r
-        ]
-        self.rate_limit = min(rates) if rates else None
+        self.rate_limit = formulation.model.command_rate_limit_n_per_s
 
     def step(self, y: Measurement) -> Command:
         if y.s >= self._next and not self.plan_over:
@@ -123,10 +119,9 @@ class Algorithm2Controller:
         f = self.formulation
         fixed = self._fixed_buffer(pred.t) if f.n_cc else np.zeros(0)
         last_free = self._last.traction_n if f.free_channel == "traction" else self._last.braking_n
-        last_net = self._last.traction_n - self._last.braking_n
         acts = self.predictor.predicted_actuators
         start = (acts.traction.applied, acts.braking.applied)
-        res = f.solve(pred.t, pred.s, pred.v, n_tau, fixed, last_free, last_net, start)
+        res = f.solve(pred.t, pred.s, pred.v, n_tau, fixed, last_free, start)
         if res.budget_exceeded:
             self.budget_exceeded += 1
         self.solves.append(SolveRecord.of(y, pred, res, 0 if res.plan is None else int(res.plan.t_nodes.size)))

@@ -31,7 +31,7 @@ class EqualizingController:
 
     @property
     def budget_exceeded(self) -> int:
-        return 0
+        return self.inner.budget_exceeded
 
     def step(self, y: Measurement) -> Command:
         cmd = self.inner.step(y)

@@ -211,8 +211,7 @@ class NonconvexFormulation:
 
     @property
     def _mu(self) -> float | None:
-        rates = [r for r in (self.model.traction_rate_limit_n_per_s, self.model.braking_rate_limit_n_per_s) if r]
-        return min(rates) if rates else None
+        return self.model.command_rate_limit_n_per_s
 
     # --------------------------------------------------------------------- build
     def _build(self, n_tau: int) -> _Solver:
@@ -244,13 +243,13 @@ class NonconvexFormulation:
         late, early = x[layout["late"]][0], x[layout["early"]][0]
         over = x[layout["over"]][0]  # overshoot of the stop, when stopping on it is impossible
         # parameters: t_pred, fixed other-channel commands (n_cc), last free command,
-        # last net force, dtau (n_tau), t_min, t_max
-        p = ca.SX.sym("p", 1 + n_cc + 2 + n_tau + 2 + 2)
+        # dtau (n_tau), t_min, t_max, actuator outputs at t_pred (traction, braking)
+        p = ca.SX.sym("p", 1 + n_cc + 1 + n_tau + 2 + 2)
         t_pred, fixed = p[0], p[1 : 1 + n_cc]
-        last_free = p[1 + n_cc]  # p[2 + n_cc]: the last net force (kept in the layout, unused)
-        dtau = p[3 + n_cc : 3 + n_cc + n_tau]
-        t_min, t_max = p[3 + n_cc + n_tau], p[4 + n_cc + n_tau]
-        start_trk, start_brk = p[5 + n_cc + n_tau], p[6 + n_cc + n_tau]  # actuator outputs at t_pred
+        last_free = p[1 + n_cc]
+        dtau = p[2 + n_cc : 2 + n_cc + n_tau]
+        t_min, t_max = p[2 + n_cc + n_tau], p[3 + n_cc + n_tau]
+        start_trk, start_brk = p[4 + n_cc + n_tau], p[5 + n_cc + n_tau]  # actuator outputs at t_pred
         foh = self._mu is not None  # rate-limited actuators ramp between commands
         sign = 1.0 if self.free_channel == "traction" else -1.0
         eq: list[ca.SX] = []
@@ -351,7 +350,6 @@ class NonconvexFormulation:
         n_tau: int,
         fixed: FloatArray,
         last_free: float,
-        last_net: float,
         start_applied: tuple[float, float] = (0.0, 0.0),
     ) -> NonconvexResult:
         """Plan from the predicted state (t0 [s], s0 [m], v0 [m/s]).
@@ -360,7 +358,6 @@ class NonconvexFormulation:
             n_tau: tau intervals wanted (the remaining mileposts).
             fixed: the other channel's buffered commands over the time region [N] (n_cc).
             last_free: the last command issued on the free channel [N] (rate limit).
-            last_net: the last signed force issued [N] (unused; kept for the ZOH case).
             start_applied: (traction, braking) actuator outputs at t0 [N], from the
                 predictor; with rate-limited actuators the plan starts from them.
         """
@@ -381,7 +378,7 @@ class NonconvexFormulation:
             (
                 [t0],
                 np.asarray(fixed, dtype=float),
-                [last_free, last_net],
+                [last_free],
                 dtau,
                 [st.arrival_min_s, t_max],
                 list(start_applied),

@@ -110,7 +110,6 @@ def build(spec: ScenarioSpec) -> Built:
     )
     formulation = ConvexFormulation(ctl_model, track, nodes, envelope, settings)
     predictor = Predictor(ctl_model, track, sim.period_s, sim.substeps)
-    rates = [r for r in (model.traction_rate_limit_n_per_s, model.braking_rate_limit_n_per_s) if r]
     inner = Algorithm1Controller(
         formulation,
         predictor,
@@ -119,7 +118,7 @@ def build(spec: ScenarioSpec) -> Built:
         period_s=sim.period_s,
         mode=DelayMode.IGNORE if mode is DelayMode.IGNORE else DelayMode.COMPENSATE,
         hold_brake_n=model.max_braking_force_n,
-        rate_limit_n_per_s=min(rates) if rates else None,
+        rate_limit_n_per_s=model.command_rate_limit_n_per_s,
     )
     controller: Algorithm1Controller | EqualizingController = inner
     if mode is DelayMode.EQUALIZE and pad > 0:
