@@ -69,11 +69,11 @@ def test_failed_solves_keep_the_last_plan_and_are_counted() -> None:
     calls = {"n": 0}
 
     class Flaky:
-        def solve(self, t0: float, s0: float, v0: float) -> SolveResult:
+        def solve(self, t0: float, s0: float, v0: float, start_force_n: float = 0.0) -> SolveResult:
             calls["n"] += 1
             if calls["n"] % 3 == 0 and s0 < 9900.0:
                 return SolveResult(SolveStatus.FAILED, None, 0.0, 0.0, 0, float("nan"), float("nan"))
-            return real.solve(t0, s0, v0)
+            return real.solve(t0, s0, v0, start_force_n)
 
     built.controller.formulation = Flaky()
     log = simulate(built.plant, built.controller, built.timeout_s)

@@ -19,16 +19,19 @@ class Command:
     def slewed(self, last: Command, max_step_n: float, exclusive: bool) -> Command:
         """This command moved at most ``max_step_n`` per channel away from ``last``.
 
-        With ``exclusive`` (equal delays: commands issued together act together), if both
-        channels would then be on, the one being released goes first. With unequal delays
+        With ``exclusive`` (equal delays: commands issued together act together), a channel
+        engages only once the other is released and was off the period before. With unequal delays
         commands issued together act at different times, so both may be non-zero.
         """
         trk = min(max(self.traction_n, last.traction_n - max_step_n), last.traction_n + max_step_n)
         brk = min(max(self.braking_n, last.braking_n - max_step_n), last.braking_n + max_step_n)
-        if exclusive and trk > 0.0 and brk > 0.0:
-            if self.braking_n > 0.0:
+        if exclusive:
+            # a channel engages only once the other's actuator is off at the start of the
+            # period (a rate-limited actuator still ramps down through the period it is
+            # released in)
+            if brk > 0.0 and (trk > 0.0 or last.traction_n > 0.0):
                 brk = 0.0
-            else:
+            if trk > 0.0 and (brk > 0.0 or last.braking_n > 0.0):
                 trk = 0.0
         return Command(trk, brk)
 

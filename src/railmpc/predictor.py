@@ -28,6 +28,7 @@ class Predictor:
     def __init__(self, model: Train, track: Track, period_s: float, substeps: int) -> None:
         self.period_s = period_s
         self.h_max = period_s / substeps
+        self.model = model
         self._model = fast_model(model, track)
         self.actuators = Actuators.for_train(model)
         self.predicted_actuators = self.actuators  # the actuators at the end of the last prediction

@@ -74,8 +74,10 @@ class Algorithm1Controller:
     period_s: T_S [s].
     mode: compensate the delay, or ignore it.
     hold_brake_n: braking force [N] issued once the plan is over (holding the train).
-    rate_limit_n_per_s: if set, each channel's issued command moves at most this much per
-        second (the SOCP cannot model rate limits; the predictor sees the limited commands).
+    rate_limit_n_per_s: if set, the actuators are rate-limited: the plan (made with the
+        same limit) is read as a ramp, each issued command being the plan's force at the end
+        of the period it acts in, and each channel's issued command moves at most this much
+        per second (a safety net; the predictor sees the commands as issued).
     """
 
     def __init__(
@@ -115,6 +117,17 @@ class Algorithm1Controller:
         tau = y.t + self.horizon_s
         if self.plan is None or self.plan_over:
             force = -self.hold_brake_n
+        elif self.rate_limit is not None:
+            # a rate-limited actuator ramps to its command over the period the command acts
+            # in, so each command is the plan's force at the end of that period
+            T = self.period_s
+            force = self.plan.ramp_force(tau + T, after_end_n=-self.hold_brake_n)
+            if force > 0.0:
+                # traction comes off one period early: where the plan crosses from traction
+                # to braking, braking may then start in the period the plan starts it in
+                # instead of a period late (the channels never overlap: braking waits for
+                # traction to be off), which cannot be made up with the ramp at its limit
+                force = max(min(force, self.plan.ramp_force(tau + 2 * T, after_end_n=-self.hold_brake_n)), 0.0)
         else:
             force = self.plan.mean_force(tau, tau + self.period_s, after_end_n=-self.hold_brake_n)
         cmd = Command(max(force, 0.0), max(-force, 0.0))
@@ -126,7 +139,15 @@ class Algorithm1Controller:
 
     def _replan(self, y: Measurement) -> None:
         pred = self.predictor.predict(y, self.horizon_s)
-        res = self.formulation.solve(pred.t, pred.s, pred.v)
+        if self.mode is DelayMode.COMPENSATE:  # the force the actuators will apply at pred.t
+            acts = self.predictor.predicted_actuators
+            trk, brk = acts.traction.applied, acts.braking.applied
+        else:  # a delay-blind controller believes its last command is applied
+            trk, brk = self._last.traction_n, self._last.braking_n
+        # the train exerts at most its envelope, whatever the traction channel is at
+        trk = min(trk, float(self.predictor.model.traction.max_force(np.array([pred.v]))[0]))
+        applied = trk - brk
+        res = self.formulation.solve(pred.t, pred.s, pred.v, start_force_n=applied)
         ahead = self.nodes[self.nodes > y.s]
         self._next_node = float(ahead[0]) if ahead.size else np.inf
         self.solves.append(SolveRecord.of(y, pred, res, 0 if res.plan is None else int(res.plan.s_m.size)))

@@ -76,10 +76,18 @@ class Algorithm2Controller:
             trk = self.plan.sample(y.t + self.d_trk + lead, "traction")
             brk = self.plan.sample(y.t + self.d_brk + lead, "braking")
             if self.formulation.first_order_hold:
+                T = self.period_s
+                # traction comes off one period early (see Algorithm1Controller.step): where
+                # the plan crosses from traction to braking, braking can then start when the
+                # plan starts it instead of a period late, which the ramp at its limit
+                # cannot make up (1.6-1.8 m past the stop in the min-time runs)
+                trk = min(trk, self.plan.sample(y.t + self.d_trk + 2 * T, "traction"))
                 # a rate-limited actuator ramps over the period its command acts in: start a
                 # channel only once the other is off at the start of that period, so the two
                 # ramps never overlap where the plan's force crosses zero
-                if brk > 0.0 and self.plan.sample(y.t + self.d_brk, "traction") > 0.0:
+                t_b = y.t + self.d_brk
+                trk_then = min(self.plan.sample(t_b, "traction"), self.plan.sample(t_b + T, "traction"))
+                if brk > 0.0 and trk_then > 0.0:
                     brk = 0.0
                 if trk > 0.0 and self.plan.sample(y.t + self.d_trk, "braking") > 0.0:
                     trk = 0.0

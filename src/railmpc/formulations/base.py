@@ -25,7 +25,9 @@ class Plan:
     """A trajectory over position nodes: the controller interpolates it in time.
 
     ``force_n[i]`` is the signed force (traction > 0, braking < 0) held over the
-    interval ``[s_m[i], s_m[i+1]]``; ``t_s`` and ``v_mps`` are node values.
+    interval ``[s_m[i], s_m[i+1]]``; ``t_s`` and ``v_mps`` are node values. A plan made
+    for rate-limited actuators also has ``node_force_n``, the force at each node, linear in
+    time between nodes (``force_n`` is then its interval mean), read by :meth:`ramp_force`.
     """
 
     s_m: FloatArray
@@ -33,6 +35,7 @@ class Plan:
     v_mps: FloatArray
     force_n: FloatArray
     planned_lateness_s: float = 0.0
+    node_force_n: FloatArray | None = None
 
     @property
     def arrival_s(self) -> float:
@@ -51,6 +54,16 @@ class Plan:
             return float(np.interp(x, t, impulse))
 
         return (cumulative(t1) - cumulative(t0)) / (t1 - t0)
+
+    def ramp_force(self, t: float, after_end_n: float) -> float:
+        """The planned force at time ``t`` [N]: linear between the node forces (a plan
+        without them: the interval forces); ``after_end_n`` beyond the plan."""
+        if t >= self.t_s[-1]:
+            return after_end_n
+        if self.node_force_n is None:
+            i = int(np.clip(np.searchsorted(self.t_s, t, side="right") - 1, 0, self.force_n.size - 1))
+            return float(self.force_n[i])
+        return float(np.interp(t, self.t_s, self.node_force_n))
 
 
 @dataclass(frozen=True)
@@ -71,4 +84,4 @@ class SolveResult:
 class Formulation(Protocol):
     """Plans from a predicted state to the stop."""
 
-    def solve(self, t0: float, s0: float, v0: float) -> SolveResult: ...
+    def solve(self, t0: float, s0: float, v0: float, start_force_n: float = 0.0) -> SolveResult: ...

@@ -62,6 +62,14 @@ class ConvexSettings:
         equally good ones, a larger one trades optimality for smoother control.
     tol: Clarabel's gap and feasibility tolerances.
     time_limit_s: Clarabel's time limit per solve (None = no limit).
+    rate_limit_n_per_s: if set, the plan's force moves at most this much per second
+        between neighbouring intervals and away from the force applied at the start
+        (sequential linearisation, see ``ConvexFormulation.solve``).
+    rate_iterations: at most this many solves per re-plan to make the linearisation
+        consistent (a re-plan after a consistent one normally needs one).
+    secant_widen: a traction piece counts as binding where the last plan's speed lies in
+        its window widened by this factor (``ConvexFormulation._secant_rows``).
+    secant_halfwidth: relative half-width of the speed window of the secant of 1/v.
     """
 
     w_rho: float = 1000.0
@@ -74,6 +82,10 @@ class ConvexSettings:
     smoothing: float = 1e-2
     tol: float = 1e-8
     time_limit_s: float | None = None
+    rate_limit_n_per_s: float | None = None
+    rate_iterations: int = 4
+    secant_widen: float = 1.1
+    secant_halfwidth: float = 0.05
 
 
 @dataclass
@@ -129,6 +141,8 @@ class ConvexFormulation:
         lo = np.concatenate(([nodes[0]], nodes[:-1]))
         hi = np.concatenate((nodes[1:], [nodes[-1]]))
         self._vmax = track.speed_limit.minimum(lo, hi)
+        if envelope.fitted:  # fitted pieces hold up to v_top only (beyond it they may grow)
+            self._vmax = np.minimum(self._vmax, envelope.v_top_mps)
         # objective scale: keeps Clarabel's cost vector O(1)
         self._late_w = (
             settings.lateness_weight
@@ -144,6 +158,14 @@ class ConvexFormulation:
         self._P_template = self._smoothing_matrix(n_int)
         self._clarabel_settings = self._make_settings()
         self._robust_settings = self._make_settings(robust=True)
+        # inverse speeds of the last plan per template interval: the linearisation point of
+        # the rate limits (NaN until a plan exists)
+        self._rho_hat = np.full(n_int, np.nan)
+        self._vbar_hat = np.full(n_int, np.nan)  # and their mean speeds (secant rows)
+        self._fbar_hat = np.full(n_int, np.nan)  # and mean forces per unit mass (rate limits)
+        w = settings.secant_widen
+        self._secants = [(p.a / m, p.b / m, p.c / m, p.lo / w, p.hi * w) for p in envelope.pieces if p.a > 0.0]
+        self._sequential = settings.rate_limit_n_per_s is not None or bool(self._secants)
 
     # ------------------------------------------------------------------ assembly
     def _blocks(
@@ -283,8 +305,15 @@ class ConvexFormulation:
         return st
 
     # --------------------------------------------------------------------- solve
-    def solve(self, t0: float, s0: float, v0: float) -> SolveResult:
-        """Plan from the (predicted) state (t0 [s], s0 [m], v0 [m/s]) to the stop."""
+    def solve(self, t0: float, s0: float, v0: float, start_force_n: float = 0.0) -> SolveResult:
+        """Plan from the (predicted) state (t0 [s], s0 [m], v0 [m/s]) to the stop.
+
+        ``start_force_n`` is the signed force the actuators apply at ``t0`` (traction > 0);
+        it matters only with a rate limit (:meth:`_foh_rows`). Rate limits and secant rows
+        (:meth:`_secant_rows`) are linearised at the previous plan; a first plan, or one
+        whose inverse speeds moved more than 5 % from the linearisation point, is solved
+        again from its own (at most ``rate_iterations`` solves).
+        """
         wall0 = time.perf_counter()
         nodes = self.nodes
         min_gap = 0.02 * self.ds_ref
@@ -306,13 +335,18 @@ class ConvexFormulation:
         )
         shift = npr * k0 - (2 + npr)  # template column -> sub-problem column
         ncols = 2 + npr + (self.n_per * (nodes.size - 1) + 1 - npr * k0)
-        tail = [self._tail(blk, k0, shift, ncols) for blk in (self._Z, self._N, self._S)]
-        # initial condition v_q = v0
-        init = sp.csr_matrix(([1.0], ([0], [2])), shape=(1, ncols))
-        # arrival window over all rho: t0 + sum ds rho - late <= t_max ; >= t_min - early
         ds_tail = self._ds[k0:]
-        rho_cols = np.concatenate(([3], 3 + npr * np.arange(1, ds_tail.size + 1)))
         ds_all = np.concatenate((ds0, ds_tail))
+        n_int = ds_all.size
+        rate = self.settings.rate_limit_n_per_s
+        # with a rate limit, the node forces g_0..g_n follow the columns of the template
+        ng = n_int + 1 if rate is not None else 0
+        nx = ncols + ng
+        tail = [self._tail(blk, k0, shift, nx) for blk in (self._Z, self._N, self._S)]
+        # initial condition v_q = v0
+        init = sp.csr_matrix(([1.0], ([0], [2])), shape=(1, nx))
+        # arrival window over all rho: t0 + sum ds rho - late <= t_max ; >= t_min - early
+        rho_cols = np.concatenate(([3], 3 + npr * np.arange(1, ds_tail.size + 1)))
         win = sp.csr_matrix(
             (
                 np.concatenate((ds_all, [-1.0], -ds_all, [-1.0], [-1.0], [-1.0])),
@@ -321,42 +355,188 @@ class ConvexFormulation:
                     np.concatenate((rho_cols, [0], rho_cols, [1], [0], [1])).astype(int),
                 ),
             ),
-            shape=(4, ncols),
+            shape=(4, nx),
         )
         s = self.settings
         win_b = np.array([s.arrival_max_s - t0, -(s.arrival_min_s - t0), 0.0, 0.0])
-        pad = lambda blk: sp.csr_matrix((blk.A.data, blk.A.indices, blk.A.indptr), shape=(blk.A.shape[0], ncols))  # noqa: E731
-        A = sp.vstack([init, pad(fZ), tail[0][0], win, pad(fN), tail[1][0], pad(fS), tail[2][0]], format="csc")
-        b = np.concatenate(([v0], fZ.b, tail[0][1], win_b, fN.b, tail[1][1], fS.b, tail[2][1]))
-        n_eq = 1 + fZ.A.shape[0] + tail[0][0].shape[0]
-        n_in = 4 + fN.A.shape[0] + tail[1][0].shape[0]
-        n_soc = (fS.A.shape[0] + tail[2][0].shape[0]) // 3
+        if not np.isfinite(s.arrival_max_s):
+            win_b[0] = 1e9
+        pad = lambda blk: sp.csr_matrix((blk.A.data, blk.A.indices, blk.A.indptr), shape=(blk.A.shape[0], nx))  # noqa: E731
+        eq_A = [init, pad(fZ), tail[0][0]]
+        eq_b = [np.array([v0]), fZ.b, tail[0][1]]
+        in_A = [win, pad(fN), tail[1][0]]
+        in_b = [win_b, fN.b, tail[1][1]]
+        soc_A = sp.vstack([pad(fS), tail[2][0]], format="csr")
+        soc_b = np.concatenate((fS.b, tail[2][1]))
+        n_soc = soc_A.shape[0] // 3
         q = np.concatenate(
             (
                 [self._late_w * self._qscale, self._late_w * self._qscale],
                 self._cost(ds0)[:npr],
                 self._q_template[npr * k0 :],
+                np.zeros(ng),
             )
         )
-        if not np.isfinite(s.arrival_max_s):
-            win_b[0] = 1e9
-            b[n_eq] = 1e9
-        cones = [clarabel.ZeroConeT(n_eq), clarabel.NonnegativeConeT(n_in)] + [clarabel.SecondOrderConeT(3)] * n_soc
-        P = self._sub_P(k0, ncols)
-        sol = clarabel.DefaultSolver(P, q, A, b, cones, self._clarabel_settings).solve()
-        status = _status(sol.status)
-        solver_time, iterations = float(sol.solve_time), int(sol.iterations)
-        if status is SolveStatus.FAILED:  # numerical trouble on the fast path: retry robustly
-            sol = clarabel.DefaultSolver(P, q, A, b, cones, self._robust_settings).solve()
+        P = self._sub_P(k0, nx)
+        rho_hat = np.concatenate((self._rho_hat[k0 - 1 : k0], self._rho_hat[k0:]))
+        vbar_hat = np.concatenate((self._vbar_hat[k0 - 1 : k0], self._vbar_hat[k0:]))
+        fbar_hat = np.concatenate((self._fbar_hat[k0 - 1 : k0], self._fbar_hat[k0:]))
+        solver_time, iterations = 0.0, 0
+        for _ in range(max(1, s.rate_iterations) if self._sequential else 1):
+            lin = self._sequential and bool(np.all(np.isfinite(rho_hat)))
+            e_A, e_b, i_A, i_b = list(eq_A), list(eq_b), list(in_A), list(in_b)
+            if rate is not None:
+                foh = self._foh_rows(ds_all, (rho_hat, fbar_hat) if lin else None, rate, start_force_n, ncols, nx)
+                e_A.append(foh[0])
+                e_b.append(foh[1])
+                i_A.append(foh[2])
+                i_b.append(foh[3])
+            if lin and self._secants:
+                sec_A, sec_b = self._secant_rows(vbar_hat, nx)
+                i_A.append(sec_A)
+                i_b.append(sec_b)
+            A = sp.vstack(e_A + i_A + [soc_A], format="csc")
+            b = np.concatenate(e_b + i_b + [soc_b])
+            n_eq = sum(a.shape[0] for a in e_A)
+            n_in = sum(a.shape[0] for a in i_A)
+            cones = [clarabel.ZeroConeT(n_eq), clarabel.NonnegativeConeT(n_in)] + [clarabel.SecondOrderConeT(3)] * n_soc
+            sol = clarabel.DefaultSolver(P, q, A, b, cones, self._clarabel_settings).solve()
             status = _status(sol.status)
             solver_time += float(sol.solve_time)
             iterations += int(sol.iterations)
+            if status is SolveStatus.FAILED:  # numerical trouble on the fast path: retry robustly
+                sol = clarabel.DefaultSolver(P, q, A, b, cones, self._robust_settings).solve()
+                status = _status(sol.status)
+                solver_time += float(sol.solve_time)
+                iterations += int(sol.iterations)
+            if status not in (SolveStatus.OPTIMAL, SolveStatus.INACCURATE) or not self._sequential:
+                break
+            x = np.asarray(sol.x)
+            rho = x[3 : 2 + npr * n_int : npr]
+            v = x[2 : 3 + npr * n_int : npr]
+            vbar = 0.5 * (v[:-1] + v[1:])
+            fbar_hat = x[4 : 2 + npr * n_int : npr] / rho
+            # consistent: inverse speeds within 5 % of the linearisation point, and speeds
+            # inside the windows of the secants they were given
+            done = lin and float(np.max(np.abs(rho / rho_hat - 1.0))) <= 0.05
+            if done and self._secants:
+                v_moved = float(np.max(np.abs(vbar / np.maximum(vbar_hat, 1e-6) - 1.0)))
+                done = v_moved <= s.secant_halfwidth
+            rho_hat, vbar_hat = rho, vbar
+            if done:
+                break
         wall = time.perf_counter() - wall0
         if status not in (SolveStatus.OPTIMAL, SolveStatus.INACCURATE):
             return SolveResult(status, None, wall, solver_time, iterations, np.nan, np.nan)
         x = np.asarray(sol.x)
-        plan, gap = self._extract(x, t0, s0, k0, ds_all)
+        if self._sequential:  # the next re-plan linearises at this plan
+            self._rho_hat[k0:], self._rho_hat[k0 - 1] = rho_hat[1:], rho_hat[0]
+            self._vbar_hat[k0:], self._vbar_hat[k0 - 1] = vbar_hat[1:], vbar_hat[0]
+            self._fbar_hat[k0:], self._fbar_hat[k0 - 1] = fbar_hat[1:], fbar_hat[0]
+        node_force = None if rate is None else x[ncols:] * self.model.mass_kg
+        plan, gap = self._extract(x[:ncols], t0, s0, k0, ds_all, node_force)
         return SolveResult(status, plan, wall, solver_time, iterations, float(sol.obj_val) / self._qscale, gap)
+
+    def _secant_rows(self, vbar_hat: FloatArray, ncols: int) -> tuple[sp.csr_matrix, FloatArray]:
+        """Rows ``A x <= b``: the binding traction pieces in secant form.
+
+        The piece form ``gamma <= a rho + b + c v_bar`` grows with ``rho``: where the
+        relaxation ``rho >= 1/v_bar`` is not tight, the plan can buy traction it does not
+        have by inflating ``rho`` (field weakening, 3 pieces: relaxation gaps of 0.5 and a
+        plan 10 % faster than the train can run). Each interval whose last-plan speed
+        ``v_hat`` lies in a piece's (widened) window also gets that piece with ``rho``
+        replaced by the secant ``l`` of ``1/v`` over ``v_hat (1 -+ eps)``: ``l >= 1/v`` there
+        (so the true envelope is kept, short of a relative ``eps^2``) and ``l`` does not
+        grow with ``rho``. Outside ``v_hat (1 -+ eps)`` the secant form is stricter than the
+        piece, so a plan whose speeds moved is solved again from its own speeds.
+        """
+        npr = self.n_per
+        eps = self.settings.secant_halfwidth
+        vh = np.maximum(vbar_hat, 1e-6)
+        p0 = 1.0 / (vh * (1.0 - eps)) + 1.0 / (vh * (1.0 + eps))
+        p1 = -1.0 / (vh**2 * (1.0 - eps**2))
+        rows, cols, vals, rhs = [], [], [], []
+        r = 0
+        for a, b, c, lo, hi in self._secants:
+            idx = np.flatnonzero((vbar_hat >= lo) & (vbar_hat <= hi))
+            if idx.size == 0:
+                continue
+            k_v = 0.5 * (-a * p1[idx] - c)
+            rr = r + np.arange(idx.size)
+            rows += [rr, rr, rr]
+            cols += [4 + npr * idx, 2 + npr * idx, 2 + npr * (idx + 1)]
+            vals += [np.ones(idx.size), k_v, k_v]
+            rhs.append(a * p0[idx] + b)
+            r += idx.size
+        if r == 0:
+            return sp.csr_matrix((0, ncols)), np.zeros(0)
+        A = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(r, ncols))
+        return A, np.concatenate(rhs)
+
+    def _foh_rows(
+        self,
+        ds: FloatArray,
+        hat: tuple[FloatArray, FloatArray] | None,
+        rate: float,
+        f_start: float,
+        ncols: int,
+        nx: int,
+    ) -> tuple[sp.csr_matrix, FloatArray, sp.csr_matrix, FloatArray]:
+        """Rows of the rate-limited (first-order-hold) force: ``(A_eq, b_eq, A_in, b_in)``.
+
+        A rate-limited actuator cannot hold a force per interval and jump between them, so
+        the force is linear in time between node values g_k (per unit mass, columns
+        ``ncols..``): g_0 = the applied force; |g_{k+1} - g_k| <= (mu/m) ds_k rho_k (exact:
+        linear in rho); -B_max <= g_k <= U; and the interval's impulse per metre
+        gamma_k = rho_k f_k with f_k = (g_k + g_{k+1}) / 2, linearised at the last plan's
+        (rho_hat_k, f_hat_k): gamma_k = rho_hat_k f_k + f_hat_k (rho_k - rho_hat_k), so the
+        impulse grows with the interval's duration (with rho frozen, a first interval from
+        rest is infeasible: the train could never get going). Without ``hat`` the g are
+        only tied to the bounds and the rate limit, and the caller solves again from the
+        plan.
+        """
+        n = ds.size
+        m = self.model.mass_kg
+        g = ncols + np.arange(n + 1)
+        rho = 3 + self.n_per * np.arange(n)
+        k = np.arange(n)
+        # equalities: gamma_k - rho_hat_k f_k - f_hat_k (rho_k - rho_hat_k) = 0
+        er: list[NDArray[np.int64]] = []
+        ec: list[NDArray[np.int64]] = []
+        ev: list[FloatArray] = []
+        eb = [np.zeros(0)]
+        n_eq = 0
+        if hat is not None:
+            rho_hat, f_hat = hat
+            gam = 4 + self.n_per * k
+            er += [k, k, k, k]
+            ec += [gam, g[:-1], g[1:], rho]
+            ev += [np.ones(n), -0.5 * rho_hat, -0.5 * rho_hat, -f_hat]
+            eb.append(-f_hat * rho_hat)
+            n_eq += n
+        if n_eq:
+            A_eq = sp.csr_matrix((np.concatenate(ev), (np.concatenate(er), np.concatenate(ec))), shape=(n_eq, nx))
+        else:
+            A_eq = sp.csr_matrix((0, nx))
+        # inequalities: +-(g_{k+1} - g_k) - (mu/m) ds_k rho_k <= 0 ; g_k <= U ; -g_k <= B ;
+        # f_s - delta <= g_0 <= f_s: a traction force the train applies may lie above the
+        # fitted (inner) envelope by up to the fit's gap delta, so the plan may start that
+        # much lower rather than be infeasible
+        mu = rate / m
+        fs = f_start / m
+        delta = self.envelope.worst_gap_n / m if fs > 0.0 else 0.0
+        r0 = 4 * n + 2
+        nodes = np.arange(n + 1)
+        ir = [2 * k, 2 * k, 2 * k, 2 * k + 1, 2 * k + 1, 2 * k + 1, 2 * n + nodes, 3 * n + 1 + nodes]
+        ir += [np.array([r0, r0 + 1])]
+        ic = [g[1:], g[:-1], rho, g[1:], g[:-1], rho, g, g, g[:1].repeat(2)]
+        iv = [np.ones(n), -np.ones(n), -mu * ds, -np.ones(n), np.ones(n), -mu * ds, np.ones(n + 1), -np.ones(n + 1)]
+        iv += [np.array([1.0, -1.0])]
+        ib = np.concatenate(
+            (np.zeros(2 * n), np.full(n + 1, self._cap), np.full(n + 1, self._bmax), [fs + 1e-9, -(fs - delta) + 1e-9])
+        )
+        A_in = sp.csr_matrix((np.concatenate(iv), (np.concatenate(ir), np.concatenate(ic))), shape=(r0 + 2, nx))
+        return A_eq, np.concatenate(eb), A_in, ib
 
     def _sub_P(self, k0: int, ncols: int) -> sp.csc_matrix:
         """The smoothing term over [fresh first interval, template intervals k0..]."""
@@ -385,7 +565,9 @@ class ConvexFormulation:
         sub = sp.csr_matrix((A.data[lo:], A.indices[lo:] - shift, indptr), shape=(A.shape[0] - r0, ncols))
         return sub, blk.b[r0:]
 
-    def _extract(self, x: FloatArray, t0: float, s0: float, k0: int, ds: FloatArray) -> tuple[Plan, float]:
+    def _extract(
+        self, x: FloatArray, t0: float, s0: float, k0: int, ds: FloatArray, node_force_n: FloatArray | None
+    ) -> tuple[Plan, float]:
         npr = self.n_per
         n = ds.size
         body = x[2:]
@@ -397,7 +579,7 @@ class ConvexFormulation:
         gap = float(np.max(np.abs(rho * vbar - 1.0)))
         t_nodes = t0 + np.concatenate(([0.0], np.cumsum(ds * rho)))
         force = self.model.mass_kg * gam / rho
-        return Plan(s_nodes, t_nodes, np.maximum(v, 0.0), force, float(x[0])), gap
+        return Plan(s_nodes, t_nodes, np.maximum(v, 0.0), force, float(x[0]), node_force_n), gap
 
 
 def _status(st: object) -> SolveStatus:

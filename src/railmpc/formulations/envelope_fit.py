@@ -24,11 +24,17 @@ from railmpc.train import EnvelopeKind, TractionEnvelope
 
 @dataclass(frozen=True)
 class QuadraticPiece:
-    """``F_max(v) >= a + b v + c v^2`` [N] on the fitted speed range."""
+    """``F_max(v) >= a + b v + c v^2`` [N] on the piece's speed window ``[lo, hi]``.
+
+    In the SOCP the piece reads ``gamma <= a rho + b + c v_bar``; the window tells the
+    SOCP where the piece binds (its secant rows, ``ConvexFormulation._secant_rows``).
+    """
 
     a: float
     b: float
     c: float
+    lo: float = 0.0  # window [m/s]
+    hi: float = np.inf
 
     def __call__(self, v: np.ndarray) -> np.ndarray:
         return self.a + self.b * v + self.c * v**2
@@ -40,6 +46,7 @@ class EnvelopeFit:
     pieces: tuple[QuadraticPiece, ...]
     v_top_mps: float  # pieces lie under the curve on [0, v_top]
     worst_gap_n: float  # max of (true curve - fitted curve) on [0, v_top]
+    fitted: bool = False  # pieces fitted on [0, v_top] only (else exact at every speed)
 
     def max_force(self, v: np.ndarray) -> np.ndarray:
         out = np.full_like(np.asarray(v, dtype=float), self.cap_n)
@@ -97,10 +104,10 @@ def fit_envelope(env: TractionEnvelope, v_top_mps: float, n_pieces: int = 3) -> 
         # on a 20x finer grid of its window, so the bound holds between grid points too
         fine = np.linspace(max(lo, v_knee), hi, 20 * max(int(window.sum()), 2))
         excess = float(np.max(a + b * fine + c * fine**2 - env.max_force(fine)))
-        pieces.append(QuadraticPiece(a - max(excess, 0.0) - 1e-12, b, c))
+        pieces.append(QuadraticPiece(a - max(excess, 0.0) - 1e-12, b, c, float(lo), float(hi)))
     fit = EnvelopeFit(cap, tuple(pieces), v_top_mps, 0.0)
     fine = np.linspace(0.0, v_top_mps, 20 * grid.size)
     gap = env.max_force(fine) - fit.max_force(fine)
     if np.any(gap < -1e-9):
         raise RuntimeError("traction envelope fit is not a lower bound (internal error)")
-    return EnvelopeFit(cap, tuple(pieces), v_top_mps, float(np.max(gap)))
+    return EnvelopeFit(cap, tuple(pieces), v_top_mps, float(np.max(gap)), fitted=True)

@@ -107,6 +107,7 @@ def build(spec: ScenarioSpec) -> Built:
         arrival_min_s=sch.arrival_min_s,
         arrival_max_s=sch.arrival_max_s,
         tol=ctl.solver_tol,
+        rate_limit_n_per_s=model.command_rate_limit_n_per_s,
     )
     formulation = ConvexFormulation(ctl_model, track, nodes, envelope, settings)
     predictor = Predictor(ctl_model, track, sim.period_s, sim.substeps)
