@@ -70,6 +70,8 @@ class ConvexSettings:
     secant_widen: a traction piece counts as binding where the last plan's speed lies in
         its window widened by this factor (``ConvexFormulation._secant_rows``).
     secant_halfwidth: relative half-width of the speed window of the secant of 1/v.
+    node_smoothing: weight of sum (g_{k+1} - g_k)^2 over the node forces per unit mass of
+        a rate-limited plan (``ConvexFormulation._node_smoothing``).
     """
 
     w_rho: float = 1000.0
@@ -85,6 +87,7 @@ class ConvexSettings:
     rate_limit_n_per_s: float | None = None
     rate_iterations: int = 4
     secant_widen: float = 1.1
+    node_smoothing: float = 1e-4
     secant_halfwidth: float = 0.05
 
 
@@ -163,6 +166,7 @@ class ConvexFormulation:
         self._rho_hat = np.full(n_int, np.nan)
         self._vbar_hat = np.full(n_int, np.nan)  # and their mean speeds (secant rows)
         self._fbar_hat = np.full(n_int, np.nan)  # and mean forces per unit mass (rate limits)
+        self._stop_hat: tuple[float, float] | None = None  # last plan's (v, f) into the stop
         w = settings.secant_widen
         self._secants = [(p.a / m, p.b / m, p.c / m, p.lo / w, p.hi * w) for p in envelope.pieces if p.a > 0.0]
         self._sequential = settings.rate_limit_n_per_s is not None or bool(self._secants)
@@ -345,11 +349,16 @@ class ConvexFormulation:
         tail = [self._tail(blk, k0, shift, nx) for blk in (self._Z, self._N, self._S)]
         # initial condition v_q = v0
         init = sp.csr_matrix(([1.0], ([0], [2])), shape=(1, nx))
+        # duration of each interval per unit rho (ds, the last one corrected: see
+        # _stop_time_factor)
+        kappa = self._stop_time_factor()
+        dt_per_rho = ds_all.copy()
+        dt_per_rho[-1] *= kappa
         # arrival window over all rho: t0 + sum ds rho - late <= t_max ; >= t_min - early
         rho_cols = np.concatenate(([3], 3 + npr * np.arange(1, ds_tail.size + 1)))
         win = sp.csr_matrix(
             (
-                np.concatenate((ds_all, [-1.0], -ds_all, [-1.0], [-1.0], [-1.0])),
+                np.concatenate((dt_per_rho, [-1.0], -dt_per_rho, [-1.0], [-1.0], [-1.0])),
                 (
                     np.concatenate((np.zeros(ds_all.size), [0], np.ones(ds_all.size), [1], [2], [3])).astype(int),
                     np.concatenate((rho_cols, [0], rho_cols, [1], [0], [1])).astype(int),
@@ -377,7 +386,10 @@ class ConvexFormulation:
                 np.zeros(ng),
             )
         )
+        q[rho_cols[-1]] *= kappa
         P = self._sub_P(k0, nx)
+        if ng:  # the node forces: the same smoothing (against their own odd-even mode)
+            P = P + self._node_smoothing(ncols, ng, nx)
         rho_hat = np.concatenate((self._rho_hat[k0 - 1 : k0], self._rho_hat[k0:]))
         vbar_hat = np.concatenate((self._vbar_hat[k0 - 1 : k0], self._vbar_hat[k0:]))
         fbar_hat = np.concatenate((self._fbar_hat[k0 - 1 : k0], self._fbar_hat[k0:]))
@@ -434,7 +446,8 @@ class ConvexFormulation:
             self._vbar_hat[k0:], self._vbar_hat[k0 - 1] = vbar_hat[1:], vbar_hat[0]
             self._fbar_hat[k0:], self._fbar_hat[k0 - 1] = fbar_hat[1:], fbar_hat[0]
         node_force = None if rate is None else x[ncols:] * self.model.mass_kg
-        plan, gap = self._extract(x[:ncols], t0, s0, k0, ds_all, node_force)
+        plan, gap = self._extract(x[:ncols], t0, s0, k0, ds_all, dt_per_rho, node_force)
+        self._stop_hat = (float(plan.v_mps[-2]), float(plan.force_n[-1]) / self.model.mass_kg)
         return SolveResult(status, plan, wall, solver_time, iterations, float(sol.obj_val) / self._qscale, gap)
 
     def _secant_rows(self, vbar_hat: FloatArray, ncols: int) -> tuple[sp.csr_matrix, FloatArray]:
@@ -514,6 +527,14 @@ class ConvexFormulation:
             ev += [np.ones(n), -0.5 * rho_hat, -0.5 * rho_hat, -f_hat]
             eb.append(-f_hat * rho_hat)
             n_eq += n
+        # the last interval ends at rest: there most of the distance is run in its first
+        # moments, so a force ramp's time mean (what the dynamics use) is far from its
+        # distance mean (what stops the train); hold the force constant over it (exact)
+        er.append(np.array([n_eq, n_eq]))
+        ec.append(g[-2:])
+        ev.append(np.array([1.0, -1.0]))
+        eb.append(np.zeros(1))
+        n_eq += 1
         if n_eq:
             A_eq = sp.csr_matrix((np.concatenate(ev), (np.concatenate(er), np.concatenate(ec))), shape=(n_eq, nx))
         else:
@@ -537,6 +558,40 @@ class ConvexFormulation:
         )
         A_in = sp.csr_matrix((np.concatenate(iv), (np.concatenate(ir), np.concatenate(ic))), shape=(r0 + 2, nx))
         return A_eq, np.concatenate(eb), A_in, ib
+
+    def _stop_time_factor(self) -> float:
+        """kappa: the true duration of the last interval, which ends at rest, over the
+        plan's ``ds rho`` (``2 ds / v`` at ``rho v_bar = 1``), at the last plan's entry
+        speed v and force f. ``2 ds / v`` is exact for a constant deceleration; the
+        resistance falls with speed, so a train coasting or braking gently to rest takes
+        longer (coasting in from 2.4 m/s on the thesis train: 21.7 s, not 20.5 s), and
+        without the factor the plan arrives that much late. 1 without a last plan."""
+        if self._stop_hat is None:
+            return 1.0
+        v1, f = self._stop_hat
+        if v1 <= 1e-3:
+            return 1.0
+        x, w = np.polynomial.legendre.leggauss(32)
+        v = 0.5 * v1 * (x + 1.0)
+        decel = self._ca - self._grade[-1] + self._cb * v + self._cc * v**2 - f
+        if np.any(decel <= 1e-9):
+            return 1.0
+        t_true = 0.5 * v1 * float(np.sum(w / decel))
+        dist = 0.5 * v1 * float(np.sum(w * v / decel))
+        return t_true * v1 / (2.0 * dist)
+
+    def _node_smoothing(self, ncols: int, ng: int, nx: int) -> sp.csc_matrix:
+        """Upper-triangular P of node_smoothing * sum_k (g_{k+1} - g_k)^2 over the node
+        forces: they enter the dynamics only through interval means, so alternating node
+        values cost nothing but make the actuators chatter between traction and braking."""
+        w = 2.0 * self.settings.node_smoothing
+        g = ncols + np.arange(ng)
+        diag = np.full(ng, 2.0 * w)
+        diag[0] = diag[-1] = w
+        rows = np.concatenate((g, g[:-1]))
+        cols = np.concatenate((g, g[1:]))
+        vals = np.concatenate((diag, np.full(ng - 1, -w)))
+        return sp.csc_matrix((vals, (rows, cols)), shape=(nx, nx))
 
     def _sub_P(self, k0: int, ncols: int) -> sp.csc_matrix:
         """The smoothing term over [fresh first interval, template intervals k0..]."""
@@ -566,7 +621,14 @@ class ConvexFormulation:
         return sub, blk.b[r0:]
 
     def _extract(
-        self, x: FloatArray, t0: float, s0: float, k0: int, ds: FloatArray, node_force_n: FloatArray | None
+        self,
+        x: FloatArray,
+        t0: float,
+        s0: float,
+        k0: int,
+        ds: FloatArray,
+        dt_per_rho: FloatArray,
+        node_force_n: FloatArray | None,
     ) -> tuple[Plan, float]:
         npr = self.n_per
         n = ds.size
@@ -577,7 +639,7 @@ class ConvexFormulation:
         s_nodes = np.concatenate(([s0], self.nodes[k0:]))
         vbar = 0.5 * (v[:-1] + v[1:])
         gap = float(np.max(np.abs(rho * vbar - 1.0)))
-        t_nodes = t0 + np.concatenate(([0.0], np.cumsum(ds * rho)))
+        t_nodes = t0 + np.concatenate(([0.0], np.cumsum(dt_per_rho * rho)))
         force = self.model.mass_kg * gam / rho
         return Plan(s_nodes, t_nodes, np.maximum(v, 0.0), force, float(x[0]), node_force_n), gap
 
