@@ -79,8 +79,8 @@ class Algorithm2Controller:
                 T = self.period_s
                 # traction comes off one period early (see Algorithm1Controller.step): where
                 # the plan crosses from traction to braking, braking can then start when the
-                # plan starts it instead of a period late, which the ramp at its limit
-                # cannot make up (1.6-1.8 m past the stop in the min-time runs)
+                # plan starts it without the two ramps overlapping in that period (without
+                # it the min-time runs had traction and braking on together for 0.05-0.07 s)
                 trk = min(trk, self.plan.sample(y.t + self.d_trk + 2 * T, "traction"))
                 # a rate-limited actuator ramps over the period its command acts in: start a
                 # channel only once the other is off at the start of that period, so the two

@@ -504,9 +504,15 @@ class NonconvexFormulation:
         keep = np.concatenate(([True], dtau > 0))  # drop collapsed tau nodes
         if foh and kt:
             keep[0] = False  # tau node 0 is the time region's last knot (continuity)
-        kt += list(t_tau[keep])
-        ktrk += list(np.maximum(F[keep], 0.0))
-        kbrk += list(np.maximum(-F[keep], 0.0))
+        tk, fk = t_tau[keep], F[keep]
+        if foh:  # the signed force is linear between knots: a knot where it crosses zero
+            cross = np.flatnonzero(fk[:-1] * fk[1:] < 0.0)
+            tc = tk[cross] + (tk[cross + 1] - tk[cross]) * fk[cross] / (fk[cross] - fk[cross + 1])
+            tk = np.insert(tk, cross + 1, tc)
+            fk = np.insert(fk, cross + 1, 0.0)
+        kt += list(tk)
+        ktrk += list(np.maximum(fk, 0.0))
+        kbrk += list(np.maximum(-fk, 0.0))
         keep[0] = True
         self._warm = _Warm(
             t_nodes=t_nodes[np.concatenate((np.ones(n_cc, bool), keep))],
