@@ -11,6 +11,7 @@ does not know about the delay would.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from enum import StrEnum
 from typing import Protocol
@@ -122,11 +123,13 @@ class Algorithm1Controller:
             # in, so each command is the plan's force at the end of that period
             T = self.period_s
             force = self.plan.ramp_force(tau + T, after_end_n=-self.hold_brake_n)
-            if force > 0.0:
-                # traction comes off one period early: where the plan crosses from traction
-                # to braking, braking may then start in the period the plan starts it in
-                # instead of a period late (the channels never overlap: braking waits for
-                # traction to be off), which cannot be made up with the ramp at its limit
+            end = tau + T + force / self.rate_limit + 2 * T if force > 0.0 else -math.inf
+            if force > 0.0 and self.plan.ramp_force(end, after_end_n=-self.hold_brake_n) <= 0.0:
+                # on the plan's final traction ramp-down (traction would be off within the
+                # time the ramp takes), traction runs one period early, so braking may start
+                # in the period the plan starts it in instead of a period late (the channels
+                # never overlap: braking waits for traction to be off), which could not be
+                # made up with the ramp at its limit
                 force = max(min(force, self.plan.ramp_force(tau + 2 * T, after_end_n=-self.hold_brake_n)), 0.0)
         else:
             force = self.plan.mean_force(tau, tau + self.period_s, after_end_n=-self.hold_brake_n)

@@ -12,6 +12,8 @@ and both channels are read at ``t``.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from railmpc.controllers.algorithm1 import DelayMode, SolveRecord
@@ -77,11 +79,14 @@ class Algorithm2Controller:
             brk = self.plan.sample(y.t + self.d_brk + lead, "braking")
             if self.formulation.first_order_hold:
                 T = self.period_s
-                # traction comes off one period early (see Algorithm1Controller.step): where
-                # the plan crosses from traction to braking, braking can then start when the
-                # plan starts it without the two ramps overlapping in that period (without
-                # it the min-time runs had traction and braking on together for 0.05-0.07 s)
-                trk = min(trk, self.plan.sample(y.t + self.d_trk + 2 * T, "traction"))
+                # on the plan's final traction ramp-down (traction would be off within the
+                # time the ramp takes), traction runs one period early (see
+                # Algorithm1Controller.step): braking can then start when the plan starts it
+                # without the two ramps overlapping in that period (without it the min-time
+                # runs had both on together for 0.05-0.07 s)
+                t_a, mu = y.t + self.d_trk + T, self.rate_limit or math.inf
+                if trk > 0.0 and self.plan.sample(t_a + trk / mu + 2 * T, "traction") <= 0.0:
+                    trk = min(trk, self.plan.sample(t_a + T, "traction"))
                 # a rate-limited actuator ramps over the period its command acts in: start a
                 # channel only once the other is off at the start of that period, so the two
                 # ramps never overlap where the plan's force crosses zero
