@@ -81,18 +81,3 @@ def test_failed_solves_keep_the_last_plan_and_are_counted() -> None:
     assert m.failed_solves == sum(1 for r in log.solves if r.status is SolveStatus.FAILED) > 100
     assert abs(m.stop_error_m) <= 0.3
     assert m.max_overspeed_mps <= 0.05
-
-
-def test_tp2_min_energy_compensated_meets_the_targets() -> None:
-    """Unequal delays 1.4 / 2.8 s, nonconvex Algorithm 2 (issue #3 targets): on the mark,
-    on time, no overspeed, never both channels at the plant, issued commands within the
-    0.2 N/s rate limits, no failed or over-budget re-solve."""
-    m = _run("thesis-tp2-min-energy-short").metrics
-    assert m.status == "arrived"
-    assert abs(m.stop_error_m) <= 0.3, f"stop error {m.stop_error_m:+.3f} m"
-    assert m.lateness_s <= 0.5
-    assert m.max_overspeed_mps <= 0.05
-    assert m.both_applied_s == 0.0
-    assert m.max_traction_cmd_rate_n_per_s <= 0.2 + 1e-9
-    assert m.max_braking_cmd_rate_n_per_s <= 0.2 + 1e-9
-    assert m.failed_solves == 0 and m.budget_exceeded == 0

@@ -147,10 +147,15 @@ def test_signed_force_split_has_the_complementarity_optimum() -> None:
     assert res.plan.arrival_s == pytest.approx(t_comp, rel=2e-3)
 
 
-@pytest.mark.parametrize("name", ["thesis-tp2-min-time-short-equalize", "thesis-tp2-min-energy-long-equalize"])
-def test_equalized_convex_meets_the_targets_on_the_rate_limited_plant(name: str) -> None:
-    """Traction padded to the braking delay, convex Algorithm 1 with the 0.2 N/s rate
-    limits in its plan (first-order hold): on the mark, on time, never both channels."""
+@pytest.mark.parametrize(
+    "name",
+    ["thesis-tp2-min-energy-short", "thesis-tp2-min-time-short-equalize", "thesis-tp2-min-energy-long-equalize"],
+)
+def test_unequal_delay_runs_meet_the_targets(name: str) -> None:
+    """Issue #3 targets on the 1.4 / 2.8 s (3.5 / 7.0 s) plant with 0.2 N/s rate limits,
+    for Algorithm 2 (compensate) and for the delay-equalising convex Algorithm 1 with the
+    rate limits in its plan: on the mark, on time, no overspeed, never both channels at
+    the plant, issued commands within the rate limits, no failed or over-budget solve."""
     m = run(load_scenario(name)).metrics
     assert m.status == "arrived"
     assert abs(m.stop_error_m) <= 0.3, f"stop error {m.stop_error_m:+.3f} m"
@@ -159,4 +164,4 @@ def test_equalized_convex_meets_the_targets_on_the_rate_limited_plant(name: str)
     assert m.both_applied_s == 0.0
     assert m.max_traction_cmd_rate_n_per_s <= 0.2 + 1e-9
     assert m.max_braking_cmd_rate_n_per_s <= 0.2 + 1e-9
-    assert m.failed_solves == 0
+    assert m.failed_solves == 0 and m.budget_exceeded == 0
