@@ -165,3 +165,14 @@ def test_unequal_delay_runs_meet_the_targets(name: str) -> None:
     assert m.max_traction_cmd_rate_n_per_s <= 0.2 + 1e-9
     assert m.max_braking_cmd_rate_n_per_s <= 0.2 + 1e-9
     assert m.failed_solves == 0 and m.budget_exceeded == 0
+
+
+def test_ignoring_unequal_delays_overshoots() -> None:
+    """The delay-blind NLP believes its braking acts at once: it runs past the stop by
+    metres where Algorithm 2 stops on the mark (thesis Fig. 8.9 vs 8.11). A 2.8 s braking
+    delay at 16.8 m/s is 47 m at speed before braking starts; 10 m is a floor well short
+    of that, so the check does not hinge on how much the re-plans recover."""
+    blind = run(load_scenario("thesis-tp2-min-time-short-ignore")).metrics
+    aware = run(load_scenario("thesis-tp2-min-time-short")).metrics
+    assert abs(aware.stop_error_m) <= 0.3
+    assert blind.stop_error_m >= 10.0, f"ignore stopped at {blind.stop_error_m:+.2f} m"
