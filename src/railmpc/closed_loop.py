@@ -23,6 +23,9 @@ class Controller(Protocol):
     @property
     def budget_exceeded(self) -> int: ...  # re-solves stopped by their wall-clock budget
 
+    @property
+    def finished(self) -> bool: ...  # nothing left to plan: the controller holds the train
+
     def step(self, y: Measurement) -> Command: ...
 
 
@@ -60,14 +63,16 @@ def simulate(
     timeout_s: float,
     on_period: Callable[[Measurement], None] | None = None,
 ) -> TripLog:
-    """Run the loop until the train rests after departing or ``timeout_s`` passes.
+    """Run the loop until the train rests after departing with the controller finished (a
+    train that stops short, or is stopped by process noise at departure, goes on), or
+    until ``timeout_s`` passes.
 
     ``on_period`` (optional) sees every measurement, e.g. to drive a progress bar.
     """
     rows: list[tuple[float, ...]] = []
     while True:
         y = plant.measure()
-        if plant.at_rest_after_departure or y.t >= timeout_s - 1e-9:
+        if (plant.at_rest_after_departure and controller.finished) or y.t >= timeout_s - 1e-9:
             break
         if on_period is not None:
             on_period(y)
@@ -87,7 +92,7 @@ def simulate(
         )
     arr = np.asarray(rows, dtype=float).reshape(-1, 8)
     st, mon = plant.state, plant.monitor
-    arrived = plant.at_rest_after_departure
+    arrived = plant.at_rest_after_departure and controller.finished
     return TripLog(
         t_s=arr[:, 0],
         s_m=arr[:, 1],

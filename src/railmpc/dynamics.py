@@ -141,6 +141,7 @@ class _FastModel:
     def __init__(self, train: Train, track: Track) -> None:
         self.m = train.mass_kg
         self.a, self.b, self.c = train.davis_a_n, train.davis_b_n_per_mps, train.davis_c_n_per_mps2
+        self.extra_force_n = 0.0  # a disturbance force [N] (process noise), held by the caller
         env = train.traction
         self.kind = env.kind
         self.cap = env.max_force_n
@@ -149,9 +150,15 @@ class _FastModel:
         self.coef = env.coefficients or (0.0, 0.0, 0.0)
         self.env = env
         self.g_starts = list(track.gradient.starts_m)
-        self.g_forces = [-self.m * GRAVITY_MPS2 * x for x in track.gradient.values]
+        self._sines = list(track.gradient.values)
+        self.g_forces = [-self.m * GRAVITY_MPS2 * x for x in self._sines]
         self.l_starts = list(track.speed_limit.starts_m)
         self.l_values = list(track.speed_limit.values)
+
+    def set_mass(self, mass_kg: float) -> None:
+        """Use ``mass_kg`` from now on (an estimated mass); grade forces scale with it."""
+        self.m = mass_kg
+        self.g_forces = [-mass_kg * GRAVITY_MPS2 * x for x in self._sines]
 
     def max_traction(self, v: float) -> float:
         kind, cap = self.kind, self.cap
@@ -179,7 +186,7 @@ class _FastModel:
         """(acceleration [m/s^2], applied traction [N]) of a moving train."""
         trk = min(f_trk, self.max_traction(v)) if f_trk > 0 else 0.0
         drag = self.a + self.b * v + self.c * v * v
-        return (trk - f_brk - drag + self.grade(s)) / self.m, trk
+        return (trk - f_brk - drag + self.grade(s) + self.extra_force_n) / self.m, trk
 
 
 def integrate(
@@ -205,7 +212,7 @@ def integrate(
         s, v = state.s, state.v
         if not state.moving:
             forward = (min(f_trk, model.max_traction(0.0)) if f_trk > 0 else 0.0) - f_brk
-            if forward + model.grade(s) > model.a:
+            if forward + model.grade(s) + model.extra_force_n > model.a:
                 state.moving = True
                 state.departed = True
         if state.moving:

@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
+
+import numpy as np
 
 from railmpc.dynamics import Actuators, KinematicState, StepMonitor, fast_model, integrate
 from railmpc.track import Track
@@ -57,6 +60,24 @@ class PeriodRecord:
     braking_applied_n: float
 
 
+@dataclass(frozen=True)
+class Disturbance:
+    """What the real world adds (thesis Sec. 8.2.4): Gaussian sensor noise on position and
+    speed, and a uniform random acceleration, held over each control period and applied
+    as the force ``true mass * a``. ``seed`` makes a run reproducible; the sensor and the
+    process draw from independent streams of it.
+    """
+
+    position_var_m2: float = 0.0
+    speed_var_m2ps2: float = 0.0
+    accel_bound_mps2: float = 0.0
+    seed: int = 0
+
+    @property
+    def any(self) -> bool:
+        return self.position_var_m2 > 0 or self.speed_var_m2ps2 > 0 or self.accel_bound_mps2 > 0
+
+
 class Plant:
     """The true train on the track.
 
@@ -70,11 +91,24 @@ class Plant:
         period_s: T_S, the control period [s].
         substeps: RK4 sub-steps per period.
         start_m: the starting position [m]; the train starts at rest at t = 0.
+        disturbance: sensor and process noise (None: an exact sensor, no process noise).
     """
 
-    def __init__(self, train: Train, track: Track, period_s: float, substeps: int, start_m: float = 0.0) -> None:
+    def __init__(
+        self,
+        train: Train,
+        track: Track,
+        period_s: float,
+        substeps: int,
+        start_m: float = 0.0,
+        disturbance: Disturbance | None = None,
+    ) -> None:
         if period_s <= 0 or substeps < 1:
             raise ValueError("period_s must be > 0 and substeps >= 1")
+        self.disturbance = disturbance if disturbance is not None and disturbance.any else None
+        sensor, process = np.random.SeedSequence(0 if disturbance is None else disturbance.seed).spawn(2)
+        self._sensor_rng = np.random.default_rng(sensor)
+        self._process_rng = np.random.default_rng(process)
         self.train = train
         self.track = track
         self.period_s = period_s
@@ -85,8 +119,13 @@ class Plant:
         self.monitor = StepMonitor()
 
     def measure(self) -> Measurement:
+        """What the sensors report now (the true state plus sensor noise)."""
         st = self.state
-        return Measurement(st.t, st.s, st.v)
+        d = self.disturbance
+        if d is None:
+            return Measurement(st.t, st.s, st.v)
+        ns, nv = self._sensor_rng.standard_normal(2)
+        return Measurement(st.t, st.s + math.sqrt(d.position_var_m2) * ns, st.v + math.sqrt(d.speed_var_m2ps2) * nv)
 
     def advance(self, command: Command) -> PeriodRecord:
         """Issue ``command`` now and integrate one control period."""
@@ -94,6 +133,10 @@ class Plant:
         t0, s0, v0 = st.t, st.s, st.v
         self.actuators.issue(t0, max(command.traction_n, 0.0), max(command.braking_n, 0.0))
         mon.traction_impulse = mon.braking_impulse = 0.0
+        d = self.disturbance
+        if d is not None and d.accel_bound_mps2 > 0:
+            a = self._process_rng.uniform(-d.accel_bound_mps2, d.accel_bound_mps2)
+            self._model.extra_force_n = self.train.mass_kg * a
         integrate(self._model, st, self.actuators, self.period_s, self.h_max, mon)
         T = self.period_s
         return PeriodRecord(t0, s0, v0, (st.v - v0) / T, mon.traction_impulse / T, mon.braking_impulse / T)

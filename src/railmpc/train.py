@@ -127,6 +127,19 @@ class Train:
         """The same train with its mass scaled by ``factor`` (model mismatch)."""
         return replace(self, mass_kg=self.mass_kg * factor)
 
+    def perturbed(self, mass_factor: float = 1.0, davis_factor: float = 1.0, delay_offset_s: float = 0.0) -> Train:
+        """The true train of a model-mismatch study: mass and Davis coefficients scaled,
+        both delays shifted."""
+        return replace(
+            self,
+            mass_kg=self.mass_kg * mass_factor,
+            davis_a_n=self.davis_a_n * davis_factor,
+            davis_b_n_per_mps=self.davis_b_n_per_mps * davis_factor,
+            davis_c_n_per_mps2=self.davis_c_n_per_mps2 * davis_factor,
+            traction_delay_s=self.traction_delay_s + delay_offset_s,
+            braking_delay_s=self.braking_delay_s + delay_offset_s,
+        )
+
     def balancing_speed(self, grade_force_n: float = 0.0, v_cap: float = 200.0) -> float:
         """Speed [m/s] where full traction equals resistance minus ``grade_force_n``."""
         speeds = np.linspace(0.0, v_cap, 20001)

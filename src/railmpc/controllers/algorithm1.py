@@ -106,13 +106,20 @@ class Algorithm1Controller:
         self.solves: list[SolveRecord] = []
         self.budget_exceeded = 0  # Clarabel runs without a budget here
         self._next_node = -np.inf
+        self._t_last = -np.inf
 
     @property
     def horizon_s(self) -> float:
         return self.delay_s if self.mode is DelayMode.COMPENSATE else 0.0
 
+    @property
+    def finished(self) -> bool:
+        """Nothing left to plan, or the plan is over: the train is held where it is."""
+        return self.plan_over or (self.plan is not None and self._t_last >= self.plan.t_s[-1])
+
     def step(self, y: Measurement) -> Command:
         """The command to issue at the measurement's time."""
+        self._t_last = y.t
         if y.s >= self._next_node and not self.plan_over:
             self._replan(y)
         tau = y.t + self.horizon_s

@@ -63,10 +63,17 @@ class Algorithm2Controller:
         self.solves: list[SolveRecord] = []
         self.budget_exceeded = 0
         self._next = -np.inf
+        self._t_last = -np.inf
         self._last = Command(0.0, 0.0)
         self.rate_limit = formulation.model.command_rate_limit_n_per_s
 
+    @property
+    def finished(self) -> bool:
+        """Nothing left to plan, or the plan is over: the train is held where it is."""
+        return self.plan_over or (self.plan is not None and self._t_last >= self.plan.knots_t[-1])
+
     def step(self, y: Measurement) -> Command:
+        self._t_last = y.t
         if y.s >= self._next and not self.plan_over:
             self._replan(y)
         if self.plan is None or self.plan_over:

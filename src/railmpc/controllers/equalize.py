@@ -33,6 +33,10 @@ class EqualizingController:
     def budget_exceeded(self) -> int:
         return self.inner.budget_exceeded
 
+    @property
+    def finished(self) -> bool:
+        return self.inner.finished
+
     def step(self, y: Measurement) -> Command:
         cmd = self.inner.step(y)
         if not self._line:

@@ -12,7 +12,7 @@ from railmpc.controllers.equalize import EqualizingController
 from railmpc.formulations.convex import ConvexFormulation, ConvexSettings, EnergyTerm
 from railmpc.formulations.envelope_fit import EnvelopeFit, fit_envelope
 from railmpc.formulations.nonconvex import NonconvexFormulation, NonconvexSettings
-from railmpc.plant import Plant
+from railmpc.plant import Disturbance, Plant
 from railmpc.predictor import Predictor
 from railmpc.scenario.schema import ScenarioSpec, TractionSpec, TrainSpec
 from railmpc.track import PiecewiseConstant, Track
@@ -83,11 +83,13 @@ class Built:
 def build(spec: ScenarioSpec) -> Built:
     """Build plant and controller for ``spec``."""
     model = make_train(spec.train)
-    true_train = model.with_mass_factor(1.0 + spec.simulation.mass_error)
+    sim = spec.simulation
+    true_train = model.perturbed(1.0 + sim.mass_error, 1.0 + sim.davis_error, sim.delay_error_s)
     track = make_track(spec)
     sch, ctl, sim = spec.schedule, spec.controller, spec.simulation
     mode = DelayMode(ctl.delay_mode)
-    plant = Plant(true_train, track, sim.period_s, sim.substeps, start_m=sch.origin_m)
+    noise = Disturbance(sim.sensor_position_var_m2, sim.sensor_speed_var_m2ps2, sim.process_accel_bound_mps2, sim.seed)
+    plant = Plant(true_train, track, sim.period_s, sim.substeps, start_m=sch.origin_m, disturbance=noise)
     timeout = sim.timeout_s if sim.timeout_s is not None else sch.arrival_max_s + 600.0
     if ctl.formulation == "nonconvex":
         return _build_nonconvex(spec, model, true_train, track, plant, timeout)

@@ -153,14 +153,43 @@ class ControllerSpec(_Strict):
     regen_factor: float = Field(0.0, ge=0.0, lt=1.0, description="sigma: recovered share of braking")
     envelope_pieces: int = Field(3, ge=1, le=12, description="quadratics under a non-quadratic traction curve")
     solver_tol: float = Field(1e-8, gt=0, le=1e-3)
+    estimator: Literal["none", "kalman"] = Field(
+        "none", description="none: plan from the raw measurement; kalman: from a Kalman filter's estimate"
+    )
+    estimate_mass: bool = Field(False, description="kalman: estimate the mass online and plan with it")
+    estimator_position_var_m2: Positive = Field(0.1, description="kalman: the position sensor's variance")
+    estimator_speed_var_m2ps2: Positive = Field(0.1, description="kalman: the speed sensor's variance")
+    estimator_accel_var_m2ps4: Positive = Field(
+        0.1**2 / 3.0, description="kalman: variance of the unmodelled acceleration (uniform +-0.1: 0.1^2/3)"
+    )
+    estimator_mass_drift: NonNegative = Field(
+        1e-7, description="kalman: relative random-walk variance of the mass per period (the forgetting)"
+    )
+
+    @model_validator(mode="after")
+    def _check(self) -> ControllerSpec:
+        if self.estimate_mass and self.estimator != "kalman":
+            raise ValueError('estimate_mass needs estimator = "kalman"')
+        return self
 
 
 class SimulationSpec(_Strict):
     period_s: Positive = Field(0.07, description="T_S, the control period")
     substeps: int = Field(4, ge=1, le=1000, description="RK4 sub-steps per period")
     timeout_s: Positive | None = Field(None, description="default: arrival_max_s + 600 s")
-    seed: int = 0
+    seed: int = Field(0, ge=0, description="seeds the sensor and process noise")
     mass_error: float = Field(0.0, gt=-0.9, lt=10.0, description="true mass = model mass * (1 + mass_error)")
+    davis_error: float = Field(
+        0.0, gt=-0.9, lt=10.0, description="true Davis A, B, C = the model's * (1 + davis_error)"
+    )
+    delay_error_s: float = Field(
+        0.0, ge=-100.0, le=100.0, description="true delays = the model's + delay_error_s (both channels)"
+    )
+    sensor_position_var_m2: NonNegative = Field(0.0, description="Gaussian position sensor noise (thesis: 0.1)")
+    sensor_speed_var_m2ps2: NonNegative = Field(0.0, description="Gaussian speed sensor noise (thesis: 0.1)")
+    process_accel_bound_mps2: NonNegative = Field(
+        0.0, description="uniform random acceleration in +-bound, per period (thesis: 0.1)"
+    )
 
 
 class ReferenceSpec(_Strict):
@@ -197,6 +226,12 @@ class ScenarioSpec(_Strict):
                 f'(got {t.traction_delay_s} s and {t.braking_delay_s} s); use delay_mode = "equalize" '
                 'or formulation = "nonconvex"'
             )
+        sim = self.simulation
+        for name, d in (("traction_delay_s", t.traction_delay_s), ("braking_delay_s", t.braking_delay_s)):
+            if d + sim.delay_error_s < 0:
+                raise ValueError(
+                    f"simulation.delay_error_s = {sim.delay_error_s:g} s makes the true train.{name} negative"
+                )
         if ctl.delay_mode == "equalize" and ctl.formulation != "convex":
             raise ValueError('controller.delay_mode: "equalize" pads the shorter delay for the convex controller')
         if ctl.delay_mode in ("equalize", "compensate") and unequal:
