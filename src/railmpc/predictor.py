@@ -33,6 +33,10 @@ class Predictor:
         self.actuators = Actuators.for_train(model)
         self.predicted_actuators = self.actuators  # the actuators at the end of the last prediction
 
+    def set_mass(self, mass_kg: float) -> None:
+        """Predict with this mass from now on (an online estimate)."""
+        self._model.set_mass(mass_kg)
+
     def record(self, t: float, command: Command) -> None:
         """Tell the predictor that ``command`` was issued at ``t`` for one period."""
         self.actuators.issue(t, max(command.traction_n, 0.0), max(command.braking_n, 0.0))

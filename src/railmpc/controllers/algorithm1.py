@@ -18,7 +18,9 @@ from typing import Protocol
 
 import numpy as np
 
+from railmpc.controllers.final_approach import FinalApproach, left_plan
 from railmpc.dynamics import KinematicState
+from railmpc.estimation import KalmanEstimator
 from railmpc.formulations.base import Formulation, Plan, SolveStatus
 from railmpc.plant import Command, Measurement
 from railmpc.predictor import Predictor
@@ -75,6 +77,9 @@ class Algorithm1Controller:
     period_s: T_S [s].
     mode: compensate the delay, or ignore it.
     hold_brake_n: braking force [N] issued once the plan is over (holding the train).
+    estimator: if set, plan from its estimate instead of the raw measurement (and, if
+        it estimates the mass, with the estimated mass).
+    stop_tolerance_m, final_replan_s: the final approach (:class:`FinalApproach`).
     rate_limit_n_per_s: if set, the actuators are rate-limited: the plan (made with the
         same limit) is read as a ramp, each issued command being the plan's force at the end
         of the period it acts in, and each channel's issued command moves at most this much
@@ -91,7 +96,11 @@ class Algorithm1Controller:
         mode: DelayMode,
         hold_brake_n: float,
         rate_limit_n_per_s: float | None = None,
+        estimator: KalmanEstimator | None = None,
+        final_replan_s: float = 1.0,
+        stop_tolerance_m: float = 0.25,
     ) -> None:
+        self.estimator = estimator
         self.formulation = formulation
         self.rate_limit = rate_limit_n_per_s
         self._last = Command(0.0, 0.0)
@@ -100,6 +109,9 @@ class Algorithm1Controller:
         self.nodes = np.asarray(nodes_m, dtype=float)
         self.period_s = period_s
         self.mode = mode
+        self.final_approach = FinalApproach(
+            float(self.nodes[-1]), final_replan_s, stop_tolerance_m, mode is not DelayMode.IGNORE
+        )
         self.hold_brake_n = hold_brake_n
         self.plan: Plan | None = None
         self.plan_over = False  # nothing left to plan: hold the brake
@@ -115,12 +127,18 @@ class Algorithm1Controller:
     @property
     def finished(self) -> bool:
         """Nothing left to plan, or the plan is over: the train is held where it is."""
-        return self.plan_over or (self.plan is not None and self._t_last >= self.plan.t_s[-1])
+        over = self.plan is not None and self._t_last >= self.plan.t_s[-1] + 2 * self.final_approach.replan_s
+        return self.plan_over or over
 
     def step(self, y: Measurement) -> Command:
         """The command to issue at the measurement's time."""
         self._t_last = y.t
-        if y.s >= self._next_node and not self.plan_over:
+        if self.estimator is not None:
+            y = self.estimator.update(y)
+        if self.final_approach.done(y):
+            self.plan_over = True
+        due = y.s >= self._next_node or self.final_approach.due(y, self._off_plan)
+        if due and not self.plan_over:
             self._replan(y)
         tau = y.t + self.horizon_s
         if self.plan is None or self.plan_over:
@@ -145,9 +163,22 @@ class Algorithm1Controller:
             cmd = cmd.slewed(self._last, self.rate_limit * self.period_s, exclusive=True)
         self._last = cmd
         self.predictor.record(y.t, cmd)
+        if self.estimator is not None:
+            self.estimator.record(y.t, cmd)
         return cmd
 
+    def _off_plan(self, y: Measurement) -> bool:
+        """Whether the state the predictor expects when a command issued now acts has
+        left the current plan by more than 5 cm or 5 cm/s."""
+        if self.plan is None:
+            return True
+        p = self.plan
+        return left_plan(self.predictor.predict(y, self.horizon_s), p.t_s, p.s_m, p.v_mps)
+
     def _replan(self, y: Measurement) -> None:
+        if self.estimator is not None and self.estimator.settings.estimate_mass:
+            self.predictor.set_mass(self.estimator.mass_kg)
+            self.formulation.set_mass(self.estimator.mass_kg)
         pred = self.predictor.predict(y, self.horizon_s)
         if self.mode is DelayMode.COMPENSATE:  # the force the actuators will apply at pred.t
             acts = self.predictor.predicted_actuators
@@ -160,6 +191,7 @@ class Algorithm1Controller:
         res = self.formulation.solve(pred.t, pred.s, pred.v, start_force_n=applied)
         ahead = self.nodes[self.nodes > y.s]
         self._next_node = float(ahead[0]) if ahead.size else np.inf
+        self.final_approach.replanned(y.t, int(ahead.size))
         self.solves.append(SolveRecord.of(y, pred, res, 0 if res.plan is None else int(res.plan.s_m.size)))
         if res.status is SolveStatus.NOTHING_TO_PLAN:
             self.plan_over = True

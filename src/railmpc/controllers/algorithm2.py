@@ -17,6 +17,8 @@ import math
 import numpy as np
 
 from railmpc.controllers.algorithm1 import DelayMode, SolveRecord
+from railmpc.controllers.final_approach import FinalApproach, left_plan
+from railmpc.estimation import KalmanEstimator
 from railmpc.formulations.base import SolveStatus
 from railmpc.formulations.nonconvex import NonconvexFormulation, TimePlan
 from railmpc.plant import Command, Measurement
@@ -33,6 +35,9 @@ class Algorithm2Controller:
     mode: compensate or ignore.
     hold_brake_n: braking [N] once the plan is over.
     min_tau_intervals: the floor on the number of tau intervals.
+    estimator: if set, plan from its estimate instead of the raw measurement (and, if
+        it estimates the mass, with the estimated mass).
+    stop_tolerance_m, final_replan_s: the final approach (:class:`FinalApproach`).
     """
 
     def __init__(
@@ -46,11 +51,18 @@ class Algorithm2Controller:
         mode: DelayMode,
         hold_brake_n: float,
         min_tau_intervals: int = 25,
+        estimator: KalmanEstimator | None = None,
+        final_replan_s: float = 1.0,
+        stop_tolerance_m: float = 0.25,
     ) -> None:
+        self.estimator = estimator
         self.formulation = formulation
         self.min_tau_intervals = min_tau_intervals
         self.predictor = predictor
         self.mode = mode
+        self.final_approach = FinalApproach(
+            float(np.asarray(mileposts_m)[-1]), final_replan_s, stop_tolerance_m, mode is not DelayMode.IGNORE
+        )
         blind = mode is DelayMode.IGNORE
         self.d_trk = 0.0 if blind else traction_delay_s
         self.d_brk = 0.0 if blind else braking_delay_s
@@ -70,11 +82,17 @@ class Algorithm2Controller:
     @property
     def finished(self) -> bool:
         """Nothing left to plan, or the plan is over: the train is held where it is."""
-        return self.plan_over or (self.plan is not None and self._t_last >= self.plan.knots_t[-1])
+        over = self.plan is not None and self._t_last >= self.plan.knots_t[-1] + 2 * self.final_approach.replan_s
+        return self.plan_over or over
 
     def step(self, y: Measurement) -> Command:
         self._t_last = y.t
-        if y.s >= self._next and not self.plan_over:
+        if self.estimator is not None:
+            y = self.estimator.update(y)
+        if self.final_approach.done(y):
+            self.plan_over = True
+        due = y.s >= self._next or self.final_approach.due(y, self._off_plan)
+        if due and not self.plan_over:
             self._replan(y)
         if self.plan is None or self.plan_over:
             cmd = Command(0.0, self.hold_brake_n)
@@ -109,8 +127,19 @@ class Algorithm2Controller:
         if self.rate_limit is not None:  # a safety net: the plans respect the limits already
             cmd = cmd.slewed(self._last, self.rate_limit * self.period_s, exclusive=False)
         self.predictor.record(y.t, cmd)
+        if self.estimator is not None:
+            self.estimator.record(y.t, cmd)
         self._last = cmd
         return cmd
+
+    def _off_plan(self, y: Measurement) -> bool:
+        """Whether the state the predictor expects at the plan's start-of-action time has
+        left the current plan by more than 5 cm or 5 cm/s (then the last milepost
+        interval is re-planned on time, not left open loop)."""
+        if self.plan is None:
+            return True
+        p = self.plan
+        return left_plan(self.predictor.predict(y, self.d_min), p.t_nodes, p.s_m, p.v_mps)
 
     def _fixed_buffer(self, t_pred: float) -> np.ndarray:
         """The longer-delay channel's commands acting over the time region."""
@@ -129,9 +158,13 @@ class Algorithm2Controller:
         return out
 
     def _replan(self, y: Measurement) -> None:
+        if self.estimator is not None and self.estimator.settings.estimate_mass:
+            self.predictor.set_mass(self.estimator.mass_kg)
+            self.formulation.set_mass(self.estimator.mass_kg)
         pred = self.predictor.predict(y, self.d_min)
         ahead = self.mileposts[self.mileposts > y.s]
         self._next = float(ahead[0]) if ahead.size else np.inf
+        self.final_approach.replanned(y.t, int(ahead.size))
         # the thesis uses one tau interval per remaining milepost; near the stop that leaves
         # a handful of first-order-hold pieces for the whole braking manoeuvre, too coarse
         # to represent ramp-off / ramp-on / hold, so the count has a floor

@@ -24,7 +24,7 @@ start is the predicted node q (thesis: "prepended with an additional node s[q]")
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from enum import StrEnum
 
 import clarabel
@@ -170,6 +170,18 @@ class ConvexFormulation:
         w = settings.secant_widen
         self._secants = [(p.a / m, p.b / m, p.c / m, p.lo / w, p.hi * w) for p in envelope.pieces if p.a > 0.0]
         self._sequential = settings.rate_limit_n_per_s is not None or bool(self._secants)
+
+    def set_mass(self, mass_kg: float) -> None:
+        """Plan with this mass from now on (an online estimate). The per-unit-mass
+        template is rebuilt when the mass moved by more than 0.05 %; the linearisation
+        state of the last plan is kept (its forces rescaled)."""
+        m_old = self.model.mass_kg
+        if abs(mass_kg / m_old - 1.0) <= 5e-4:
+            return
+        keep = (self._rho_hat, self._vbar_hat, self._fbar_hat * (m_old / mass_kg), self._stop_hat)
+        self.__init__(replace(self.model, mass_kg=mass_kg), self.track, self.nodes, self.envelope, self.settings)  # type: ignore[misc]
+        self._rho_hat, self._vbar_hat, self._fbar_hat, stop = keep
+        self._stop_hat = None if stop is None else (stop[0], stop[1] * m_old / mass_kg)
 
     # ------------------------------------------------------------------ assembly
     def _blocks(
@@ -322,6 +334,8 @@ class ConvexFormulation:
         nodes = self.nodes
         min_gap = 0.02 * self.ds_ref
         k0 = int(np.searchsorted(nodes, s0 + min_gap, side="right"))
+        if k0 >= nodes.size and v0 > 1e-6 and nodes[-1] - s0 > 0.01:
+            k0 = nodes.size - 1  # still rolling into the stop: plan the last short interval
         if k0 >= nodes.size or (k0 == nodes.size - 1 and v0 <= 1e-6 and nodes[-1] - s0 < min_gap):
             return SolveResult(SolveStatus.NOTHING_TO_PLAN, None, time.perf_counter() - wall0, 0.0, 0, 0.0, np.nan)
         ds0 = np.array([nodes[k0] - s0])

@@ -41,6 +41,7 @@ from railmpc.train import EnvelopeKind, Train
 FloatArray = NDArray[np.float64]
 
 STATIC_FRICTION_SPEED_MPS = 0.05
+BRAKE_FADE_SPEED_MPS = 0.005  # braking fades out below about this speed (cannot reverse a train)
 SIZE_TIERS = (3, 6, 10, 15, 25, 35, 50, 75, 100, 150, 200, 300, 400, 600, 800, 1200, 1600)
 
 
@@ -164,13 +165,29 @@ class NonconvexFormulation:
     settings: NonconvexSettings
     _solvers: dict[int, _Solver] = field(default_factory=dict)
     _warm: _Warm | None = None
+    mass_ratio: float = 1.0  # planning mass / model mass (set_mass)
 
     # --------------------------------------------------------------- model pieces
-    def _accel(self, v: ca.SX, s: ca.SX, f: ca.SX) -> ca.SX:
+    def set_mass(self, mass_kg: float) -> None:
+        """Plan with this mass from now on (an online estimate): a parameter of the NLP."""
+        self.mass_ratio = mass_kg / self.model.mass_kg
+
+    def _accel(self, v: ca.SX, s: ca.SX, f: ca.SX, ratio: ca.SX, fade: bool = False) -> ca.SX:
+        """Acceleration; ``ratio`` is the planning mass over the model's (a parameter).
+
+        With ``fade`` (the time region, where braking is committed in the buffer) the
+        braking share of the signed force (a smooth min(f, 0)) fades out as v -> 0: like
+        friction, braking cannot push a train at rest backwards, so a plan whose committed
+        braking outlasts the motion stays feasible (it simply stops). The tau region's
+        force is free, and there the fade would only blunt the last braking step.
+        """
         tr = self.model
         drag = tr.davis_a_n * ca.tanh(v / STATIC_FRICTION_SPEED_MPS) + tr.davis_b_n_per_mps * v
         drag = drag + tr.davis_c_n_per_mps2 * v * v
-        return (f - drag + self._grade(s)) / tr.mass_kg
+        if fade:
+            brk = 0.5 * (f - ca.sqrt(f * f + 1e-6))
+            f = f - brk + brk * ca.tanh(v / BRAKE_FADE_SPEED_MPS)
+        return (f - drag) / (ratio * tr.mass_kg) + self._grade(s) / tr.mass_kg
 
     def _grade(self, s: ca.SX) -> ca.SX:
         g = self.track.gradient
@@ -230,6 +247,7 @@ class NonconvexFormulation:
             "late": 1,
             "early": 1,
             "over": 1,
+            "under": 1,
         }
         layout: dict[str, slice] = {}
         off = 0
@@ -242,14 +260,16 @@ class NonconvexFormulation:
         e, d = x[layout["e"]], x[layout["d"]]
         late, early = x[layout["late"]][0], x[layout["early"]][0]
         over = x[layout["over"]][0]  # overshoot of the stop, when stopping on it is impossible
+        under = x[layout["under"]][0]  # and stopping short, when the committed braking is too much
         # parameters: t_pred, fixed other-channel commands (n_cc), last free command,
         # dtau (n_tau), t_min, t_max, actuator outputs at t_pred (traction, braking)
-        p = ca.SX.sym("p", 1 + n_cc + 1 + n_tau + 2 + 2)
+        p = ca.SX.sym("p", 1 + n_cc + 1 + n_tau + 2 + 2 + 1)
         t_pred, fixed = p[0], p[1 : 1 + n_cc]
         last_free = p[1 + n_cc]
         dtau = p[2 + n_cc : 2 + n_cc + n_tau]
         t_min, t_max = p[2 + n_cc + n_tau], p[3 + n_cc + n_tau]
         start_trk, start_brk = p[4 + n_cc + n_tau], p[5 + n_cc + n_tau]  # actuator outputs at t_pred
+        ratio = p[6 + n_cc + n_tau]  # planning mass / model mass
         foh = self._mu is not None  # rate-limited actuators ramp between commands
         sign = 1.0 if self.free_channel == "traction" else -1.0
         eq: list[ca.SX] = []
@@ -265,7 +285,13 @@ class NonconvexFormulation:
             net_time.append(fj)
             f0, trk0 = (prev_net, prev_trk) if foh else (fj, trk)
             eq.append(s[j + 1] - s[j] - 0.5 * (v[j] + v[j + 1]) * T)
-            eq.append(v[j + 1] - v[j] - 0.5 * (self._accel(v[j], s[j], f0) + self._accel(v[j + 1], s[j + 1], fj)) * T)
+            eq.append(
+                v[j + 1]
+                - v[j]
+                - 0.5
+                * (self._accel(v[j], s[j], f0, ratio, True) + self._accel(v[j + 1], s[j + 1], fj, ratio, True))
+                * T
+            )
             if self.free_channel == "traction":
                 for vv in (v[j + 1],) if foh else (v[j], v[j + 1]):
                     ineq += self._traction_cons(u[j], vv)
@@ -277,7 +303,9 @@ class NonconvexFormulation:
             dt = h * dtau[k]
             eq.append(s[j + 1] - s[j] - 0.5 * (v[j] + v[j + 1]) * dt)
             eq.append(
-                v[j + 1] - v[j] - 0.5 * (self._accel(v[j], s[j], F[k]) + self._accel(v[j + 1], s[j + 1], F[k + 1])) * dt
+                v[j + 1]
+                - v[j]
+                - 0.5 * (self._accel(v[j], s[j], F[k], ratio) + self._accel(v[j + 1], s[j + 1], F[k + 1], ratio)) * dt
             )
         for k in range(n_tau + 1):
             ineq += self._traction_cons(F[k], v[n_cc + k])
@@ -310,12 +338,14 @@ class NonconvexFormulation:
             dctrl = ca.sum1(d)
         arrival = t_pred + n_cc * T + h
         ineq += [arrival - late - t_max, t_min - arrival - early]
-        eq.append(s[n_nodes - 1] - self.destination_m - over)
+        eq.append(s[n_nodes - 1] - self.destination_m - over + under)
         w_late = st.lateness_weight
         if w_late is None:
             w_late = 1e3 * (st.w_t + st.w_e * self.model.traction.max_force_n * 30.0)
         w_over = 1e3 * w_late  # a metre past the stop costs more than any lateness
-        obj = st.w_t * arrival + st.w_e * energy + st.w_dctrl * dctrl + w_late * (late + early) + w_over * over
+        obj = (
+            st.w_t * arrival + st.w_e * energy + st.w_dctrl * dctrl + w_late * (late + early) + w_over * (over + under)
+        )
         g = ca.vertcat(*eq, *ineq)
         nlp = {"x": x, "p": p, "f": obj, "g": g}
         opts: dict[str, Any] = {
@@ -382,6 +412,7 @@ class NonconvexFormulation:
                 dtau,
                 [st.arrival_min_s, t_max],
                 list(start_applied),
+                [self.mass_ratio],
             )
         )
         lbx, ubx, x0 = self._bounds_and_guess(sol, t0, s0, v0, fixed, dtau)
@@ -430,7 +461,7 @@ class NonconvexFormulation:
         lbx[L["F"]], ubx[L["F"]] = -tr.max_braking_force_n, cap
         lbx[L["e"]] = 0.0
         lbx[L["d"]] = 0.0
-        lbx[L["late"]] = lbx[L["early"]] = lbx[L["over"]] = 0.0
+        lbx[L["late"]] = lbx[L["early"]] = lbx[L["over"]] = lbx[L["under"]] = 0.0
         # --- initial guess: the previous plan shifted in time, or a trapezoid profile
         t_nodes = np.concatenate((t0 + T * np.arange(n_cc + 1), np.zeros(N)))
         w = self._warm

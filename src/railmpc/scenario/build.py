@@ -9,6 +9,7 @@ import numpy as np
 from railmpc.controllers.algorithm1 import Algorithm1Controller, DelayMode
 from railmpc.controllers.algorithm2 import Algorithm2Controller
 from railmpc.controllers.equalize import EqualizingController
+from railmpc.estimation import KalmanEstimator, KalmanSettings
 from railmpc.formulations.convex import ConvexFormulation, ConvexSettings, EnergyTerm
 from railmpc.formulations.envelope_fit import EnvelopeFit, fit_envelope
 from railmpc.formulations.nonconvex import NonconvexFormulation, NonconvexSettings
@@ -122,6 +123,7 @@ def build(spec: ScenarioSpec) -> Built:
         mode=DelayMode.IGNORE if mode is DelayMode.IGNORE else DelayMode.COMPENSATE,
         hold_brake_n=model.max_braking_force_n,
         rate_limit_n_per_s=model.command_rate_limit_n_per_s,
+        estimator=make_estimator(spec, ctl_model, track),
     )
     controller: Algorithm1Controller | EqualizingController = inner
     if mode is DelayMode.EQUALIZE and pad > 0:
@@ -159,5 +161,21 @@ def _build_nonconvex(
         sim.period_s,
         mode,
         model.max_braking_force_n,
+        estimator=make_estimator(spec, model, track),
     )
     return Built(spec, model, true_train, track, mileposts, None, plant, controller, timeout)
+
+
+def make_estimator(spec: ScenarioSpec, model: Train, track: Track) -> KalmanEstimator | None:
+    """The Kalman filter ``spec.controller`` asks for (None: plan from the raw measurement)."""
+    ctl, sim = spec.controller, spec.simulation
+    if ctl.estimator == "none":
+        return None
+    settings = KalmanSettings(
+        position_var_m2=ctl.estimator_position_var_m2,
+        speed_var_m2ps2=ctl.estimator_speed_var_m2ps2,
+        accel_var_m2ps4=ctl.estimator_accel_var_m2ps4,
+        estimate_mass=ctl.estimate_mass,
+        mass_drift=ctl.estimator_mass_drift,
+    )
+    return KalmanEstimator(model, track, sim.period_s, sim.substeps, settings, spec.schedule.origin_m)

@@ -1,0 +1,62 @@
+"""When to re-plan beyond the thesis's node/milepost trigger, and when a trip is done.
+
+Both controllers re-plan when the train passes a node (Algorithm 1) or milepost
+(Algorithm 2). Past the last one but one, that would leave the final interval open
+loop, and a train that stopped short would never reach another trigger. So there they
+also re-plan on time whenever the train has left its plan. Once the train is (nearly)
+at rest within a tolerance of the stop, the trip is done: with noisy sensors a train
+would otherwise creep to and fro. The delay-blind baseline keeps the thesis's trigger
+alone.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from railmpc.dynamics import KinematicState
+from railmpc.plant import Measurement
+
+OFF_PLAN_M = 0.05  # position off the plan that triggers a final-approach re-plan [m]
+OFF_PLAN_MPS = 0.05  # and speed [m/s]
+
+
+def left_plan(pred: KinematicState, t_s: np.ndarray, s_m: np.ndarray, v_mps: np.ndarray) -> bool:
+    """Whether the predicted state ``pred`` is more than 5 cm or 5 cm/s off the plan's
+    nodes (``t_s``, ``s_m``, ``v_mps``) at its time."""
+    s_plan = float(np.interp(pred.t, t_s, s_m))
+    v_plan = float(np.interp(pred.t, t_s, v_mps))
+    return abs(pred.s - s_plan) > OFF_PLAN_M or abs(pred.v - v_plan) > OFF_PLAN_MPS
+
+
+@dataclass
+class FinalApproach:
+    """Args:
+    destination_m: the stop [m].
+    replan_s: in the final interval, re-plan at most this often [s] when off the plan.
+    stop_tolerance_m: at rest (<= 0.05 m/s) this close to the stop, the trip is done.
+    enabled: False for the delay-blind baseline.
+    """
+
+    destination_m: float
+    replan_s: float = 1.0
+    stop_tolerance_m: float = 0.25
+    enabled: bool = True
+    final: bool = False  # past the last trigger but one
+    last_replan_t: float = field(default=-np.inf)
+
+    def done(self, y: Measurement) -> bool:
+        """The train rests within the stop tolerance (in the final interval)."""
+        return self.final and y.v <= 0.05 and abs(self.destination_m - y.s) <= self.stop_tolerance_m
+
+    def due(self, y: Measurement, off_plan: Callable[[Measurement], bool]) -> bool:
+        """A time-triggered re-plan is due: final interval, long enough since the last
+        one, and the train has left its plan (``off_plan`` is only asked then)."""
+        return self.final and y.t - self.last_replan_t >= self.replan_s and off_plan(y)
+
+    def replanned(self, t: float, triggers_ahead: int) -> None:
+        """A re-plan at ``t`` with ``triggers_ahead`` nodes/mileposts still ahead."""
+        self.last_replan_t = t
+        self.final = self.enabled and triggers_ahead <= 1
