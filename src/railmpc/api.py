@@ -38,7 +38,9 @@ def run(spec: ScenarioSpec, on_period: Callable[[Measurement], None] | None = No
     log = simulate(built.plant, built.controller, built.timeout_s, on_period)
     sch = spec.schedule
     window = (sch.arrival_min_s, sch.arrival_max_s)
-    metrics = compute_metrics(log, sch.destination_m, window, built.controller.budget_exceeded)
+    metrics = compute_metrics(
+        log, sch.destination_m, window, built.controller.budget_exceeded, built.true_train.mass_kg
+    )
     return RunResult(spec, log, metrics)
 
 
@@ -58,14 +60,19 @@ TRAJECTORY_COLUMNS = (
 def trajectory_csv(log: TripLog) -> str:
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
-    w.writerow(TRAJECTORY_COLUMNS)
+    names = list(TRAJECTORY_COLUMNS)
     cols = np.column_stack([getattr(log, c) for c in TRAJECTORY_COLUMNS])
+    if log.estimate is not None and len(log.estimate) == cols.shape[0]:
+        names += ["s_estimate_m", "v_estimate_mps", "mass_estimate_kg"]
+        cols = np.column_stack((cols, log.estimate))
+    w.writerow(names)
     for row in cols:
         w.writerow([f"{x:.6g}" for x in row])
     return buf.getvalue()
 
 
-def _write_atomic(path: Path, text: str) -> None:
+def write_atomic(path: Path, text: str) -> None:
+    """Write ``text`` to ``path`` under a temporary name, renamed when complete."""
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
     with os.fdopen(fd, "w", encoding="utf-8") as fh:
         fh.write(text)
@@ -80,9 +87,9 @@ def write_outputs(result: RunResult, out_dir: str | Path, figures: bool = True) 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     paths = [out / "metrics.json", out / "trajectory.csv", out / "scenario.toml"]
-    _write_atomic(paths[0], json.dumps(result.metrics.to_dict(), indent=2) + "\n")
-    _write_atomic(paths[1], trajectory_csv(result.log))
-    _write_atomic(paths[2], scenario_to_toml(result.spec))
+    write_atomic(paths[0], json.dumps(result.metrics.to_dict(), indent=2) + "\n")
+    write_atomic(paths[1], trajectory_csv(result.log))
+    write_atomic(paths[2], scenario_to_toml(result.spec))
     if figures:
         from railmpc.report.figures import save_figures
 

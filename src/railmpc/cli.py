@@ -9,7 +9,14 @@ from typing import Annotated
 import typer
 from rich.console import Console
 from rich.markup import escape
-from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.progress import (
+    BarColumn,
+    MofNCompleteColumn,
+    Progress,
+    TextColumn,
+    TimeElapsedColumn,
+    TimeRemainingColumn,
+)
 from rich.table import Table
 
 from railmpc.api import RunResult, run, write_outputs
@@ -123,6 +130,71 @@ def run_cmd(
             f"({result.log.final_t_s:.0f} s): it is at {m.final_position_m:.1f} m of {m.target_position_m:.1f} m",
             highlight=False,
         )
+        raise typer.Exit(code=1)
+
+
+@app.command("montecarlo")
+def montecarlo_cmd(
+    scenario: Annotated[str, typer.Argument(help="A scenario TOML file or a built-in name.")],
+    seeds: Annotated[int, typer.Option("--seeds", min=1, max=100000, help="Number of seeds (runs).")] = 20,
+    out_dir: Annotated[
+        Path | None, typer.Option("--out", help="Output folder [default: railmpc-out/montecarlo/NAME].")
+    ] = None,
+    jobs: Annotated[int | None, typer.Option("--jobs", min=1, help="Worker processes [default: the cores].")] = None,
+    seed0: Annotated[int, typer.Option("--seed0", min=0, help="The first seed.")] = 0,
+) -> None:
+    """Run one scenario over many noise seeds in parallel; write runs.csv (a row per run,
+    errors included), summary.json (mean, median, p95, max of each metric; the share of
+    stops within +-0.3 / 0.5 / 1 m) and stop_errors.png.
+
+    Exit codes: 0 every run finished, 1 some run raised (its row has the error), 2 bad input.
+    """
+    from railmpc.montecarlo import run_campaign
+
+    try:
+        spec = load_scenario(scenario)
+    except ScenarioError as e:
+        raise _fail(str(e)) from None
+    target = out_dir if out_dir is not None else Path("railmpc-out") / "montecarlo" / spec.name
+    with Progress(
+        TextColumn("[bold]{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TextColumn("{task.fields[info]}"),
+        TimeElapsedColumn(),
+        TimeRemainingColumn(),
+        console=err,
+        disable=not err.is_terminal,
+    ) as bar:
+        task = bar.add_task(spec.name, total=seeds, info="")
+        within = [0, 0]
+
+        def done(row: dict[str, object]) -> None:
+            e = row.get("stop_error_m")
+            if isinstance(e, float):
+                within[0] += abs(e) <= 0.3
+                within[1] += 1
+            bar.update(task, advance=1, info=f"{within[0]}/{within[1]} within ±0.3 m")
+
+        campaign = run_campaign(spec, seeds, target, jobs=jobs, seed0=seed0, on_done=done)
+    stats = campaign.summary["metrics"].get("stop_error_m", {})
+    table = Table(title=escape(f"{spec.name}: {seeds} seeds"), title_justify="left")
+    for col in ("metric", "mean", "median", "p95", "max"):
+        table.add_column(col, justify="left" if col == "metric" else "right")
+    for name, st in campaign.summary["metrics"].items():
+        table.add_row(escape(name), *(f"{st[k]:.4g}" for k in ("mean", "median", "p95", "max")))
+    out.print(table)
+    if stats:
+        out.print(
+            f"stops within ±0.3 m: {stats['within_0.3_m']:.0%}, ±0.5 m: {stats['within_0.5_m']:.0%}, "
+            f"±1 m: {stats['within_1.0_m']:.0%}; |stop error| p95 {stats['abs_p95']:.3f} m, "
+            f"max {stats['abs_max']:.3f} m",
+            highlight=False,
+        )
+    out.print(f"wrote {target / 'runs.csv'}, {target / 'summary.json'}, {target / 'stop_errors.png'}", highlight=False)
+    errors = campaign.summary["errors"]
+    if errors:
+        err.print(f"[bold yellow]warning:[/] {len(errors)} run(s) raised; see the error column of runs.csv")
         raise typer.Exit(code=1)
 
 

@@ -26,6 +26,9 @@ class Controller(Protocol):
     @property
     def finished(self) -> bool: ...  # nothing left to plan: the controller holds the train
 
+    @property
+    def estimates(self) -> list[tuple[float, float, float, float]]: ...  # (t, s, v, mass), per step
+
     def step(self, y: Measurement) -> Command: ...
 
 
@@ -55,6 +58,8 @@ class TripLog:
     both_applied_s: float
     max_overspeed_mps: float
     extras: dict[str, float] = field(default_factory=dict)
+    # the controller's estimate at each period (s [m], v [m/s], mass [kg]); None without one
+    estimate: FloatArray | None = None
 
 
 def simulate(
@@ -93,6 +98,8 @@ def simulate(
     arr = np.asarray(rows, dtype=float).reshape(-1, 8)
     st, mon = plant.state, plant.monitor
     arrived = plant.at_rest_after_departure and controller.finished
+    est = controller.estimates
+    estimate = np.asarray(est, dtype=float)[: arr.shape[0], 1:] if est else None
     return TripLog(
         t_s=arr[:, 0],
         s_m=arr[:, 1],
@@ -110,4 +117,5 @@ def simulate(
         energy_j=mon.energy_j,
         both_applied_s=mon.both_applied_s,
         max_overspeed_mps=mon.max_overspeed_mps,
+        estimate=estimate,
     )

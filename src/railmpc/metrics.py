@@ -38,6 +38,8 @@ class Metrics:
     budget_exceeded: int = 0  # re-solves stopped by their wall-clock budget
     max_traction_cmd_rate_n_per_s: float = 0.0  # max |change of the issued command| / T_S
     max_braking_cmd_rate_n_per_s: float = 0.0
+    mass_estimate_kg: float = math.nan  # the estimator's mass at the end (NaN: none)
+    true_mass_kg: float = math.nan  # the plant's mass (for comparison)
 
     def to_dict(self) -> dict[str, object]:
         d = asdict(self)
@@ -45,7 +47,13 @@ class Metrics:
         return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in d.items()}
 
 
-def compute_metrics(log: TripLog, target_m: float, window_s: tuple[float, float], budget_exceeded: int = 0) -> Metrics:
+def compute_metrics(
+    log: TripLog,
+    target_m: float,
+    window_s: tuple[float, float],
+    budget_exceeded: int = 0,
+    true_mass_kg: float = math.nan,
+) -> Metrics:
     """KPIs of ``log`` for a stop at ``target_m`` [m] in the arrival ``window_s`` [s]."""
     planned = [r for r in log.solves if r.status is not SolveStatus.NOTHING_TO_PLAN]
     times = np.array([r.solve_time_s for r in planned]) if planned else np.array([np.nan])
@@ -78,4 +86,6 @@ def compute_metrics(log: TripLog, target_m: float, window_s: tuple[float, float]
         budget_exceeded=budget_exceeded,
         max_traction_cmd_rate_n_per_s=max_rate(log.traction_cmd_n),
         max_braking_cmd_rate_n_per_s=max_rate(log.braking_cmd_n),
+        mass_estimate_kg=float(log.estimate[-1, 2]) if log.estimate is not None and len(log.estimate) else math.nan,
+        true_mass_kg=true_mass_kg,
     )

@@ -125,6 +125,11 @@ class Algorithm1Controller:
         return self.delay_s if self.mode is DelayMode.COMPENSATE else 0.0
 
     @property
+    def estimates(self) -> list[tuple[float, float, float, float]]:
+        """The estimator's (t, s, v, mass) at each step (empty without one)."""
+        return [] if self.estimator is None else self.estimator.log
+
+    @property
     def finished(self) -> bool:
         """Nothing left to plan, or the plan is over: the train is held where it is."""
         over = self.plan is not None and self._t_last >= self.plan.t_s[-1] + 2 * self.final_approach.replan_s

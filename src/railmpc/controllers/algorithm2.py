@@ -80,6 +80,11 @@ class Algorithm2Controller:
         self.rate_limit = formulation.model.command_rate_limit_n_per_s
 
     @property
+    def estimates(self) -> list[tuple[float, float, float, float]]:
+        """The estimator's (t, s, v, mass) at each step (empty without one)."""
+        return [] if self.estimator is None else self.estimator.log
+
+    @property
     def finished(self) -> bool:
         """Nothing left to plan, or the plan is over: the train is held where it is."""
         over = self.plan is not None and self._t_last >= self.plan.knots_t[-1] + 2 * self.final_approach.replan_s

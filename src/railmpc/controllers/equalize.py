@@ -34,6 +34,10 @@ class EqualizingController:
         return self.inner.budget_exceeded
 
     @property
+    def estimates(self) -> list[tuple[float, float, float, float]]:
+        return self.inner.estimates
+
+    @property
     def finished(self) -> bool:
         return self.inner.finished
 

@@ -101,10 +101,45 @@ def solve_time_figure(log: TripLog, metrics: Metrics, title: str) -> Figure:
     return fig
 
 
+def estimation_figure(log: TripLog, metrics: Metrics, title: str) -> Figure:
+    """The estimator at work: its position and speed errors against the true state, and
+    the mass estimate against the true mass."""
+    assert log.estimate is not None
+    est = log.estimate
+    n = min(len(est), log.t_s.size)
+    t = log.t_s[:n]
+    fig, ax = plt.subplots(3, 1, figsize=(9, 7.5), sharex=True, constrained_layout=True)
+    ax[0].plot(t, est[:n, 0] - log.s_m[:n], lw=0.6)
+    ax[0].set_ylabel("position error [m]")
+    ax[1].plot(t, est[:n, 1] - log.v_mps[:n], lw=0.6)
+    ax[1].set_ylabel("speed error [m/s]")
+    ax[2].plot(t, est[:n, 2], lw=1.0, label="estimate")
+    if np.isfinite(metrics.true_mass_kg):
+        ax[2].axhline(metrics.true_mass_kg, color="k", ls="--", lw=0.8, label=f"true {metrics.true_mass_kg:g} kg")
+        band = 0.01 * metrics.true_mass_kg
+        ax[2].axhspan(metrics.true_mass_kg - band, metrics.true_mass_kg + band, color="C2", alpha=0.15, label="±1 %")
+    braking = np.flatnonzero(log.braking_applied_n[:n] > 0.05 * max(float(log.braking_applied_n.max()), 1e-9))
+    if braking.size:
+        for a in ax:
+            a.axvline(t[braking[0]], color="C3", lw=0.8, ls=":")
+        ax[2].text(t[braking[0]], ax[2].get_ylim()[0], " braking", color="C3", va="bottom", fontsize=8)
+    ax[2].set_ylabel("mass [kg]")
+    ax[2].set_xlabel("time [s]")
+    ax[2].legend(loc="upper right")
+    for a in ax:
+        a.grid(True, alpha=0.3)
+    fig.suptitle(f"{title}: state and mass estimation\n{_caption(metrics)}", fontsize=10)
+    return fig
+
+
 def save_figures(log: TripLog, metrics: Metrics, title: str, out_dir: Path) -> list[Path]:
-    """Write ``response.png`` and ``solve_times.png`` into ``out_dir``; return the paths."""
+    """Write ``response.png``, ``solve_times.png`` (and ``estimation.png`` when the
+    controller estimated the state) into ``out_dir``; return the paths."""
     paths = []
-    for name, make in (("response.png", response_figure), ("solve_times.png", solve_time_figure)):
+    figures = [("response.png", response_figure), ("solve_times.png", solve_time_figure)]
+    if log.estimate is not None and len(log.estimate):
+        figures.append(("estimation.png", estimation_figure))
+    for name, make in figures:
         fig = make(log, metrics, title)
         path = out_dir / name
         tmp = path.with_suffix(".tmp.png")

@@ -204,6 +204,64 @@ def _tp2(key: str, mode: str) -> Callable[[], Scenario]:
     return make
 
 
+# Test Problems 3-5 (Secs. 8.2.4-8.2.8): the TP2 short-delay plant (1.4 / 2.8 s) with
+# sensor noise (variance 0.1 on position and speed), uniform process noise (+-0.1 m/s^2)
+# and, from TP4 on, a true mass 5 % above or below the controller's.
+# key: (thesis fig., TP2 row, mode, mass error, thesis final position, trip time, energy)
+_DISTURBED: dict[str, tuple[str, str, str, float, tuple[float, float, float]]] = {
+    "tp3-min-time-ignore": ("8.25", "min-time-short", "ignore", 0.0, (10031.30, 577.85, 6244.91)),
+    "tp3-min-time-equalize": ("8.27", "min-time-short", "equalize", 0.0, (10001.64, 564.76, 6569.29)),
+    "tp4-min-time-ignore": ("8.29", "min-time-short", "ignore", 0.05, (10037.77, 585.76, 6210.42)),
+    "tp4-min-time": ("8.31", "min-time-short", "compensate", 0.05, (10005.37, 572.18, 6387.85)),
+    "tp4-min-energy-ignore": ("8.33", "min-energy-short", "ignore", 0.05, (10009.24, 998.55, 3554.23)),
+    "tp4-min-energy": ("8.35", "min-energy-short", "compensate", 0.05, (10003.16, 1003.17, 3507.59)),
+    "tp4a-min-time-equalize": ("8.37", "min-time-short", "equalize", 0.05, (10002.40, 564.76, 6707.40)),
+    "tp5-min-time-ignore": ("8.39", "min-time-short", "ignore", -0.05, (10021.19, 577.64, 6169.69)),
+    "tp5-min-time": ("8.41", "min-time-short", "compensate", -0.05, (10001.15, 571.62, 6301.26)),
+    "tp5-min-energy-ignore": ("8.43", "min-energy-short", "ignore", -0.05, (10011.00, 998.62, 3344.91)),
+    "tp5-min-energy": ("8.45", "min-energy-short", "compensate", -0.05, (10000.74, 1004.36, 3271.07)),
+    "tp5a-min-time-equalize": ("8.47", "min-time-short", "equalize", -0.05, (10001.34, 565.88, 6411.33)),
+}
+
+
+def _disturbed(key: str, kalman: bool) -> Callable[[], Scenario]:
+    fig, row, mode, mass_error, ref = _DISTURBED[key]
+
+    def make() -> Scenario:
+        sc = _tp2(row, mode)()
+        tp = key.split("-")[0].upper()
+        mass = "" if mass_error == 0 else f", true mass {mass_error:+.0%} against the model"
+        est = (
+            "; Kalman filter with online mass estimation (railmpc's extension)"
+            if kalman
+            else "; planned from the raw noisy measurement (as the thesis)"
+        )
+        sc["name"] = f"thesis-{key}" + ("-kalman" if kalman else "")
+        sc["description"] = (
+            f"Thesis Test Problem {tp[2:]} (Fig. {fig}): "
+            + sc["description"].split(": ", 1)[1].rstrip(".")
+            + f"; sensor noise (variance 0.1 on position and speed), process noise +-0.1 m/s^2{mass}{est}."
+        )
+        sc["simulation"] = {
+            **sc["simulation"],
+            "mass_error": mass_error,
+            "sensor_position_var_m2": 0.1,
+            "sensor_speed_var_m2ps2": 0.1,
+            "process_accel_bound_mps2": 0.1,
+        }
+        if kalman:
+            sc["controller"] = {**sc["controller"], "estimator": "kalman", "estimate_mass": True}
+        sc["reference"] = {
+            "source": f"thesis Fig. {fig} caption (a single noisy run)",
+            "final_position_m": ref[0],
+            "trip_time_s": ref[1],
+            "energy_j": ref[2],
+        }
+        return sc
+
+    return make
+
+
 BUILTINS: dict[str, Callable[[], Scenario]] = {}
 for _key in _TP1:
     BUILTINS[f"thesis-tp1-{_key}"] = _tp1(_key, "compensate")
@@ -212,5 +270,9 @@ for _key in _TP1:
 for _key in _TP2:
     for _mode in ("ignore", "compensate", "equalize"):
         BUILTINS[_tp2(_key, _mode)()["name"]] = _tp2(_key, _mode)
+for _key, (_fig, _row, _mode, _err, _ref) in _DISTURBED.items():
+    BUILTINS[f"thesis-{_key}"] = _disturbed(_key, kalman=False)
+    if _mode != "ignore":
+        BUILTINS[f"thesis-{_key}-kalman"] = _disturbed(_key, kalman=True)
 
 DEFAULT_SCENARIO = "thesis-tp1-min-time-2.8"

@@ -1,0 +1,217 @@
+"""Monte Carlo campaigns: one scenario over many noise seeds, in parallel, nothing lost.
+
+Each run is the scenario with ``simulation.seed`` set to ``seed0 + i``. Runs go to a
+local process pool; each finished run is appended to ``runs.csv`` at once (a crash or a
+run that raises is a row with its error, never a lost campaign), and the summary
+(``summary.json``) and the histogram of stop errors (``stop_errors.png``) are written
+when the campaign ends.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import time
+import traceback
+from collections.abc import Callable, Iterator
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from railmpc.api import write_atomic
+from railmpc.scenario.loader import scenario_from_dict
+from railmpc.scenario.schema import ScenarioSpec
+
+FIELDS = (
+    "seed",
+    "status",
+    "error",
+    "wall_s",
+    "stop_error_m",
+    "final_position_m",
+    "trip_time_s",
+    "lateness_s",
+    "energy_j",
+    "max_overspeed_mps",
+    "both_applied_s",
+    "solves",
+    "failed_solves",
+    "budget_exceeded",
+    "solve_time_median_s",
+    "solve_time_max_s",
+    "mass_estimate_kg",
+    "true_mass_kg",
+)
+SUMMARY_METRICS = (
+    "stop_error_m",
+    "trip_time_s",
+    "lateness_s",
+    "energy_j",
+    "max_overspeed_mps",
+    "failed_solves",
+    "solve_time_median_s",
+    "solve_time_max_s",
+    "mass_estimate_kg",
+)
+
+
+def seeded(spec: ScenarioSpec, seed: int) -> ScenarioSpec:
+    """``spec`` with ``simulation.seed = seed``."""
+    data = spec.model_dump(mode="json", exclude_none=True)
+    data["simulation"]["seed"] = seed
+    return scenario_from_dict(data, f"{spec.name} (seed {seed})")
+
+
+def _one_run(data: dict[str, Any], seed: int) -> dict[str, Any]:
+    """Run one seed in a worker process; never raises (an error is a row)."""
+    t0 = time.perf_counter()
+    row: dict[str, Any] = {"seed": seed}
+    try:
+        from railmpc.api import run
+
+        spec = scenario_from_dict({**data, "simulation": {**data["simulation"], "seed": seed}}, f"seed {seed}")
+        m = run(spec).metrics.to_dict()
+        row.update({k: m.get(k) for k in FIELDS if k in m})
+        row["error"] = ""
+    except Exception as exc:  # a failed run is recorded, not fatal to the campaign
+        row.update({"status": "error", "error": f"{type(exc).__name__}: {exc}".replace("\n", " ")[:500]})
+        row["traceback"] = traceback.format_exc(limit=3)
+    row["wall_s"] = time.perf_counter() - t0
+    return row
+
+
+@dataclass(frozen=True)
+class Campaign:
+    """What a campaign produced: the rows (sorted by seed) and its summary."""
+
+    rows: list[dict[str, Any]]
+    summary: dict[str, Any]
+    out_dir: Path
+
+
+def run_campaign(
+    spec: ScenarioSpec,
+    seeds: int,
+    out_dir: Path,
+    jobs: int | None = None,
+    seed0: int = 0,
+    on_done: Callable[[dict[str, Any]], None] | None = None,
+) -> Campaign:
+    """Run ``seeds`` seeds of ``spec`` on ``jobs`` processes (default: the cores)."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    data = spec.model_dump(mode="json", exclude_none=True)
+    jobs = max(1, min(jobs or os.cpu_count() or 1, seeds))
+    rows: list[dict[str, Any]] = []
+    partial = out_dir / "runs.partial.csv"
+    with partial.open("w", newline="", encoding="utf-8") as fh:
+        w = csv.DictWriter(fh, fieldnames=FIELDS, extrasaction="ignore")
+        w.writeheader()
+        for row in _execute(data, range(seed0, seed0 + seeds), jobs):
+            rows.append(row)
+            w.writerow(row)
+            fh.flush()  # each finished run is on disk at once
+            if on_done is not None:
+                on_done(row)
+    rows.sort(key=lambda r: r["seed"])
+    write_atomic(out_dir / "runs.csv", _csv_text(rows))
+    partial.unlink(missing_ok=True)
+    summary = summarize(rows, spec)
+    write_atomic(out_dir / "summary.json", json.dumps(summary, indent=2) + "\n")
+    histogram(rows, spec.name, out_dir / "stop_errors.png")
+    return Campaign(rows, summary, out_dir)
+
+
+def _execute(data: dict[str, Any], seeds: range, jobs: int) -> Iterator[dict[str, Any]]:
+    if jobs == 1:
+        for seed in seeds:
+            yield _one_run(data, seed)
+        return
+    with ProcessPoolExecutor(max_workers=jobs) as pool:
+        pending: dict[Future[dict[str, Any]], int] = {pool.submit(_one_run, data, s): s for s in seeds}
+        while pending:
+            done, _ = wait(pending, return_when=FIRST_COMPLETED)
+            for fut in done:
+                seed = pending.pop(fut)
+                try:
+                    yield fut.result()
+                except Exception as exc:  # the worker process itself died
+                    yield {"seed": seed, "status": "error", "error": f"worker died: {exc}", "wall_s": math.nan}
+
+
+def summarize(rows: list[dict[str, Any]], spec: ScenarioSpec) -> dict[str, Any]:
+    """Per metric: mean, median, p95, max (over runs that finished); the fraction of stops
+    within +-0.3 m and +-0.5 m; counts by status."""
+    ok = [r for r in rows if r.get("status") not in ("error", None)]
+    statuses = [str(r.get("status")) for r in rows]
+    out: dict[str, Any] = {
+        "scenario": spec.name,
+        "runs": len(rows),
+        "by_status": {s: statuses.count(s) for s in sorted(set(statuses))},
+        "errors": [{"seed": r["seed"], "error": r["error"]} for r in rows if r.get("status") == "error"],
+        "metrics": {},
+    }
+    for name in SUMMARY_METRICS:
+        vals = np.array([r[name] for r in ok if isinstance(r.get(name), (int, float)) and r[name] is not None], float)
+        vals = vals[np.isfinite(vals)]
+        if vals.size == 0:
+            continue
+        stats = {
+            "mean": float(np.mean(vals)),
+            "median": float(np.median(vals)),
+            "p95": float(np.percentile(vals, 95)),
+            "max": float(np.max(vals)),
+        }
+        if name == "stop_error_m":
+            a = np.abs(vals)
+            stats.update(
+                {
+                    "abs_p95": float(np.percentile(a, 95)),
+                    "abs_max": float(np.max(a)),
+                    "within_0.3_m": float(np.mean(a <= 0.3)),
+                    "within_0.5_m": float(np.mean(a <= 0.5)),
+                    "within_1.0_m": float(np.mean(a <= 1.0)),
+                }
+            )
+        out["metrics"][name] = stats
+    return out
+
+
+def histogram(rows: list[dict[str, Any]], title: str, path: Path) -> None:
+    """A histogram of the stop errors, with the +-0.3 m tolerance marked."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    errs = np.array([r["stop_error_m"] for r in rows if isinstance(r.get("stop_error_m"), (int, float))], float)
+    errs = errs[np.isfinite(errs)]
+    fig, ax = plt.subplots(figsize=(7, 4), constrained_layout=True)
+    if errs.size:
+        ax.hist(errs, bins=max(10, min(60, errs.size // 2)), color="C0", alpha=0.8)
+        within = float(np.mean(np.abs(errs) <= 0.3))
+        ax.set_title(f"{title}: stop error over {errs.size} seeds ({within:.0%} within ±0.3 m)", fontsize=10)
+    for x in (-0.3, 0.3):
+        ax.axvline(x, color="k", ls="--", lw=0.8)
+    ax.set_xlabel("stop error [m] (positive: past the stop)")
+    ax.set_ylabel("runs")
+    ax.grid(True, alpha=0.3)
+    tmp = path.with_suffix(".tmp.png")
+    fig.savefig(tmp, dpi=110)
+    plt.close(fig)
+    tmp.replace(path)
+
+
+def _csv_text(rows: list[dict[str, Any]]) -> str:
+    import io
+
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=FIELDS, extrasaction="ignore", lineterminator="\n")
+    w.writeheader()
+    for r in rows:
+        w.writerow(r)
+    return buf.getvalue()
