@@ -52,11 +52,19 @@ class KalmanEstimator:
         track: the track.
         period_s, substeps: the control period and RK4 sub-steps (as the plant's).
         settings: noise model and options.
-        start_m: where the train starts, at rest, at t = 0.
+        start_m: where the train starts at t = 0.
+        start_v: its speed then (0: at rest, as every trip starts).
     """
 
     def __init__(
-        self, model: Train, track: Track, period_s: float, substeps: int, settings: KalmanSettings, start_m: float
+        self,
+        model: Train,
+        track: Track,
+        period_s: float,
+        substeps: int,
+        settings: KalmanSettings,
+        start_m: float,
+        start_v: float = 0.0,
     ) -> None:
         self.settings = settings
         self.period_s = period_s
@@ -67,11 +75,13 @@ class KalmanEstimator:
         self.actuators = Actuators.for_train(model)
         n = 3 if settings.estimate_mass else 2
         self.x = np.zeros(n)
-        self.x[0] = start_m
+        self.x[0], self.x[1] = start_m, start_v
         if settings.estimate_mass:
             self.x[2] = 1.0
-        self.P = np.diag([settings.position_var_m2, 1e-6, settings.mass_var0][:n])
-        self._state = KinematicState(0.0, start_m, 0.0)
+        speed_var = 1e-6 if start_v == 0.0 else settings.speed_var_m2ps2
+        self.P = np.diag([settings.position_var_m2, speed_var, settings.mass_var0][:n])
+        moving = start_v > 0.0
+        self._state = KinematicState(0.0, start_m, start_v, moving=moving, departed=moving)
         self.log: list[tuple[float, float, float, float]] = []  # t, s, v, mass
 
     @property
