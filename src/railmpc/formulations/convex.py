@@ -72,6 +72,9 @@ class ConvexSettings:
     secant_halfwidth: relative half-width of the speed window of the secant of 1/v.
     node_smoothing: weight of sum (g_{k+1} - g_k)^2 over the node forces per unit mass of
         a rate-limited plan (``ConvexFormulation._node_smoothing``).
+    braking_reserve: with a rate limit, braking beyond (1 - reserve) B_max costs a slack
+        per node (weighted like lateness): the plan keeps that share in hand for the
+        re-plans (see ``NonconvexSettings.braking_reserve``).
     """
 
     w_rho: float = 1000.0
@@ -88,6 +91,7 @@ class ConvexSettings:
     rate_iterations: int = 4
     secant_widen: float = 1.1
     node_smoothing: float = 1e-4
+    braking_reserve: float = 0.0
     secant_halfwidth: float = 0.05
 
 
@@ -359,7 +363,9 @@ class ConvexFormulation:
         rate = self.settings.rate_limit_n_per_s
         # with a rate limit, the node forces g_0..g_n follow the columns of the template
         ng = n_int + 1 if rate is not None else 0
-        nx = ncols + ng
+        # and, with a braking reserve, one slack per node force beyond (1 - reserve) B_max
+        nr = ng if self.settings.braking_reserve > 0 else 0
+        nx = ncols + ng + nr
         tail = [self._tail(blk, k0, shift, nx) for blk in (self._Z, self._N, self._S)]
         # initial condition v_q = v0
         init = sp.csr_matrix(([1.0], ([0], [2])), shape=(1, nx))
@@ -398,6 +404,7 @@ class ConvexFormulation:
                 self._cost(ds0)[:npr],
                 self._q_template[npr * k0 :],
                 np.zeros(ng),
+                np.full(nr, self._late_w * self._qscale),
             )
         )
         q[rho_cols[-1]] *= kappa
@@ -421,6 +428,7 @@ class ConvexFormulation:
                 sec_A, sec_b = self._secant_rows(vbar_hat, nx)
                 i_A.append(sec_A)
                 i_b.append(sec_b)
+
             A = sp.vstack(e_A + i_A + [soc_A], format="csc")
             b = np.concatenate(e_b + i_b + [soc_b])
             n_eq = sum(a.shape[0] for a in e_A)
@@ -459,7 +467,7 @@ class ConvexFormulation:
             self._rho_hat[k0:], self._rho_hat[k0 - 1] = rho_hat[1:], rho_hat[0]
             self._vbar_hat[k0:], self._vbar_hat[k0 - 1] = vbar_hat[1:], vbar_hat[0]
             self._fbar_hat[k0:], self._fbar_hat[k0 - 1] = fbar_hat[1:], fbar_hat[0]
-        node_force = None if rate is None else x[ncols:] * self.model.mass_kg
+        node_force = None if rate is None else x[ncols : ncols + ng] * self.model.mass_kg
         plan, gap = self._extract(x[:ncols], t0, s0, k0, ds_all, dt_per_rho, node_force)
         self._stop_hat = (float(plan.v_mps[-2]), float(plan.force_n[-1]) / self.model.mass_kg)
         return SolveResult(status, plan, wall, solver_time, iterations, float(sol.obj_val) / self._qscale, gap)
@@ -571,6 +579,16 @@ class ConvexFormulation:
             (np.zeros(2 * n), np.full(n + 1, self._cap), np.full(n + 1, self._bmax), [fs + 1e-9, -(fs - delta) + 1e-9])
         )
         A_in = sp.csr_matrix((np.concatenate(iv), (np.concatenate(ir), np.concatenate(ic))), shape=(r0 + 2, nx))
+        reserve = self.settings.braking_reserve
+        if reserve > 0:  # -g_k - (1 - reserve) B - r_k <= 0 ; -r_k <= 0 (slack columns after g)
+            r = ncols + (n + 1) + nodes
+            rr = np.concatenate((nodes, nodes, n + 1 + nodes))
+            rc = np.concatenate((g, r, r))
+            rv = np.concatenate((-np.ones(n + 1), -np.ones(n + 1), -np.ones(n + 1)))
+            A_res = sp.csr_matrix((rv, (rr, rc)), shape=(2 * (n + 1), nx))
+            b_res = np.concatenate((np.full(n + 1, (1.0 - reserve) * self._bmax), np.zeros(n + 1)))
+            A_in = sp.vstack([A_in, A_res], format="csr")
+            ib = np.concatenate((ib, b_res))
         return A_eq, np.concatenate(eb), A_in, ib
 
     def _stop_time_factor(self) -> float:

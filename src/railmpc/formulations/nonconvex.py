@@ -56,6 +56,10 @@ class NonconvexSettings:
     tol: IPOPT's tolerance.
     budget_s: wall-clock limit of one solve [s] (IPOPT max_wall_time).
     max_iter: IPOPT's iteration limit.
+    braking_reserve: a share of the braking limit the plan keeps in hand: braking beyond
+        (1 - reserve) B_max costs (a slack per tau node, weighted like lateness), so the
+        plan brakes short of the limit and the re-plans can brake harder when noise or a
+        model error leaves the train behind its plan. 0: the thesis's hard limit only.
     """
 
     w_t: float = 1.0
@@ -67,6 +71,7 @@ class NonconvexSettings:
     tol: float = 1e-6
     budget_s: float = 2.0
     max_iter: int = 500
+    braking_reserve: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -248,6 +253,7 @@ class NonconvexFormulation:
             "early": 1,
             "over": 1,
             "under": 1,
+            "res": (n_tau + 1) if st.braking_reserve > 0 else 0,
         }
         layout: dict[str, slice] = {}
         off = 0
@@ -339,6 +345,10 @@ class NonconvexFormulation:
         arrival = t_pred + n_cc * T + h
         ineq += [arrival - late - t_max, t_min - arrival - early]
         eq.append(s[n_nodes - 1] - self.destination_m - over + under)
+        res = x[layout["res"]]
+        if st.braking_reserve > 0:  # braking beyond (1 - reserve) B_max goes into the slack
+            b_soft = (1.0 - st.braking_reserve) * self.model.max_braking_force_n
+            ineq += [-F[k] - b_soft - res[k] for k in range(n_tau + 1)]
         w_late = st.lateness_weight
         if w_late is None:
             w_late = 1e3 * (st.w_t + st.w_e * self.model.traction.max_force_n * 30.0)
@@ -346,6 +356,8 @@ class NonconvexFormulation:
         obj = (
             st.w_t * arrival + st.w_e * energy + st.w_dctrl * dctrl + w_late * (late + early) + w_over * (over + under)
         )
+        if st.braking_reserve > 0:
+            obj = obj + w_late * ca.sum1(res)
         g = ca.vertcat(*eq, *ineq)
         nlp = {"x": x, "p": p, "f": obj, "g": g}
         opts: dict[str, Any] = {
@@ -462,6 +474,7 @@ class NonconvexFormulation:
         lbx[L["e"]] = 0.0
         lbx[L["d"]] = 0.0
         lbx[L["late"]] = lbx[L["early"]] = lbx[L["over"]] = lbx[L["under"]] = 0.0
+        lbx[L["res"]] = 0.0
         # --- initial guess: the previous plan shifted in time, or a trapezoid profile
         t_nodes = np.concatenate((t0 + T * np.arange(n_cc + 1), np.zeros(N)))
         w = self._warm

@@ -111,6 +111,7 @@ def build(spec: ScenarioSpec) -> Built:
         arrival_max_s=sch.arrival_max_s,
         tol=ctl.solver_tol,
         rate_limit_n_per_s=model.command_rate_limit_n_per_s,
+        braking_reserve=ctl.braking_reserve,
     )
     formulation = ConvexFormulation(ctl_model, track, nodes, envelope, settings)
     predictor = Predictor(ctl_model, track, sim.period_s, sim.substeps)
@@ -147,6 +148,7 @@ def _build_nonconvex(
         arrival_min_s=sch.arrival_min_s,
         arrival_max_s=sch.arrival_max_s,
         budget_s=ctl.solve_budget_s,
+        braking_reserve=ctl.braking_reserve,
     )
     formulation = NonconvexFormulation(
         model, track, sch.destination_m, sim.period_s, n_cc, "traction" if diff >= 0 else "braking", settings

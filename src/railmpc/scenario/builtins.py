@@ -232,7 +232,7 @@ def _disturbed(key: str, kalman: bool) -> Callable[[], Scenario]:
         tp = key.split("-")[0].upper()
         mass = "" if mass_error == 0 else f", true mass {mass_error:+.0%} against the model"
         est = (
-            "; Kalman filter with online mass estimation (railmpc's extension)"
+            "; Kalman filter with online mass estimation and a 3 % braking reserve (railmpc's extension)"
             if kalman
             else "; planned from the raw noisy measurement (as the thesis)"
         )
@@ -249,8 +249,13 @@ def _disturbed(key: str, kalman: bool) -> Callable[[], Scenario]:
             "sensor_speed_var_m2ps2": 0.1,
             "process_accel_bound_mps2": 0.1,
         }
-        if kalman:
-            sc["controller"] = {**sc["controller"], "estimator": "kalman", "estimate_mass": True}
+        if kalman:  # railmpc's robust setting: estimate state and mass, keep 3 % braking in hand
+            sc["controller"] = {
+                **sc["controller"],
+                "estimator": "kalman",
+                "estimate_mass": True,
+                "braking_reserve": 0.03,
+            }
         sc["reference"] = {
             "source": f"thesis Fig. {fig} caption (a single noisy run)",
             "final_position_m": ref[0],

@@ -153,6 +153,12 @@ class ControllerSpec(_Strict):
     regen_factor: float = Field(0.0, ge=0.0, lt=1.0, description="sigma: recovered share of braking")
     envelope_pieces: int = Field(3, ge=1, le=12, description="quadratics under a non-quadratic traction curve")
     solver_tol: float = Field(1e-8, gt=0, le=1e-3)
+    braking_reserve: float = Field(
+        0.0,
+        ge=0.0,
+        lt=0.5,
+        description="share of the braking limit the plan keeps in hand for the re-plans (0: the hard limit only)",
+    )
     estimator: Literal["none", "kalman"] = Field(
         "none", description="none: plan from the raw measurement; kalman: from a Kalman filter's estimate"
     )
