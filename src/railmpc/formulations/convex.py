@@ -170,6 +170,7 @@ class ConvexFormulation:
         self._rho_hat = np.full(n_int, np.nan)
         self._vbar_hat = np.full(n_int, np.nan)  # and their mean speeds (secant rows)
         self._fbar_hat = np.full(n_int, np.nan)  # and mean forces per unit mass (rate limits)
+        self._vnode_hat = np.full(n_int + 1, np.nan)  # and node speeds (rate limits)
         self._stop_hat: tuple[float, float] | None = None  # last plan's (v, f) into the stop
         w = settings.secant_widen
         self._secants = [(p.a / m, p.b / m, p.c / m, p.lo / w, p.hi * w) for p in envelope.pieces if p.a > 0.0]
@@ -182,9 +183,9 @@ class ConvexFormulation:
         m_old = self.model.mass_kg
         if abs(mass_kg / m_old - 1.0) <= 5e-4:
             return
-        keep = (self._rho_hat, self._vbar_hat, self._fbar_hat * (m_old / mass_kg), self._stop_hat)
+        keep = (self._rho_hat, self._vbar_hat, self._fbar_hat * (m_old / mass_kg), self._stop_hat, self._vnode_hat)
         self.__init__(replace(self.model, mass_kg=mass_kg), self.track, self.nodes, self.envelope, self.settings)  # type: ignore[misc]
-        self._rho_hat, self._vbar_hat, self._fbar_hat, stop = keep
+        self._rho_hat, self._vbar_hat, self._fbar_hat, stop, self._vnode_hat = keep
         self._stop_hat = None if stop is None else (stop[0], stop[1] * m_old / mass_kg)
 
     # ------------------------------------------------------------------ assembly
@@ -414,12 +415,14 @@ class ConvexFormulation:
         rho_hat = np.concatenate((self._rho_hat[k0 - 1 : k0], self._rho_hat[k0:]))
         vbar_hat = np.concatenate((self._vbar_hat[k0 - 1 : k0], self._vbar_hat[k0:]))
         fbar_hat = np.concatenate((self._fbar_hat[k0 - 1 : k0], self._fbar_hat[k0:]))
+        vnode_hat = np.concatenate(([v0], self._vnode_hat[k0:]))
         solver_time, iterations = 0.0, 0
         for _ in range(max(1, s.rate_iterations) if self._sequential else 1):
             lin = self._sequential and bool(np.all(np.isfinite(rho_hat)))
             e_A, e_b, i_A, i_b = list(eq_A), list(eq_b), list(in_A), list(in_b)
             if rate is not None:
-                foh = self._foh_rows(ds_all, (rho_hat, fbar_hat) if lin else None, rate, start_force_n, ncols, nx)
+                hat = (rho_hat, fbar_hat, vnode_hat) if lin else None
+                foh = self._foh_rows(ds_all, hat, rate, start_force_n, ncols, nx)
                 e_A.append(foh[0])
                 e_b.append(foh[1])
                 i_A.append(foh[2])
@@ -450,6 +453,7 @@ class ConvexFormulation:
             v = x[2 : 3 + npr * n_int : npr]
             vbar = 0.5 * (v[:-1] + v[1:])
             fbar_hat = x[4 : 2 + npr * n_int : npr] / rho
+            vnode_hat = v
             # consistent: inverse speeds within 5 % of the linearisation point, and speeds
             # inside the windows of the secants they were given
             done = lin and float(np.max(np.abs(rho / rho_hat - 1.0))) <= 0.05
@@ -467,6 +471,7 @@ class ConvexFormulation:
             self._rho_hat[k0:], self._rho_hat[k0 - 1] = rho_hat[1:], rho_hat[0]
             self._vbar_hat[k0:], self._vbar_hat[k0 - 1] = vbar_hat[1:], vbar_hat[0]
             self._fbar_hat[k0:], self._fbar_hat[k0 - 1] = fbar_hat[1:], fbar_hat[0]
+            self._vnode_hat[k0:] = vnode_hat[1:]
         node_force = None if rate is None else x[ncols : ncols + ng] * self.model.mass_kg
         plan, gap = self._extract(x[:ncols], t0, s0, k0, ds_all, dt_per_rho, node_force)
         self._stop_hat = (float(plan.v_mps[-2]), float(plan.force_n[-1]) / self.model.mass_kg)
@@ -511,7 +516,7 @@ class ConvexFormulation:
     def _foh_rows(
         self,
         ds: FloatArray,
-        hat: tuple[FloatArray, FloatArray] | None,
+        hat: tuple[FloatArray, FloatArray, FloatArray] | None,
         rate: float,
         f_start: float,
         ncols: int,
@@ -523,12 +528,12 @@ class ConvexFormulation:
         the force is linear in time between node values g_k (per unit mass, columns
         ``ncols..``): g_0 = the applied force; |g_{k+1} - g_k| <= (mu/m) ds_k rho_k (exact:
         linear in rho); -B_max <= g_k <= U; and the interval's impulse per metre
-        gamma_k = rho_k f_k with f_k = (g_k + g_{k+1}) / 2, linearised at the last plan's
-        (rho_hat_k, f_hat_k): gamma_k = rho_hat_k f_k + f_hat_k (rho_k - rho_hat_k), so the
-        impulse grows with the interval's duration (with rho frozen, a first interval from
-        rest is infeasible: the train could never get going). Without ``hat`` the g are
-        only tied to the bounds and the rate limit, and the caller solves again from the
-        plan.
+        gamma_k = rho_k f_k, f_k the ramp's distance-mean (weights from the last plan's node
+        speeds), linearised at the last plan's (rho_hat_k, f_hat_k):
+        gamma_k = rho_hat_k f_k + f_hat_k (rho_k - rho_hat_k), so the impulse grows with
+        the interval's duration (with rho frozen, a first interval from rest is
+        infeasible: the train could never get going). Without ``hat`` the g are only tied
+        to the bounds and the rate limit, and the caller solves again from the plan.
         """
         n = ds.size
         m = self.model.mass_kg
@@ -542,11 +547,20 @@ class ConvexFormulation:
         eb = [np.zeros(0)]
         n_eq = 0
         if hat is not None:
-            rho_hat, f_hat = hat
+            rho_hat, f_hat, v_hat = hat
+            # the dynamics need the distance-mean force, which weights the faster end of the
+            # interval more: with v linear over it, (g_k (2 v_k + v_k+1) + g_k+1 (v_k + 2 v_k+1))
+            # / (3 (v_k + v_k+1)); the time mean (1/2, 1/2) overstated the braking while
+            # it ramps up (0.2-0.6 m past the stop)
+            va, vb = np.maximum(v_hat[:-1], 0.0), np.maximum(v_hat[1:], 0.0)
+            tot = va + vb
+            w_a = np.where(tot > 1e-6, (2.0 * va + vb) / (3.0 * np.maximum(tot, 1e-12)), 0.5)
+            if not np.all(np.isfinite(w_a)):
+                w_a = np.where(np.isfinite(w_a), w_a, 0.5)
             gam = 4 + self.n_per * k
             er += [k, k, k, k]
             ec += [gam, g[:-1], g[1:], rho]
-            ev += [np.ones(n), -0.5 * rho_hat, -0.5 * rho_hat, -f_hat]
+            ev += [np.ones(n), -w_a * rho_hat, -(1.0 - w_a) * rho_hat, -f_hat]
             eb.append(-f_hat * rho_hat)
             n_eq += n
         # the last interval ends at rest: there most of the distance is run in its first
