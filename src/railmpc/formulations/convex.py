@@ -417,6 +417,7 @@ class ConvexFormulation:
         fbar_hat = np.concatenate((self._fbar_hat[k0 - 1 : k0], self._fbar_hat[k0:]))
         vnode_hat = np.concatenate(([v0], self._vnode_hat[k0:]))
         solver_time, iterations = 0.0, 0
+        retried = False
         for _ in range(max(1, s.rate_iterations) if self._sequential else 1):
             lin = self._sequential and bool(np.all(np.isfinite(rho_hat)))
             e_A, e_b, i_A, i_b = list(eq_A), list(eq_b), list(in_A), list(in_b)
@@ -446,6 +447,12 @@ class ConvexFormulation:
                 status = _status(sol.status)
                 solver_time += float(sol.solve_time)
                 iterations += int(sol.iterations)
+            if status not in (SolveStatus.OPTIMAL, SolveStatus.INACCURATE) and lin and not retried:
+                # the last plan may be a poor linearisation point (the train left it):
+                # solve once from scratch (no linearised rows), then re-linearise
+                retried = True
+                rho_hat = np.full_like(rho_hat, np.nan)
+                continue
             if status not in (SolveStatus.OPTIMAL, SolveStatus.INACCURATE) or not self._sequential:
                 break
             x = np.asarray(sol.x)
@@ -565,7 +572,9 @@ class ConvexFormulation:
             n_eq += n
         # the last interval ends at rest: there most of the distance is run in its first
         # moments, so a force ramp's time mean (what the dynamics use) is far from its
-        # distance mean (what stops the train); hold the force constant over it (exact)
+        # distance mean (what stops the train); hold the force constant over it (exact).
+        # When it is the only interval left, that force need not start at the applied one
+        # (the actuator reaches it early in the interval; the start rows are dropped below)
         er.append(np.array([n_eq, n_eq]))
         ec.append(g[-2:])
         ev.append(np.array([1.0, -1.0]))
@@ -593,6 +602,8 @@ class ConvexFormulation:
             (np.zeros(2 * n), np.full(n + 1, self._cap), np.full(n + 1, self._bmax), [fs + 1e-9, -(fs - delta) + 1e-9])
         )
         A_in = sp.csr_matrix((np.concatenate(iv), (np.concatenate(ir), np.concatenate(ic))), shape=(r0 + 2, nx))
+        if n == 1:  # the last interval alone: a constant force, not tied to the applied one
+            A_in, ib = A_in[:r0], ib[:r0]
         reserve = self.settings.braking_reserve
         if reserve > 0:  # -g_k - (1 - reserve) B - r_k <= 0 ; -r_k <= 0 (slack columns after g)
             r = ncols + (n + 1) + nodes
