@@ -40,7 +40,7 @@ class KalmanSettings:
     speed_var_m2ps2: float = 0.1
     accel_var_m2ps4: float = 0.1**2 / 3.0
     estimate_mass: bool = False
-    mass_drift: float = 1e-7
+    mass_drift: float = 1e-9
     mass_var0: float = 0.01
 
 

@@ -169,7 +169,7 @@ class ControllerSpec(_Strict):
         0.1**2 / 3.0, description="kalman: variance of the unmodelled acceleration (uniform +-0.1: 0.1^2/3)"
     )
     estimator_mass_drift: NonNegative = Field(
-        1e-7, description="kalman: relative random-walk variance of the mass per period (the forgetting)"
+        1e-9, description="kalman: relative random-walk variance of the mass per period (the forgetting)"
     )
 
     @model_validator(mode="after")
