@@ -142,7 +142,8 @@ class Algorithm1Controller:
             y = self.estimator.update(y)
         if self.final_approach.done(y):
             self.plan_over = True
-        due = y.s >= self._next_node or self.final_approach.due(y, self._off_plan)
+        fa = self.final_approach
+        due = y.s >= self._next_node or fa.due(y, self._off_plan) or fa.retry(y, self.plan)
         if due and not self.plan_over:
             self._replan(y)
         tau = y.t + self.horizon_s

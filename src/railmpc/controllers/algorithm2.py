@@ -96,7 +96,8 @@ class Algorithm2Controller:
             y = self.estimator.update(y)
         if self.final_approach.done(y):
             self.plan_over = True
-        due = y.s >= self._next or self.final_approach.due(y, self._off_plan)
+        fa = self.final_approach
+        due = y.s >= self._next or fa.due(y, self._off_plan) or fa.retry(y, self.plan)
         if due and not self.plan_over:
             self._replan(y)
         if self.plan is None or self.plan_over:

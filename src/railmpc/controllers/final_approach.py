@@ -6,7 +6,8 @@ loop, and a train that stopped short would never reach another trigger. So there
 also re-plan on time whenever the train has left its plan. Once the train is (nearly)
 at rest within a tolerance of the stop, the trip is done: with noisy sensors a train
 would otherwise creep to and fro. The delay-blind baseline keeps the thesis's trigger
-alone.
+alone. And a controller without any plan yet (its departure solve failed) tries again
+every second rather than waiting at rest for a trigger it never reaches.
 """
 
 from __future__ import annotations
@@ -55,6 +56,11 @@ class FinalApproach:
         """A time-triggered re-plan is due: final interval, long enough since the last
         one, and the train has left its plan (``off_plan`` is only asked then)."""
         return self.final and y.t - self.last_replan_t >= self.replan_s and off_plan(y)
+
+    def retry(self, y: Measurement, plan: object | None) -> bool:
+        """No plan yet (the departure solve failed or ran out of budget): try again every
+        ``replan_s`` instead of waiting for a trigger a train at rest never reaches."""
+        return plan is None and y.t - self.last_replan_t >= self.replan_s
 
     def replanned(self, t: float, triggers_ahead: int) -> None:
         """A re-plan at ``t`` with ``triggers_ahead`` nodes/mileposts still ahead."""
