@@ -114,3 +114,60 @@ def test_a_train_that_cannot_start_times_out_with_exit_1(tmp_path: Path) -> None
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["status"] == "timeout" and metrics["failed_solves"] >= 1
     assert metrics["final_position_m"] == 0.0
+
+
+def test_montecarlo_writes_one_row_per_seed_a_summary_and_a_histogram(tmp_path: Path) -> None:
+    """Two seeds of a short noisy run: every seed is a row, the summary counts them and
+    the seeds differ (the noise is seeded, not shared)."""
+    scen = _short_scenario(
+        tmp_path,
+        **{
+            "sensor_position_var_m2 = 0.0": "sensor_position_var_m2 = 0.1",
+            "sensor_speed_var_m2ps2 = 0.0": "sensor_speed_var_m2ps2 = 0.1",
+            'estimator = "none"': 'estimator = "kalman"',
+        },
+    )
+    out = tmp_path / "mc"
+    res = runner.invoke(app, ["montecarlo", str(scen), "--seeds", "2", "--jobs", "1", "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    rows = (out / "runs.csv").read_text().splitlines()
+    assert rows[0].startswith("seed,status,error")
+    assert [r.split(",")[0] for r in rows[1:]] == ["0", "1"]
+    assert all(",arrived," in r for r in rows[1:])
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["runs"] == 2 and summary["by_status"] == {"arrived": 2}
+    assert 0.0 <= summary["metrics"]["stop_error_m"]["within_0.3_m"] <= 1.0
+    assert (out / "stop_errors.png").stat().st_size > 0
+    assert not (out / "runs.partial.csv").exists()
+    stops = {r.split(",")[4] for r in rows[1:]}
+    assert len(stops) == 2  # different seeds, different runs
+
+
+def test_montecarlo_rejects_bad_input_before_running(tmp_path: Path) -> None:
+    scen = _short_scenario(tmp_path, **{"mass_kg = 1.0": "mass_kg = -1.0"})
+    out = tmp_path / "mc"
+    res = runner.invoke(app, ["montecarlo", str(scen), "--seeds", "2", "--out", str(out)])
+    assert res.exit_code == 2
+    assert "mass_kg" in res.output
+    assert not out.exists()
+
+
+def test_a_run_that_raises_is_a_row_not_a_lost_campaign(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import railmpc.api
+    from railmpc.montecarlo import run_campaign
+    from railmpc.scenario import load_scenario
+
+    real = railmpc.api.run
+
+    def flaky(spec, *a, **k):  # type: ignore[no-untyped-def]
+        if spec.simulation.seed == 1:
+            raise RuntimeError("solver exploded")
+        return real(spec, *a, **k)
+
+    monkeypatch.setattr(railmpc.api, "run", flaky)
+    spec = load_scenario(_short_scenario(tmp_path))
+    campaign = run_campaign(spec, 3, tmp_path / "mc", jobs=1)
+    assert [r["status"] for r in campaign.rows] == ["arrived", "error", "arrived"]
+    assert "solver exploded" in campaign.rows[1]["error"]
+    assert campaign.summary["errors"] == [{"seed": 1, "error": "RuntimeError: solver exploded"}]
+    assert len((tmp_path / "mc" / "runs.csv").read_text().splitlines()) == 4
