@@ -84,3 +84,5 @@ def test_a_seed_reproduces_its_run_and_seeds_differ() -> None:
     assert {k: a[k] for k in same} == {k: b[k] for k in same}
     assert a["final_position_m"] != c["final_position_m"]
     assert a["status"] == c["status"] == "arrived"
+    # the estimate when the final braking began is reported, and is near the truth
+    assert abs(a["mass_estimate_at_braking_kg"] / a["true_mass_kg"] - 1.0) < 0.05

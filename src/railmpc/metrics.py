@@ -39,12 +39,28 @@ class Metrics:
     max_traction_cmd_rate_n_per_s: float = 0.0  # max |change of the issued command| / T_S
     max_braking_cmd_rate_n_per_s: float = 0.0
     mass_estimate_kg: float = math.nan  # the estimator's mass at the end (NaN: none)
+    mass_estimate_at_braking_kg: float = math.nan  # and when the final braking began
     true_mass_kg: float = math.nan  # the plant's mass (for comparison)
 
     def to_dict(self) -> dict[str, object]:
         d = asdict(self)
         d["arrival_window_s"] = list(self.arrival_window_s)
         return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in d.items()}
+
+
+def _mass_at_braking(log: TripLog) -> float:
+    """The mass estimate when the final braking began: the first period of the last run of
+    periods with braking applied above 5 % of the trip's largest (NaN without one)."""
+    if log.estimate is None or not len(log.estimate) or log.braking_applied_n.size == 0:
+        return math.nan
+    brk = log.braking_applied_n
+    on = brk > 0.05 * max(float(brk.max()), 1e-12)
+    if not on.any():
+        return math.nan
+    off = np.flatnonzero(~on)
+    last_off = off[off < np.flatnonzero(on)[-1]]
+    start = int(last_off[-1]) + 1 if last_off.size else int(np.flatnonzero(on)[0])
+    return float(log.estimate[min(start, len(log.estimate) - 1), 2])
 
 
 def compute_metrics(
@@ -87,5 +103,6 @@ def compute_metrics(
         max_traction_cmd_rate_n_per_s=max_rate(log.traction_cmd_n),
         max_braking_cmd_rate_n_per_s=max_rate(log.braking_cmd_n),
         mass_estimate_kg=float(log.estimate[-1, 2]) if log.estimate is not None and len(log.estimate) else math.nan,
+        mass_estimate_at_braking_kg=_mass_at_braking(log),
         true_mass_kg=true_mass_kg,
     )

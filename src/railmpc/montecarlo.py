@@ -45,6 +45,7 @@ FIELDS = (
     "solve_time_median_s",
     "solve_time_max_s",
     "mass_estimate_kg",
+    "mass_estimate_at_braking_kg",
     "true_mass_kg",
 )
 SUMMARY_METRICS = (
@@ -57,6 +58,7 @@ SUMMARY_METRICS = (
     "solve_time_median_s",
     "solve_time_max_s",
     "mass_estimate_kg",
+    "mass_estimate_at_braking_kg",
 )
 
 
@@ -166,6 +168,10 @@ def summarize(rows: list[dict[str, Any]], spec: ScenarioSpec) -> dict[str, Any]:
             "p95": float(np.percentile(vals, 95)),
             "max": float(np.max(vals)),
         }
+        if name == "mass_estimate_at_braking_kg":
+            truth = np.array([r["true_mass_kg"] for r in ok if isinstance(r.get(name), float)], float)
+            if truth.size == vals.size and truth.size:
+                stats["within_1pct_of_true"] = float(np.mean(np.abs(vals / truth - 1.0) <= 0.01))
         if name == "stop_error_m":
             a = np.abs(vals)
             stats.update(
