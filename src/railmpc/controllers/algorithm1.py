@@ -18,7 +18,8 @@ from typing import Protocol
 
 import numpy as np
 
-from railmpc.controllers.final_approach import FinalApproach, left_plan
+from railmpc.controllers.base import ReplanningController
+from railmpc.controllers.final_approach import FinalApproach
 from railmpc.dynamics import KinematicState
 from railmpc.estimation import KalmanEstimator
 from railmpc.formulations.base import Formulation, Plan, SolveStatus
@@ -68,7 +69,7 @@ class SolveRecord:
         )
 
 
-class Algorithm1Controller:
+class Algorithm1Controller(ReplanningController):
     """Args:
     formulation: plans from a predicted state to the stop.
     predictor: the delay compensator, with the controller's model of the train.
@@ -85,6 +86,8 @@ class Algorithm1Controller:
         of the period it acts in, and each channel's issued command moves at most this much
         per second (a safety net; the predictor sees the commands as issued).
     """
+
+    formulation: Formulation
 
     def __init__(
         self,
@@ -117,35 +120,26 @@ class Algorithm1Controller:
         self.plan_over = False  # nothing left to plan: hold the brake
         self.solves: list[SolveRecord] = []
         self.budget_exceeded = 0  # Clarabel runs without a budget here
-        self._next_node = -np.inf
-        self._t_last = -np.inf
+        self._next_trigger = -np.inf  # the next node
 
     @property
     def horizon_s(self) -> float:
         return self.delay_s if self.mode is DelayMode.COMPENSATE else 0.0
 
     @property
-    def estimates(self) -> list[tuple[float, float, float, float]]:
-        """The estimator's (t, s, v, mass) at each step (empty without one)."""
-        return [] if self.estimator is None else self.estimator.log
+    def _prediction_horizon_s(self) -> float:
+        return self.horizon_s
 
-    @property
-    def finished(self) -> bool:
-        """Nothing left to plan, or the plan is over: the train is held where it is."""
-        over = self.plan is not None and self._t_last >= self.plan.t_s[-1] + 2 * self.final_approach.replan_s
-        return self.plan_over or over
+    def _plan_end_s(self) -> float | None:
+        return None if self.plan is None else float(self.plan.t_s[-1])
+
+    def _plan_nodes(self) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        p = self.plan
+        return None if p is None else (p.t_s, p.s_m, p.v_mps)
 
     def step(self, y: Measurement) -> Command:
         """The command to issue at the measurement's time."""
-        self._t_last = y.t
-        if self.estimator is not None:
-            y = self.estimator.update(y)
-        if self.final_approach.done(y):
-            self.plan_over = True
-        fa = self.final_approach
-        due = y.s >= self._next_node or fa.due(y, self._off_plan) or fa.retry(y, self.plan)
-        if due and not self.plan_over:
-            self._replan(y)
+        y = self._observe(y)
         tau = y.t + self.horizon_s
         if self.plan is None or self.plan_over:
             force = -self.hold_brake_n
@@ -168,23 +162,11 @@ class Algorithm1Controller:
         if self.rate_limit is not None:
             cmd = cmd.slewed(self._last, self.rate_limit * self.period_s, exclusive=True)
         self._last = cmd
-        self.predictor.record(y.t, cmd)
-        if self.estimator is not None:
-            self.estimator.record(y.t, cmd)
+        self._issued(y.t, cmd)
         return cmd
 
-    def _off_plan(self, y: Measurement) -> bool:
-        """Whether the state the predictor expects when a command issued now acts has
-        left the current plan by more than 5 cm or 5 cm/s."""
-        if self.plan is None:
-            return True
-        p = self.plan
-        return left_plan(self.predictor.predict(y, self.horizon_s), p.t_s, p.s_m, p.v_mps)
-
     def _replan(self, y: Measurement) -> None:
-        if self.estimator is not None and self.estimator.settings.estimate_mass:
-            self.predictor.set_mass(self.estimator.mass_kg)
-            self.formulation.set_mass(self.estimator.mass_kg)
+        self._use_estimated_mass()
         pred = self.predictor.predict(y, self.horizon_s)
         if self.mode is DelayMode.COMPENSATE:  # the force the actuators will apply at pred.t
             acts = self.predictor.predicted_actuators
@@ -196,7 +178,7 @@ class Algorithm1Controller:
         applied = trk - brk
         res = self.formulation.solve(pred.t, pred.s, pred.v, start_force_n=applied)
         ahead = self.nodes[self.nodes > y.s]
-        self._next_node = float(ahead[0]) if ahead.size else np.inf
+        self._next_trigger = float(ahead[0]) if ahead.size else np.inf
         self.final_approach.replanned(y.t, int(ahead.size))
         self.solves.append(SolveRecord.of(y, pred, res, 0 if res.plan is None else int(res.plan.s_m.size)))
         if res.status is SolveStatus.NOTHING_TO_PLAN:

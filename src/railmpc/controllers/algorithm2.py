@@ -17,7 +17,8 @@ import math
 import numpy as np
 
 from railmpc.controllers.algorithm1 import DelayMode, SolveRecord
-from railmpc.controllers.final_approach import FinalApproach, left_plan
+from railmpc.controllers.base import ReplanningController
+from railmpc.controllers.final_approach import FinalApproach
 from railmpc.estimation import KalmanEstimator
 from railmpc.formulations.base import SolveStatus
 from railmpc.formulations.nonconvex import NonconvexFormulation, TimePlan
@@ -25,7 +26,7 @@ from railmpc.plant import Command, Measurement
 from railmpc.predictor import Predictor
 
 
-class Algorithm2Controller:
+class Algorithm2Controller(ReplanningController):
     """Args:
     formulation: the nonconvex problem (its ``n_cc`` and free channel match the delays).
     predictor: with the controller's model; its actuator mirror holds both buffers.
@@ -39,6 +40,8 @@ class Algorithm2Controller:
         it estimates the mass, with the estimated mass).
     stop_tolerance_m, final_replan_s: the final approach (:class:`FinalApproach`).
     """
+
+    formulation: NonconvexFormulation
 
     def __init__(
         self,
@@ -74,32 +77,23 @@ class Algorithm2Controller:
         self.plan_over = False
         self.solves: list[SolveRecord] = []
         self.budget_exceeded = 0
-        self._next = -np.inf
-        self._t_last = -np.inf
+        self._next_trigger = -np.inf  # the next milepost
         self._last = Command(0.0, 0.0)
         self.rate_limit = formulation.model.command_rate_limit_n_per_s
 
     @property
-    def estimates(self) -> list[tuple[float, float, float, float]]:
-        """The estimator's (t, s, v, mass) at each step (empty without one)."""
-        return [] if self.estimator is None else self.estimator.log
+    def _prediction_horizon_s(self) -> float:
+        return self.d_min
 
-    @property
-    def finished(self) -> bool:
-        """Nothing left to plan, or the plan is over: the train is held where it is."""
-        over = self.plan is not None and self._t_last >= self.plan.knots_t[-1] + 2 * self.final_approach.replan_s
-        return self.plan_over or over
+    def _plan_end_s(self) -> float | None:
+        return None if self.plan is None else float(self.plan.knots_t[-1])
+
+    def _plan_nodes(self) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        p = self.plan
+        return None if p is None else (p.t_nodes, p.s_m, p.v_mps)
 
     def step(self, y: Measurement) -> Command:
-        self._t_last = y.t
-        if self.estimator is not None:
-            y = self.estimator.update(y)
-        if self.final_approach.done(y):
-            self.plan_over = True
-        fa = self.final_approach
-        due = y.s >= self._next or fa.due(y, self._off_plan) or fa.retry(y, self.plan)
-        if due and not self.plan_over:
-            self._replan(y)
+        y = self._observe(y)
         if self.plan is None or self.plan_over:
             cmd = Command(0.0, self.hold_brake_n)
         else:
@@ -132,20 +126,9 @@ class Algorithm2Controller:
             cmd = Command(max(trk, 0.0), max(brk, 0.0))
         if self.rate_limit is not None:  # a safety net: the plans respect the limits already
             cmd = cmd.slewed(self._last, self.rate_limit * self.period_s, exclusive=False)
-        self.predictor.record(y.t, cmd)
-        if self.estimator is not None:
-            self.estimator.record(y.t, cmd)
+        self._issued(y.t, cmd)
         self._last = cmd
         return cmd
-
-    def _off_plan(self, y: Measurement) -> bool:
-        """Whether the state the predictor expects at the plan's start-of-action time has
-        left the current plan by more than 5 cm or 5 cm/s (then the last milepost
-        interval is re-planned on time, not left open loop)."""
-        if self.plan is None:
-            return True
-        p = self.plan
-        return left_plan(self.predictor.predict(y, self.d_min), p.t_nodes, p.s_m, p.v_mps)
 
     def _fixed_buffer(self, t_pred: float) -> np.ndarray:
         """The longer-delay channel's commands acting over the time region."""
@@ -164,12 +147,10 @@ class Algorithm2Controller:
         return out
 
     def _replan(self, y: Measurement) -> None:
-        if self.estimator is not None and self.estimator.settings.estimate_mass:
-            self.predictor.set_mass(self.estimator.mass_kg)
-            self.formulation.set_mass(self.estimator.mass_kg)
+        self._use_estimated_mass()
         pred = self.predictor.predict(y, self.d_min)
         ahead = self.mileposts[self.mileposts > y.s]
-        self._next = float(ahead[0]) if ahead.size else np.inf
+        self._next_trigger = float(ahead[0]) if ahead.size else np.inf
         self.final_approach.replanned(y.t, int(ahead.size))
         # the thesis uses one tau interval per remaining milepost; near the stop that leaves
         # a handful of first-order-hold pieces for the whole braking manoeuvre, too coarse

@@ -57,10 +57,10 @@ class FinalApproach:
         one, and the train has left its plan (``off_plan`` is only asked then)."""
         return self.final and y.t - self.last_replan_t >= self.replan_s and off_plan(y)
 
-    def retry(self, y: Measurement, plan: object | None) -> bool:
+    def retry(self, y: Measurement, has_plan: bool) -> bool:
         """No plan yet (the departure solve failed or ran out of budget): try again every
         ``replan_s`` instead of waiting for a trigger a train at rest never reaches."""
-        return plan is None and y.t - self.last_replan_t >= self.replan_s
+        return not has_plan and y.t - self.last_replan_t >= self.replan_s
 
     def replanned(self, t: float, triggers_ahead: int) -> None:
         """A re-plan at ``t`` with ``triggers_ahead`` nodes/mileposts still ahead."""
