@@ -299,14 +299,7 @@ class ConvexFormulation:
     def _smoothing_matrix(self, n: int) -> sp.csc_matrix:
         """Upper-triangular P of (1/2) x'Px = smoothing * sum_k (gamma_{k+1} - gamma_k)^2."""
         size = self.n_per * n + 1
-        w = 2.0 * self.settings.smoothing
-        g = self.n_per * np.arange(n) + 2  # gamma columns
-        diag = np.full(n, 2.0 * w)
-        diag[0] = diag[-1] = w
-        rows = np.concatenate((g, g[:-1]))
-        cols = np.concatenate((g, g[1:]))
-        vals = np.concatenate((diag, np.full(n - 1, -w)))
-        return sp.csc_matrix((vals, (rows, cols)), shape=(size, size))
+        return _difference_penalty(self.n_per * np.arange(n) + 2, self.settings.smoothing, size)
 
     def _make_settings(self, robust: bool = False) -> clarabel.DefaultSettings:
         """Clarabel settings. The fast path turns off equilibration and iterative refinement:
@@ -641,14 +634,7 @@ class ConvexFormulation:
         """Upper-triangular P of node_smoothing * sum_k (g_{k+1} - g_k)^2 over the node
         forces: they enter the dynamics only through interval means, so alternating node
         values cost nothing but make the actuators chatter between traction and braking."""
-        w = 2.0 * self.settings.node_smoothing
-        g = ncols + np.arange(ng)
-        diag = np.full(ng, 2.0 * w)
-        diag[0] = diag[-1] = w
-        rows = np.concatenate((g, g[:-1]))
-        cols = np.concatenate((g, g[1:]))
-        vals = np.concatenate((diag, np.full(ng - 1, -w)))
-        return sp.csc_matrix((vals, (rows, cols)), shape=(nx, nx))
+        return _difference_penalty(ncols + np.arange(ng), self.settings.node_smoothing, nx)
 
     def _sub_P(self, k0: int, ncols: int) -> sp.csc_matrix:
         """The smoothing term over [fresh first interval, template intervals k0..]."""
@@ -699,6 +685,19 @@ class ConvexFormulation:
         t_nodes = t0 + np.concatenate(([0.0], np.cumsum(dt_per_rho * rho)))
         force = self.model.mass_kg * gam / rho
         return Plan(s_nodes, t_nodes, np.maximum(v, 0.0), force, float(x[0]), node_force_n), gap
+
+
+def _difference_penalty(cols: NDArray[np.int64], weight: float, size: int) -> sp.csc_matrix:
+    """Upper-triangular P (size x size) of (1/2) x'Px = weight * sum_k (x[c_{k+1}] - x[c_k])^2
+    over the columns ``cols``."""
+    w = 2.0 * weight
+    n = cols.size
+    diag = np.full(n, 2.0 * w)
+    diag[0] = diag[-1] = w
+    rows = np.concatenate((cols, cols[:-1]))
+    cc = np.concatenate((cols, cols[1:]))
+    vals = np.concatenate((diag, np.full(n - 1, -w)))
+    return sp.csc_matrix((vals, (rows, cc)), shape=(size, size))
 
 
 def _status(st: object) -> SolveStatus:
