@@ -40,6 +40,9 @@ def main() -> None:
         subset = list(range(0, len(states), args.every))
         d_sub, c_sub, worst = [], [], 0.0
         for k in subset:
+            # the reference has no stop-interval duration factor (kappa, learned from the
+            # previous plan), so compare the direct formulation without it
+            f.reset_stop_time_factor()
             res = f.solve(*states[k])
             obj, *_, wall = solve_cvxpy(train, track, nodes, f.envelope, settings, *states[k])
             d_sub.append(res.solve_time_s)

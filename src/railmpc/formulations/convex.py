@@ -389,9 +389,9 @@ class ConvexFormulation:
         eq_b = [np.array([v0]), fZ.b, tail[0][1]]
         in_A = [win, pad(fN), tail[1][0]]
         in_b = [win_b, fN.b, tail[1][1]]
-        soc_A = sp.vstack([pad(fS), tail[2][0]], format="csr")
-        soc_b = np.concatenate((fS.b, tail[2][1]))
-        n_soc = soc_A.shape[0] // 3
+        soc_A = [pad(fS), tail[2][0]]  # stacked once, with the rest, in each solve below
+        soc_b = [fS.b, tail[2][1]]
+        n_soc = (fS.A.shape[0] + tail[2][0].shape[0]) // 3
         q = np.concatenate(
             (
                 [self._late_w * self._qscale, self._late_w * self._qscale],
@@ -426,8 +426,8 @@ class ConvexFormulation:
                 i_A.append(sec_A)
                 i_b.append(sec_b)
 
-            A = sp.vstack(e_A + i_A + [soc_A], format="csc")
-            b = np.concatenate(e_b + i_b + [soc_b])
+            A = sp.vstack(e_A + i_A + soc_A, format="csc")
+            b = np.concatenate(e_b + i_b + soc_b)
             n_eq = sum(a.shape[0] for a in e_A)
             n_in = sum(a.shape[0] for a in i_A)
             cones = [clarabel.ZeroConeT(n_eq), clarabel.NonnegativeConeT(n_in)] + [clarabel.SecondOrderConeT(3)] * n_soc
@@ -609,6 +609,10 @@ class ConvexFormulation:
             ib = np.concatenate((ib, b_res))
         return A_eq, np.concatenate(eb), A_in, ib
 
+    def reset_stop_time_factor(self) -> None:
+        """Forget the last plan's entry into the stop (kappa = 1 until the next plan)."""
+        self._stop_hat = None
+
     def _stop_time_factor(self) -> float:
         """kappa: the true duration of the last interval, which ends at rest, over the
         plan's ``ds rho`` (``2 ds / v`` at ``rho v_bar = 1``), at the last plan's entry
@@ -621,7 +625,7 @@ class ConvexFormulation:
         v1, f = self._stop_hat
         if v1 <= 1e-3:
             return 1.0
-        x, w = np.polynomial.legendre.leggauss(32)
+        x, w = _GAUSS_32
         v = 0.5 * v1 * (x + 1.0)
         decel = self._ca - self._grade[-1] + self._cb * v + self._cc * v**2 - f
         if np.any(decel <= 1e-9):
@@ -685,6 +689,9 @@ class ConvexFormulation:
         t_nodes = t0 + np.concatenate(([0.0], np.cumsum(dt_per_rho * rho)))
         force = self.model.mass_kg * gam / rho
         return Plan(s_nodes, t_nodes, np.maximum(v, 0.0), force, float(x[0]), node_force_n), gap
+
+
+_GAUSS_32 = np.polynomial.legendre.leggauss(32)  # nodes and weights on [-1, 1]
 
 
 def _difference_penalty(cols: NDArray[np.int64], weight: float, size: int) -> sp.csc_matrix:
