@@ -134,3 +134,40 @@ def test_field_weakening_fit_lies_under_the_curve() -> None:
     v = np.linspace(0.0, 25.0, 2001)
     assert np.all(fit.max_force(v) <= env.max_force(v) + 1e-9)
     assert fit.worst_gap_n < 0.1
+
+
+def _stopping_distance(v0: float, force_n: float, train: Train) -> float:
+    """Distance [m] to rest from v0 under a constant braking force (plus Davis resistance),
+    by quadrature of ds = v dv / decel (an independent check of the plan)."""
+    x, w = np.polynomial.legendre.leggauss(64)
+    v = 0.5 * v0 * (x + 1.0)
+    decel = (force_n + train.davis_a_n + train.davis_b_n_per_mps * v + train.davis_c_n_per_mps2 * v**2) / train.mass_kg
+    return 0.5 * v0 * float(np.sum(w * v / decel))
+
+
+@pytest.mark.parametrize("v0", [7.40, 7.50, 7.62])
+def test_a_plan_into_the_stop_brakes_as_hard_as_the_stop_needs(v0: float) -> None:
+    """In the interval into the stop a rate-limited plan once kept braking at the edge of
+    its 3 % reserve and opened the relaxation instead (a train that needed 1.46 N planned
+    1.21 N and overshot by 0.8 m). Its energy cone makes the planned force stop the train
+    at the stop, checked by quadrature of the stopping distance: within the reserve
+    (7.40 m/s over 20 m needs 1.193 N), beyond it (7.50 m/s: 1.229 N); where even the
+    limit is not enough (7.62 m/s: 1.273 N) the plan brakes at the limit."""
+    train = Train(
+        1.0, 0.1, 0.01, 0.001, TractionEnvelope(EnvelopeKind.CONSTANT, 1.25), 1.25,
+        traction_rate_limit_n_per_s=0.2, braking_rate_limit_n_per_s=0.2,
+    )  # fmt: skip
+    f = _formulation(train, flat_track(10000.0, 100.0), rate_limit_n_per_s=0.2, braking_reserve=0.03)
+    assert f.solve(0.0, 0.0, 0.0).ok  # the first plan: the linearisation point
+    s0 = 9980.0
+    res = f.solve(600.0, s0, v0, start_force_n=-1.2)
+    assert res.ok and res.plan is not None
+    assert res.plan.node_force_n is not None
+    brake = -float(res.plan.node_force_n[-1])
+    limit_distance = _stopping_distance(v0, 1.25, train)
+    if limit_distance > 10000.0 - s0:  # not even the limit stops it: brake at the limit
+        assert brake == pytest.approx(1.25, abs=1e-4)
+    else:
+        if v0 >= 7.5:  # beyond the reserve's edge: the stop needs it
+            assert brake > 1.25 * 0.97 + 0.01
+        assert s0 + _stopping_distance(v0, brake, train) == pytest.approx(10000.0, abs=0.05)

@@ -25,6 +25,8 @@ from railmpc.train import Train
 
 FloatArray = NDArray[np.float64]
 
+PLANNING_MARGIN_CAP = 0.01  # the largest margin on the planning mass, as a share of the nominal mass
+
 
 @dataclass(frozen=True)
 class KalmanSettings:
@@ -34,6 +36,8 @@ class KalmanSettings:
     estimate_mass: also estimate the mass.
     mass_drift: variance of the mass ratio's random walk per period (forgetting).
     mass_var0: initial variance of the mass ratio (0.1^2: the mass known to about 10 %).
+    planning_sigmas: the planner uses the mass estimate plus this many of its standard
+        deviations (:attr:`KalmanEstimator.planning_mass_kg`).
     """
 
     position_var_m2: float = 0.1
@@ -42,6 +46,7 @@ class KalmanSettings:
     estimate_mass: bool = False
     mass_drift: float = 1e-9
     mass_var0: float = 0.01
+    planning_sigmas: float = 0.0
 
 
 class KalmanEstimator:
@@ -88,6 +93,24 @@ class KalmanEstimator:
     def mass_kg(self) -> float:
         """The current estimate of the mass [kg] (the model's without mass estimation)."""
         return self.m0 * (float(self.x[2]) if self.settings.estimate_mass else 1.0)
+
+    @property
+    def mass_sigma_kg(self) -> float:
+        """The standard deviation of the mass estimate [kg] (0 without mass estimation)."""
+        return self.m0 * float(np.sqrt(self.P[2, 2])) if self.settings.estimate_mass else 0.0
+
+    @property
+    def planning_mass_kg(self) -> float:
+        """The mass the planner uses [kg]: the estimate plus ``planning_sigmas`` standard
+        deviations. Braking a train heavier than planned runs it past the stop, which
+        no later re-plan can undo once the braking is at its limit; braking one lighter
+        than planned stops it short of its plan, which the re-plans make up by braking
+        less. So the planner errs on the heavy side, by the estimate's own uncertainty,
+        at most ``PLANNING_MARGIN_CAP`` of the nominal mass (early in the trip the
+        uncertainty is the prior's 10 %, and a plan for a train 20 % heavier is no plan
+        for this one)."""
+        margin = min(self.settings.planning_sigmas * self.mass_sigma_kg, PLANNING_MARGIN_CAP * self.m0)
+        return self.mass_kg + margin
 
     def update(self, y: Measurement) -> Measurement:
         """Correct with measurement ``y``; the estimate at ``y.t``."""

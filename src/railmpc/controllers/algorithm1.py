@@ -100,7 +100,7 @@ class Algorithm1Controller(ReplanningController):
         hold_brake_n: float,
         rate_limit_n_per_s: float | None = None,
         estimator: KalmanEstimator | None = None,
-        final_replan_s: float = 1.0,
+        final_replan_s: float = 0.25,
         stop_tolerance_m: float = 0.25,
     ) -> None:
         self.estimator = estimator
@@ -179,7 +179,9 @@ class Algorithm1Controller(ReplanningController):
         res = self.formulation.solve(pred.t, pred.s, pred.v, start_force_n=applied)
         ahead = self.nodes[self.nodes > y.s]
         self._next_trigger = float(ahead[0]) if ahead.size else np.inf
-        self.final_approach.replanned(y.t, int(ahead.size))
+        # the final approach starts once the plan (from the predicted state) is the last
+        # interval alone, not when the train itself gets there a delay later
+        self.final_approach.replanned(y.t, int(np.count_nonzero(self.nodes > pred.s)))
         self.solves.append(SolveRecord.of(y, pred, res, 0 if res.plan is None else int(res.plan.s_m.size)))
         if res.status is SolveStatus.NOTHING_TO_PLAN:
             self.plan_over = True

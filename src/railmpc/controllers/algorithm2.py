@@ -55,7 +55,7 @@ class Algorithm2Controller(ReplanningController):
         hold_brake_n: float,
         min_tau_intervals: int = 25,
         estimator: KalmanEstimator | None = None,
-        final_replan_s: float = 1.0,
+        final_replan_s: float = 0.25,
         stop_tolerance_m: float = 0.25,
     ) -> None:
         self.estimator = estimator
@@ -84,6 +84,11 @@ class Algorithm2Controller(ReplanningController):
     @property
     def _prediction_horizon_s(self) -> float:
         return self.d_min
+
+    @property
+    def _reach_s(self) -> float:
+        # braking, the channel that stops the train, acts only after its own delay
+        return max(self.d_trk, self.d_brk)
 
     def _plan_end_s(self) -> float | None:
         return None if self.plan is None else float(self.plan.knots_t[-1])
@@ -151,7 +156,9 @@ class Algorithm2Controller(ReplanningController):
         pred = self.predictor.predict(y, self.d_min)
         ahead = self.mileposts[self.mileposts > y.s]
         self._next_trigger = float(ahead[0]) if ahead.size else np.inf
-        self.final_approach.replanned(y.t, int(ahead.size))
+        # the final approach starts once the plan (from the predicted state) is the last
+        # interval alone, not when the train itself gets there a delay later
+        self.final_approach.replanned(y.t, int(np.count_nonzero(self.mileposts > pred.s)))
         # the thesis uses one tau interval per remaining milepost; near the stop that leaves
         # a handful of first-order-hold pieces for the whole braking manoeuvre, too coarse
         # to represent ramp-off / ramp-on / hold, so the count has a floor

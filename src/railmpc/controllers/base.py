@@ -21,6 +21,9 @@ if TYPE_CHECKING:
     from railmpc.predictor import Predictor
 
 
+FINISH_GRACE_S = 2.0  # the trip is over this long after the plan ends [s]
+
+
 class _PlansWithMass(Protocol):
     def set_mass(self, mass_kg: float) -> None: ...
 
@@ -51,6 +54,12 @@ class ReplanningController:
     def _prediction_horizon_s(self) -> float:
         raise NotImplementedError
 
+    @property
+    def _reach_s(self) -> float:
+        """How long a command issued now takes to act (the prediction horizon, unless a
+        controller says otherwise)."""
+        return self._prediction_horizon_s
+
     def _replan(self, y: Measurement) -> None:
         raise NotImplementedError
 
@@ -64,7 +73,7 @@ class ReplanningController:
     def finished(self) -> bool:
         """Nothing left to plan, or the plan is over: the train is held where it is."""
         end = self._plan_end_s()
-        over = end is not None and self._t_last >= end + 2 * self.final_approach.replan_s
+        over = end is not None and self._t_last >= end + FINISH_GRACE_S
         return self.plan_over or over
 
     def _observe(self, y: Measurement) -> Measurement:
@@ -77,7 +86,7 @@ class ReplanningController:
         if fa.done(y):
             self.plan_over = True
         has_plan = self._plan_end_s() is not None
-        due = y.s >= self._next_trigger or fa.due(y, self._off_plan) or fa.retry(y, has_plan)
+        due = y.s >= self._next_trigger or fa.due(y, self._off_plan_in_reach) or fa.retry(y, has_plan)
         if due and not self.plan_over:
             self._replan(y)
         return y
@@ -89,10 +98,19 @@ class ReplanningController:
             self.estimator.record(t, cmd)
 
     def _use_estimated_mass(self) -> None:
-        """Before a re-plan: predict and plan with the estimated mass (if estimated)."""
+        """Before a re-plan: predict with the estimated mass and plan with the planning
+        mass (the estimate plus a margin of its uncertainty), if the mass is estimated."""
         if self.estimator is not None and self.estimator.settings.estimate_mass:
-            self.predictor.set_mass(self.estimator.mass_kg)
-            self.formulation.set_mass(self.estimator.mass_kg)
+            self.predictor.set_mass(self.estimator.planning_mass_kg)
+            self.formulation.set_mass(self.estimator.planning_mass_kg)
+
+    def _off_plan_in_reach(self, y: Measurement) -> bool:
+        """Off the plan, and a command issued now still acts before the plan ends (in the
+        last delay before the stop a re-plan can change nothing)."""
+        end = self._plan_end_s()
+        if end is not None and y.t + self._reach_s >= end:
+            return False
+        return self._off_plan(y)
 
     def _off_plan(self, y: Measurement) -> bool:
         """Whether the state the predictor expects when a command issued now acts has

@@ -20,8 +20,8 @@ import numpy as np
 from railmpc.dynamics import KinematicState
 from railmpc.plant import Measurement
 
-OFF_PLAN_M = 0.05  # position off the plan that triggers a final-approach re-plan [m]
-OFF_PLAN_MPS = 0.05  # and speed [m/s]
+OFF_PLAN_M = 0.01  # position off the plan that triggers a final-approach re-plan [m]
+OFF_PLAN_MPS = 0.01  # and speed [m/s]
 
 
 def left_plan(pred: KinematicState, t_s: np.ndarray, s_m: np.ndarray, v_mps: np.ndarray) -> bool:

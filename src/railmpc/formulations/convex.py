@@ -39,6 +39,16 @@ from railmpc.train import Train
 
 FloatArray = NDArray[np.float64]
 
+# the cost of the stop cone's slack per N/kg of braking it stands for, in units of the
+# lateness weight: far above the braking reserve (LAST_RESERVE_WEIGHT on both node forces
+# of the interval), so that the plan spends all of its braking before it plans a stop it
+# cannot make
+STOP_SLACK_WEIGHT = 100.0
+# braking beyond the reserve in the interval into the stop costs this much more than
+# before it: a plan that finds itself short corrects early, where a small correction is
+# enough, instead of at the end, where the same error takes much more braking
+LAST_RESERVE_WEIGHT = 10.0
+
 
 class EnergyTerm(StrEnum):
     TRACTION = "traction"  # w_e sum gamma^+ ds        (thesis Eq. 5.2.1.1)
@@ -171,6 +181,7 @@ class ConvexFormulation:
         self._vbar_hat = np.full(n_int, np.nan)  # and their mean speeds (secant rows)
         self._fbar_hat = np.full(n_int, np.nan)  # and mean forces per unit mass (rate limits)
         self._vnode_hat = np.full(n_int + 1, np.nan)  # and node speeds (rate limits)
+        self._stop_cone = True  # the energy cone of the interval into the stop
         self._stop_hat: tuple[float, float] | None = None  # last plan's (v, f) into the stop
         w = settings.secant_widen
         self._secants = [(p.a / m, p.b / m, p.c / m, p.lo / w, p.hi * w) for p in envelope.pieces if p.a > 0.0]
@@ -359,7 +370,9 @@ class ConvexFormulation:
         ng = n_int + 1 if rate is not None else 0
         # and, with a braking reserve, one slack per node force beyond (1 - reserve) B_max
         nr = ng if self.settings.braking_reserve > 0 else 0
-        nx = ncols + ng + nr
+        # and one slack on the kinetic-energy cone of the interval into the stop
+        nstop = 1 if rate is not None and self._stop_cone else 0
+        nx = ncols + ng + nr + nstop
         tail = [self._tail(blk, k0, shift, nx) for blk in (self._Z, self._N, self._S)]
         # initial condition v_q = v0
         init = sp.csr_matrix(([1.0], ([0], [2])), shape=(1, nx))
@@ -392,6 +405,15 @@ class ConvexFormulation:
         soc_A = [pad(fS), tail[2][0]]  # stacked once, with the rest, in each solve below
         soc_b = [fS.b, tail[2][1]]
         n_soc = (fS.A.shape[0] + tail[2][0].shape[0]) // 3
+        if nstop:
+            grade_last = float(g0[0]) if n_int == 1 else float(self._grade[-1])
+            stop_A, stop_b = self._stop_energy_cone(float(ds_all[-1]), grade_last, n_int, ncols, nx)
+            soc_A.append(stop_A)
+            soc_b.append(stop_b)
+            n_soc += 1
+            in_A.append(sp.csr_matrix(([-1.0], ([0], [nx - 1])), shape=(1, nx)))  # sigma >= 0
+            in_b.append(np.zeros(1))
+        stop_w = STOP_SLACK_WEIGHT * self._late_w * self._qscale / (2.0 * max(float(ds_all[-1]), 0.1 * self.ds_ref))
         q = np.concatenate(
             (
                 [self._late_w * self._qscale, self._late_w * self._qscale],
@@ -399,9 +421,15 @@ class ConvexFormulation:
                 self._q_template[npr * k0 :],
                 np.zeros(ng),
                 np.full(nr, self._late_w * self._qscale),
+                # sigma / (2 ds) is the braking it stands for (per unit mass); ds is floored
+                # (a few centimetres from the stop the weight would wreck the scaling:
+                # Clarabel then reports the problem infeasible)
+                np.full(nstop, stop_w),
             )
         )
         q[rho_cols[-1]] *= kappa
+        if nr:  # braking beyond the reserve costs more into the stop: correct early
+            q[ncols + ng + nr - 2 : ncols + ng + nr] *= LAST_RESERVE_WEIGHT
         P = self._sub_P(k0, nx)
         if ng:  # the node forces: the same smoothing (against their own odd-even mode)
             P = P + self._node_smoothing(ncols, ng, nx)
@@ -421,16 +449,24 @@ class ConvexFormulation:
                 e_b.append(foh[1])
                 i_A.append(foh[2])
                 i_b.append(foh[3])
+            s_A, s_b, n_s = list(soc_A), list(soc_b), n_soc
+            if lin and rate is not None and self._stop_cone:
+                grades = np.concatenate((g0, self._grade[k0:]))
+                br = self._braking_energy_cones(ds_all, grades, fbar_hat, vnode_hat, ncols, nx)
+                if br is not None:
+                    s_A.append(br[0])
+                    s_b.append(br[1])
+                    n_s += br[0].shape[0] // 3
             if lin and self._secants:
                 sec_A, sec_b = self._secant_rows(vbar_hat, nx)
                 i_A.append(sec_A)
                 i_b.append(sec_b)
 
-            A = sp.vstack(e_A + i_A + soc_A, format="csc")
-            b = np.concatenate(e_b + i_b + soc_b)
+            A = sp.vstack(e_A + i_A + s_A, format="csc")
+            b = np.concatenate(e_b + i_b + s_b)
             n_eq = sum(a.shape[0] for a in e_A)
             n_in = sum(a.shape[0] for a in i_A)
-            cones = [clarabel.ZeroConeT(n_eq), clarabel.NonnegativeConeT(n_in)] + [clarabel.SecondOrderConeT(3)] * n_soc
+            cones = [clarabel.ZeroConeT(n_eq), clarabel.NonnegativeConeT(n_in)] + [clarabel.SecondOrderConeT(3)] * n_s
             sol = clarabel.DefaultSolver(P, q, A, b, cones, self._clarabel_settings).solve()
             status = _status(sol.status)
             solver_time += float(sol.solve_time)
@@ -552,11 +588,7 @@ class ConvexFormulation:
             # interval more: with v linear over it, (g_k (2 v_k + v_k+1) + g_k+1 (v_k + 2 v_k+1))
             # / (3 (v_k + v_k+1)); the time mean (1/2, 1/2) overstated the braking while
             # it ramps up (0.2-0.6 m past the stop)
-            va, vb = np.maximum(v_hat[:-1], 0.0), np.maximum(v_hat[1:], 0.0)
-            tot = va + vb
-            w_a = np.where(tot > 1e-6, (2.0 * va + vb) / (3.0 * np.maximum(tot, 1e-12)), 0.5)
-            if not np.all(np.isfinite(w_a)):
-                w_a = np.where(np.isfinite(w_a), w_a, 0.5)
+            w_a = _distance_mean_weights(v_hat)
             gam = 4 + self.n_per * k
             er += [k, k, k, k]
             ec += [gam, g[:-1], g[1:], rho]
@@ -608,6 +640,108 @@ class ConvexFormulation:
             A_in = sp.vstack([A_in, A_res], format="csr")
             ib = np.concatenate((ib, b_res))
         return A_eq, np.concatenate(eb), A_in, ib
+
+    def _stop_energy_cone(
+        self, ds: float, grade: float, n_int: int, ncols: int, nx: int
+    ) -> tuple[sp.csr_matrix, FloatArray]:
+        """The kinetic-energy balance of the interval into the stop, as one cone (3 rows).
+
+        The momentum form of the dynamics couples the impulse to the interval's duration
+        (gamma = rho f, linearised), so a plan may lengthen the last interval (open the
+        relaxation, rho v_bar > 1) to brake harder than B_max allows. A train 1 % heavier
+        than its model then planned to stop with braking in reserve until it was too late
+        (0.79 m past the stop, relaxation gap 2.2). This interval ends at rest under a
+        constant force f (per unit mass), and its energy balance is convex in (v, f):
+
+            v^2 / 2 <= ds (a - f) + (2/3) ds b v + (ds c / 2) v^2 + sigma / 2
+
+        with the interval's exact mean resistance a + (2/3) b v + (c/2) v^2 (a = A/m - grade,
+        b = B/m, c = C/m) and a slack sigma >= 0 (weighted far above the braking reserve)
+        that keeps the problem feasible when not even B_max stops the train in time: the
+        plan then brakes at B_max. With alpha = 1 - ds c and beta = (4/3) ds b it reads
+        w^2 <= z, w = sqrt(alpha) (v - beta / (2 alpha)), z = 2 ds (a - f) + beta^2 / (4 alpha)
+        + sigma, the cone (z + 1, 2 w, z - 1).
+        """
+        alpha = 1.0 - ds * self._cc
+        beta = (4.0 / 3.0) * ds * self._cb
+        z0 = 2.0 * ds * (self._ca - grade) + beta**2 / (4.0 * alpha)
+        v_col = 2 + self.n_per * (n_int - 1)  # speed entering the last interval
+        f_col = ncols + n_int  # its (constant) force: the last node force
+        sig = nx - 1
+        ra = np.sqrt(alpha)
+        # Clarabel: b - A x in the cone
+        A = sp.csr_matrix(
+            (
+                [2.0 * ds, -1.0, -2.0 * ra, 2.0 * ds, -1.0],
+                ([0, 0, 1, 2, 2], [f_col, sig, v_col, f_col, sig]),
+            ),
+            shape=(3, nx),
+        )
+        b = np.array([z0 + 1.0, -beta / ra, z0 - 1.0])
+        return A, b
+
+    def _braking_energy_cones(
+        self,
+        ds: FloatArray,
+        grade: FloatArray,
+        f_hat: FloatArray,
+        v_hat: FloatArray,
+        ncols: int,
+        nx: int,
+    ) -> tuple[sp.csr_matrix, FloatArray] | None:
+        """Kinetic-energy cones of the braking intervals before the last (3 rows each).
+
+        As on the interval into the stop (:meth:`_stop_energy_cone`), the momentum form
+        lets a plan whose braking is at its limit open the relaxation to brake harder than
+        the train can: the re-plan two intervals from the stop found the train 0.1 m/s
+        faster than its plan had it, too fast for B_max to stop it. The energy balance of
+        an interval, v_k+1^2 = v_k^2 + 2 ds (f_k - r_k), with f_k the distance-mean force
+        and r_k = (A/m - grade) + (B/m) v_bar + (C/m) v_bar^2, is not convex, but the
+        side that forbids the cheat, v_k+1^2 >= v_k^2 + 2 ds (f_k - r_k), has a convex
+        inner approximation: the convex terms on its right replaced by their tangents at
+        the last plan (v_hat), which only ever understate them:
+
+            v_k^2 <= 2 v_hat_k+1 v_k+1 - v_hat_k+1^2 - 2 ds f_k
+                     + 2 ds (a + b v_bar + c (2 v_bar_hat v_bar - v_bar_hat^2))
+
+        It is added where the last plan brakes (f_hat < 0): elsewhere the limits do not
+        bind in that direction. The stop cone's slack sigma relaxes these cones too, so
+        that a poor linearisation point never makes the re-plan infeasible.
+        """
+        n = ds.size
+        ks = np.flatnonzero(f_hat[: n - 1] < 0.0)
+        if ks.size == 0:
+            return None
+        w_a = _distance_mean_weights(v_hat)
+        npr = self.n_per
+        rows, cols, vals = [], [], []
+        b = np.empty(3 * ks.size)
+        for j, k in enumerate(ks):
+            d = float(ds[k])
+            v1h = float(v_hat[k + 1])
+            vbh = 0.5 * (float(v_hat[k]) + v1h)
+            a = self._ca - float(grade[k])
+            # z = c0 + cv0 v_k + cv1 v_k+1 + cg0 g_k + cg1 g_k+1
+            lin_vbar = 2.0 * d * (self._cb + 2.0 * self._cc * vbh)  # per unit v_bar
+            c0 = -(v1h**2) + 2.0 * d * a - 2.0 * d * self._cc * vbh**2
+            cv0 = 0.5 * lin_vbar
+            cv1 = 2.0 * v1h + 0.5 * lin_vbar
+            cg0 = -2.0 * d * float(w_a[k])
+            cg1 = -2.0 * d * (1.0 - float(w_a[k]))
+            vk, vk1, gk, gk1 = 2 + npr * k, 2 + npr * (k + 1), ncols + k, ncols + k + 1
+            r0 = 3 * j
+            # Clarabel: b - A x = (z + 1, 2 v_k, z - 1)
+            for r, off in ((r0, 1.0), (r0 + 2, -1.0)):  # + sigma: the stop cone's slack
+                rows += [r] * 5
+                cols += [vk, vk1, gk, gk1, nx - 1]
+                vals += [-cv0, -cv1, -cg0, -cg1, -1.0]
+                b[r] = c0 + off
+            rows.append(r0 + 1)
+            cols.append(vk)
+            vals.append(-2.0)
+            b[r0 + 1] = 0.0
+        A = sp.csr_matrix((vals, (rows, cols)), shape=(3 * ks.size, nx))
+        return A, b
 
     def reset_stop_time_factor(self) -> None:
         """Forget the last plan's entry into the stop (kappa = 1 until the next plan)."""
@@ -692,6 +826,16 @@ class ConvexFormulation:
 
 
 _GAUSS_32 = np.polynomial.legendre.leggauss(32)  # nodes and weights on [-1, 1]
+
+
+def _distance_mean_weights(v_hat: FloatArray) -> FloatArray:
+    """The weight of each interval's first node force in the distance-mean of a force
+    ramp linear in time, with the speed linear over the interval (node speeds ``v_hat``):
+    (g_k (2 v_k + v_k+1) + g_k+1 (v_k + 2 v_k+1)) / (3 (v_k + v_k+1))."""
+    va, vb = np.maximum(v_hat[:-1], 0.0), np.maximum(v_hat[1:], 0.0)
+    tot = va + vb
+    w_a = np.where(tot > 1e-6, (2.0 * va + vb) / (3.0 * np.maximum(tot, 1e-12)), 0.5)
+    return np.where(np.isfinite(w_a), w_a, 0.5)
 
 
 def _difference_penalty(cols: NDArray[np.int64], weight: float, size: int) -> sp.csc_matrix:

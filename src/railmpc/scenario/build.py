@@ -179,5 +179,6 @@ def make_estimator(spec: ScenarioSpec, model: Train, track: Track) -> KalmanEsti
         accel_var_m2ps4=ctl.estimator_accel_var_m2ps4,
         estimate_mass=ctl.estimate_mass,
         mass_drift=ctl.estimator_mass_drift,
+        planning_sigmas=ctl.planning_mass_sigmas,
     )
     return KalmanEstimator(model, track, sim.period_s, sim.substeps, settings, spec.schedule.origin_m)

@@ -232,7 +232,8 @@ def _disturbed(key: str, kalman: bool) -> Callable[[], Scenario]:
         tp = key.split("-")[0].upper()
         mass = "" if mass_error == 0 else f", true mass {mass_error:+.0%} against the model"
         est = (
-            "; Kalman filter with online mass estimation and a 3 % braking reserve (railmpc's extension)"
+            "; Kalman filter with online mass estimation, planning with the mass estimate plus two of its"
+            " standard deviations, and a 3 % braking reserve (railmpc's extension)"
             if kalman
             else "; planned from the raw noisy measurement (as the thesis)"
         )
@@ -249,11 +250,13 @@ def _disturbed(key: str, kalman: bool) -> Callable[[], Scenario]:
             "sensor_speed_var_m2ps2": 0.1,
             "process_accel_bound_mps2": 0.1,
         }
-        if kalman:  # railmpc's robust setting: estimate state and mass, keep 3 % braking in hand
+        if kalman:  # railmpc's robust setting: estimate state and mass, plan for a train on
+            # the heavy side of the estimate, keep 3 % braking in hand
             sc["controller"] = {
                 **sc["controller"],
                 "estimator": "kalman",
                 "estimate_mass": True,
+                "planning_mass_sigmas": 2.0,
                 "braking_reserve": 0.03,
             }
         sc["reference"] = {

@@ -171,11 +171,18 @@ class ControllerSpec(_Strict):
     estimator_mass_drift: NonNegative = Field(
         1e-9, description="kalman: relative random-walk variance of the mass per period (the forgetting)"
     )
+    planning_mass_sigmas: NonNegative = Field(
+        0.0,
+        le=10.0,
+        description="estimate_mass: plan with the mass estimate plus this many of its standard deviations",
+    )
 
     @model_validator(mode="after")
     def _check(self) -> ControllerSpec:
         if self.estimate_mass and self.estimator != "kalman":
             raise ValueError('estimate_mass needs estimator = "kalman"')
+        if self.planning_mass_sigmas > 0 and not self.estimate_mass:
+            raise ValueError("planning_mass_sigmas needs estimate_mass = true")
         return self
 
 
