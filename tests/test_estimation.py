@@ -86,3 +86,33 @@ def test_a_seed_reproduces_its_run_and_seeds_differ() -> None:
     assert a["status"] == c["status"] == "arrived"
     # the estimate when the final braking began is reported, and is near the truth
     assert abs(a["mass_estimate_at_braking_kg"] / a["true_mass_kg"] - 1.0) < 0.05
+
+
+def test_the_planning_mass_is_the_estimate_plus_its_margin() -> None:
+    """The planner's mass is the estimate plus ``planning_sigmas`` standard deviations of
+    it, capped at 1 % of the nominal mass: at departure (prior sigma 10 %) the cap
+    binds; after 40 s of noisy acceleration the estimate's own sigma sets the margin."""
+    model = Train(1.0, 0.1, 0.01, 0.001, TractionEnvelope(EnvelopeKind.CONSTANT, 1.0), 1.25)
+    track = flat_track(1e5, 100.0)
+    plant = Plant(model, track, T, 4, disturbance=Disturbance(0.1, 0.1, 0.1, seed=5))
+    kf = KalmanEstimator(model, track, T, 4, KalmanSettings(estimate_mass=True, planning_sigmas=2.0), start_m=0.0)
+    assert kf.mass_sigma_kg == pytest.approx(0.1)
+    assert kf.planning_mass_kg == pytest.approx(kf.mass_kg + 0.01)
+    for k in range(round(40.0 / T)):
+        y = plant.measure()
+        kf.update(y)
+        cmd = Command(1.0 if k * T < 30.0 else 0.0, 0.0)
+        kf.record(y.t, cmd)
+        plant.advance(cmd)
+    sigma = kf.mass_sigma_kg
+    assert 0.0 < 2.0 * sigma < 0.01  # the estimate has converged below the cap
+    assert kf.planning_mass_kg == pytest.approx(kf.mass_kg + 2.0 * sigma)
+    without = KalmanEstimator(model, track, T, 4, KalmanSettings(), start_m=0.0)
+    assert without.planning_mass_kg == without.mass_kg == 1.0
+
+
+def test_a_planning_margin_needs_the_mass_estimate() -> None:
+    data = load_scenario("thesis-tp3-min-time-equalize-kalman").model_dump(mode="json", exclude_none=True)
+    data["controller"]["estimate_mass"] = False
+    with pytest.raises(ValueError, match="planning_mass_sigmas needs estimate_mass"):
+        scenario_from_dict(data, "x")

@@ -114,7 +114,7 @@ class ReplanningController:
 
     def _off_plan(self, y: Measurement) -> bool:
         """Whether the state the predictor expects when a command issued now acts has
-        left the current plan by more than 5 cm or 5 cm/s."""
+        left the current plan by more than 1 cm or 1 cm/s."""
         nodes = self._plan_nodes()
         if nodes is None:
             return True

@@ -1,13 +1,19 @@
 """When to re-plan beyond the thesis's node/milepost trigger, and when a trip is done.
 
 Both controllers re-plan when the train passes a node (Algorithm 1) or milepost
-(Algorithm 2). Past the last one but one, that would leave the final interval open
-loop, and a train that stopped short would never reach another trigger. So there they
-also re-plan on time whenever the train has left its plan. Once the train is (nearly)
-at rest within a tolerance of the stop, the trip is done: with noisy sensors a train
-would otherwise creep to and fro. The delay-blind baseline keeps the thesis's trigger
-alone. And a controller without any plan yet (its departure solve failed) tries again
-every second rather than waiting at rest for a trigger it never reaches.
+(Algorithm 2). Once the plan (made from the state predicted a delay ahead) is the
+final interval alone, that would leave it open loop, and a train that stopped short
+would never reach another trigger. So from then on they also re-plan on time, every
+0.25 s, whenever the predicted state has left the plan by 1 cm or 1 cm/s, and as long
+as a command issued now still acts before the plan ends. Once the train is (nearly) at
+rest within a tolerance of the stop, the trip is done: with noisy sensors a train would
+otherwise creep to and fro. The delay-blind baseline keeps the thesis's trigger alone.
+And a controller without any plan yet (its departure solve failed) tries again every
+0.25 s rather than waiting at rest for a trigger it never reaches.
+
+The final approach once started only when the train itself passed the last node but
+one, a delay after its plan had become the last interval: a train 1 % heavier than its
+model then ran 2.5 s on a stale plan and reached the braking limit too late.
 """
 
 from __future__ import annotations
@@ -25,7 +31,7 @@ OFF_PLAN_MPS = 0.01  # and speed [m/s]
 
 
 def left_plan(pred: KinematicState, t_s: np.ndarray, s_m: np.ndarray, v_mps: np.ndarray) -> bool:
-    """Whether the predicted state ``pred`` is more than 5 cm or 5 cm/s off the plan's
+    """Whether the predicted state ``pred`` is more than 1 cm or 1 cm/s off the plan's
     nodes (``t_s``, ``s_m``, ``v_mps``) at its time."""
     s_plan = float(np.interp(pred.t, t_s, s_m))
     v_plan = float(np.interp(pred.t, t_s, v_mps))
