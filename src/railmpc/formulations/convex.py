@@ -181,7 +181,7 @@ class ConvexFormulation:
         self._vbar_hat = np.full(n_int, np.nan)  # and their mean speeds (secant rows)
         self._fbar_hat = np.full(n_int, np.nan)  # and mean forces per unit mass (rate limits)
         self._vnode_hat = np.full(n_int + 1, np.nan)  # and node speeds (rate limits)
-        self._stop_cone = True  # the energy cone of the interval into the stop
+        self._stop_cone = True  # the energy cones (off only to compare with the bare form)
         self._stop_hat: tuple[float, float] | None = None  # last plan's (v, f) into the stop
         w = settings.secant_widen
         self._secants = [(p.a / m, p.b / m, p.c / m, p.lo / w, p.hi * w) for p in envelope.pieces if p.a > 0.0]
@@ -662,7 +662,9 @@ class ConvexFormulation:
         w^2 <= z, w = sqrt(alpha) (v - beta / (2 alpha)), z = 2 ds (a - f) + beta^2 / (4 alpha)
         + sigma, the cone (z + 1, 2 w, z - 1).
         """
-        alpha = 1.0 - ds * self._cc
+        # alpha > 0 unless an interval is longer than m/C (~1000 m on the thesis train);
+        # the floor only keeps such a grid from producing NaN
+        alpha = max(1.0 - ds * self._cc, 1e-6)
         beta = (4.0 / 3.0) * ds * self._cb
         z0 = 2.0 * ds * (self._ca - grade) + beta**2 / (4.0 * alpha)
         v_col = 2 + self.n_per * (n_int - 1)  # speed entering the last interval
