@@ -49,6 +49,16 @@ def test_covariance_matches_the_empirical_error_of_a_linear_case() -> None:
     assert empirical == pytest.approx(predicted, rel=0.2)
 
 
+def _accelerate_then_coast(plant: Plant, kf: KalmanEstimator) -> None:
+    """Full traction (1 N) for 30 s, then 10 s of coasting, the filter following."""
+    for k in range(round(40.0 / T)):
+        y = plant.measure()
+        kf.update(y)
+        cmd = Command(1.0 if k * T < 30.0 else 0.0, 0.0)
+        kf.record(y.t, cmd)
+        plant.advance(cmd)
+
+
 def test_mass_is_recovered_from_noisy_motion() -> None:
     """A train 5 % heavier than its model (Davis resistance, grade-free) accelerates at
     full traction for 30 s and coasts for 10 s, measured with the thesis's sensor noise
@@ -58,12 +68,7 @@ def test_mass_is_recovered_from_noisy_motion() -> None:
     track = flat_track(1e5, 100.0)
     plant = Plant(true, track, T, 4, disturbance=Disturbance(0.1, 0.1, 0.1, seed=3))
     kf = KalmanEstimator(model, track, T, 4, KalmanSettings(estimate_mass=True), start_m=0.0)
-    for k in range(round(40.0 / T)):
-        y = plant.measure()
-        kf.update(y)
-        cmd = Command(1.0 if k * T < 30.0 else 0.0, 0.0)
-        kf.record(y.t, cmd)
-        plant.advance(cmd)
+    _accelerate_then_coast(plant, kf)
     assert kf.mass_kg == pytest.approx(1.05, rel=0.01)
 
 
@@ -98,12 +103,7 @@ def test_the_planning_mass_is_the_estimate_plus_its_margin() -> None:
     kf = KalmanEstimator(model, track, T, 4, KalmanSettings(estimate_mass=True, planning_sigmas=2.0), start_m=0.0)
     assert kf.mass_sigma_kg == pytest.approx(0.1)
     assert kf.planning_mass_kg == pytest.approx(kf.mass_kg + 0.01)
-    for k in range(round(40.0 / T)):
-        y = plant.measure()
-        kf.update(y)
-        cmd = Command(1.0 if k * T < 30.0 else 0.0, 0.0)
-        kf.record(y.t, cmd)
-        plant.advance(cmd)
+    _accelerate_then_coast(plant, kf)
     sigma = kf.mass_sigma_kg
     assert 0.0 < 2.0 * sigma < 0.01  # the estimate has converged below the cap
     assert kf.planning_mass_kg == pytest.approx(kf.mass_kg + 2.0 * sigma)

@@ -405,9 +405,9 @@ class ConvexFormulation:
         soc_A = [pad(fS), tail[2][0]]  # stacked once, with the rest, in each solve below
         soc_b = [fS.b, tail[2][1]]
         n_soc = (fS.A.shape[0] + tail[2][0].shape[0]) // 3
+        grades = np.concatenate((g0, self._grade[k0:]))  # per interval of the sub-problem
         if nstop:
-            grade_last = float(g0[0]) if n_int == 1 else float(self._grade[-1])
-            stop_A, stop_b = self._stop_energy_cone(float(ds_all[-1]), grade_last, n_int, ncols, nx)
+            stop_A, stop_b = self._stop_energy_cone(float(ds_all[-1]), float(grades[-1]), n_int, ncols, nx)
             soc_A.append(stop_A)
             soc_b.append(stop_b)
             n_soc += 1
@@ -450,8 +450,7 @@ class ConvexFormulation:
                 i_A.append(foh[2])
                 i_b.append(foh[3])
             s_A, s_b, n_s = list(soc_A), list(soc_b), n_soc
-            if lin and rate is not None and self._stop_cone:
-                grades = np.concatenate((g0, self._grade[k0:]))
+            if lin and nstop:
                 br = self._braking_energy_cones(ds_all, grades, fbar_hat, vnode_hat, ncols, nx)
                 if br is not None:
                     s_A.append(br[0])
