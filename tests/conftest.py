@@ -8,6 +8,7 @@ import pytest
 
 os.environ.setdefault("MPLBACKEND", "Agg")
 
+from railmpc import load_scenario
 from railmpc.track import Track, flat_track
 from railmpc.train import EnvelopeKind, TractionEnvelope, Train
 
@@ -26,3 +27,13 @@ def train() -> Train:
 @pytest.fixture
 def track() -> Track:
     return flat_track(10000.0, 100.0)
+
+
+def short_tp3_data() -> dict:  # type: ignore[type-arg]
+    """Thesis TP3 (equalised, Kalman) shortened to a 1.5 km trip, as a scenario dict."""
+    data = load_scenario("thesis-tp3-min-time-equalize-kalman").model_dump(mode="json", exclude_none=True)
+    data["track"]["length_m"] = data["schedule"]["destination_m"] = 1500.0
+    data["schedule"]["arrival_max_s"] = 300.0
+    data["controller"]["nodes"] = 61
+    data.pop("reference", None)
+    return data

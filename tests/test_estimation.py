@@ -7,6 +7,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from conftest import short_tp3_data
 from railmpc import load_scenario, run
 from railmpc.dynamics import KinematicState
 from railmpc.estimation import KalmanEstimator, KalmanSettings
@@ -73,12 +74,8 @@ def test_mass_is_recovered_from_noisy_motion() -> None:
 
 
 def _short_noisy(seed: int) -> object:
-    data = load_scenario("thesis-tp3-min-time-equalize-kalman").model_dump(mode="json", exclude_none=True)
-    data["track"]["length_m"] = data["schedule"]["destination_m"] = 1500.0
-    data["schedule"]["arrival_max_s"] = 300.0
-    data["controller"]["nodes"] = 61
+    data = short_tp3_data()
     data["simulation"]["seed"] = seed
-    data.pop("reference", None)
     return scenario_from_dict(data, "short noisy equalize")
 
 

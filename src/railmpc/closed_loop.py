@@ -29,6 +29,9 @@ class Controller(Protocol):
     @property
     def estimates(self) -> list[tuple[float, float, float, float]]: ...  # (t, s, v, mass), per step
 
+    @property
+    def creeps(self) -> int: ...  # creeps on to the stop after stopping short
+
     def step(self, y: Measurement) -> Command: ...
 
 
@@ -60,6 +63,7 @@ class TripLog:
     extras: dict[str, float] = field(default_factory=dict)
     # the controller's estimate at each period (s [m], v [m/s], mass [kg]); None without one
     estimate: FloatArray | None = None
+    creeps: int = 0  # creeps on to the stop after stopping short
 
 
 def simulate(
@@ -118,4 +122,5 @@ def simulate(
         both_applied_s=mon.both_applied_s,
         max_overspeed_mps=mon.max_overspeed_mps,
         estimate=estimate,
+        creeps=controller.creeps,
     )

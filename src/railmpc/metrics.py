@@ -41,6 +41,7 @@ class Metrics:
     mass_estimate_kg: float = math.nan  # the estimator's mass at the end (NaN: none)
     mass_estimate_at_braking_kg: float = math.nan  # and when the final braking began
     true_mass_kg: float = math.nan  # the plant's mass (for comparison)
+    creeps: int = 0  # creeps on to the stop after stopping short (controllers.creep)
 
     def to_dict(self) -> dict[str, object]:
         d = asdict(self)
@@ -105,4 +106,5 @@ def compute_metrics(
         mass_estimate_kg=float(log.estimate[-1, 2]) if log.estimate is not None and len(log.estimate) else math.nan,
         mass_estimate_at_braking_kg=_mass_at_braking(log),
         true_mass_kg=true_mass_kg,
+        creeps=log.creeps,
     )

@@ -31,8 +31,10 @@ class Command:
         if exclusive:
             # a channel engages only once the other's actuator is off at the start of the
             # period (a rate-limited actuator still ramps down through the period it is
-            # released in)
-            if brk > 0.0 and (trk > 0.0 or last.traction_n > 0.0):
+            # released in); a channel still on ramps down first (cutting it at once, the
+            # actuator would still ramp it down after the other had engaged), and of two
+            # engaging together braking goes first
+            if brk > 0.0 and last.traction_n > 0.0:
                 brk = 0.0
             if trk > 0.0 and (brk > 0.0 or last.braking_n > 0.0):
                 trk = 0.0

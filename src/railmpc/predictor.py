@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 
-from railmpc.dynamics import Actuators, KinematicState, advance_actuators, fast_model, integrate
+from railmpc.dynamics import Actuators, KinematicState, _FastModel, advance_actuators, fast_model, integrate
 from railmpc.plant import Command, Measurement
 from railmpc.track import Track
 from railmpc.train import Train
@@ -32,6 +32,11 @@ class Predictor:
         self._model = fast_model(model, track)
         self.actuators = Actuators.for_train(model)
         self.predicted_actuators = self.actuators  # the actuators at the end of the last prediction
+
+    @property
+    def fast(self) -> _FastModel:
+        """The model the predictor integrates (with the mass it was last given)."""
+        return self._model
 
     def set_mass(self, mass_kg: float) -> None:
         """Predict with this mass from now on (an online estimate)."""

@@ -161,6 +161,9 @@ class Algorithm1Controller(ReplanningController):
         cmd = Command(max(force, 0.0), max(-force, 0.0))
         if self.rate_limit is not None:
             cmd = cmd.slewed(self._last, self.rate_limit * self.period_s, exclusive=True)
+        creep = self._creep_command(y.t)
+        if creep is not None:  # creeping on to the stop after stopping short
+            cmd = creep
         self._last = cmd
         self._issued(y.t, cmd)
         return cmd

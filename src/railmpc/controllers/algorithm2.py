@@ -131,6 +131,9 @@ class Algorithm2Controller(ReplanningController):
             cmd = Command(max(trk, 0.0), max(brk, 0.0))
         if self.rate_limit is not None:  # a safety net: the plans respect the limits already
             cmd = cmd.slewed(self._last, self.rate_limit * self.period_s, exclusive=False)
+        creep = self._creep_command(y.t)
+        if creep is not None:  # creeping on to the stop after stopping short
+            cmd = creep
         self._issued(y.t, cmd)
         self._last = cmd
         return cmd

@@ -2,8 +2,9 @@
 
 Both take the measurement through the optional estimator, decide whether a re-plan is
 due (a node or milepost passed, the final approach, or no plan yet), tell the predictor
-and the estimator every command issued, plan with the estimated mass, and report when
-the trip is over. Each controller supplies where its plan ends, its plan's nodes, its
+and the estimator every command issued, plan with the estimated mass, creep on to the
+stop after stopping short of it (:mod:`railmpc.controllers.creep`, with an estimator),
+and report when the trip is over. Each controller supplies where its plan ends, its plan's nodes, its
 prediction horizon and its next trigger position.
 """
 
@@ -13,10 +14,13 @@ from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 
+from railmpc.controllers.creep import CREEP_ACCEL_MPS2, MAX_CREEPS, SETTLE_S, STUCK_S, CreepPlan, plan_creep
 from railmpc.controllers.final_approach import FinalApproach, left_plan
+from railmpc.formulations.base import SolveStatus
 from railmpc.plant import Command, Measurement
 
 if TYPE_CHECKING:
+    from railmpc.controllers.algorithm1 import SolveRecord
     from railmpc.estimation import KalmanEstimator
     from railmpc.predictor import Predictor
 
@@ -40,6 +44,20 @@ class ReplanningController:
     plan_over: bool
     _next_trigger: float = -np.inf
     _t_last: float = -np.inf
+    _last: Command
+    period_s: float
+    hold_brake_n: float
+    rate_limit: float | None
+    creeps: int = 0  # creeps started after stopping short
+    _creep: CreepPlan | None = None
+    _creep_accel: float = CREEP_ACCEL_MPS2  # the creep's acceleration (doubled after one that did not move)
+    _creep_gain: float = 1.0  # how far the last creep went, per metre predicted
+    _creep_failed: bool = False  # no creep reaches the stop: stay where the train is
+    _short_since: float = np.inf  # since when the train rests short of the stop
+    _rest_s: list[float]  # the positions observed since then
+    _moved: bool = False  # the train has been seen running (faster than 1 m/s)
+    _y_last: Measurement | None = None
+    solves: list[SolveRecord]
 
     # --- supplied by the controller
     def _plan_end_s(self) -> float | None:
@@ -71,10 +89,91 @@ class ReplanningController:
 
     @property
     def finished(self) -> bool:
-        """Nothing left to plan, or the plan is over: the train is held where it is."""
+        """Nothing left to plan, or the plan is over, and no creep under way or to come:
+        the train is held where it is."""
+        if self._creep is not None and self._t_last < self._creep.end_s:
+            return False
+        if self._y_last is not None and self._may_creep() and self._short(self._y_last):
+            return False
         end = self._plan_end_s()
         over = end is not None and self._t_last >= end + FINISH_GRACE_S
         return self.plan_over or over
+
+    # --- creeping on after stopping short
+    def _may_creep(self) -> bool:
+        """A creep is possible: a delay-aware controller, a train that has run, and creeps
+        left."""
+        fa = self.final_approach
+        return fa.enabled and (fa.final or self._moved) and self.creeps < MAX_CREEPS and not self._creep_failed
+
+    def _short(self, y: Measurement) -> bool:
+        fa = self.final_approach
+        return fa.destination_m - y.s > fa.stop_tolerance_m
+
+    def _creeping(self, t: float) -> bool:
+        return self._creep is not None and t < self._creep.end_s
+
+    def _consider_creep(self, y: Measurement) -> None:
+        """Plan a creep once the train has rested ``SETTLE_S`` short of the stop with no
+        plan to move it (the plan is over, or the last re-plan failed: a position-domain
+        plan cannot start and end at rest within one interval), or ``STUCK_S`` whatever
+        its plan says."""
+        self._moved = self._moved or y.v > 1.0
+        if not (self._may_creep() and not self._creeping(y.t) and y.v <= 0.05 and self._short(y)):
+            self._short_since = np.inf
+            return
+        if self._short_since == np.inf:
+            self._short_since, self._rest_s = y.t, []
+        self._rest_s.append(y.s)
+        rested = y.t - self._short_since
+        end = self._plan_end_s()
+        failed = bool(self.solves) and self.solves[-1].status in (SolveStatus.INFEASIBLE, SolveStatus.FAILED)
+        stuck = self.plan_over or (end is not None and y.t >= end) or failed
+        if not ((stuck and rested >= SETTLE_S - 1e-9) or rested >= STUCK_S - 1e-9):
+            return
+        # at rest the position is constant: a raw sensor's noise averages out over the
+        # rest; an estimator has averaged it already
+        s_rest = y.s if self.estimator is not None else float(np.mean(self._rest_s))
+        dest = self.final_approach.destination_m
+        prev = self._creep
+        if prev is not None and prev.predicted_m - prev.start_m > 0.05:
+            # the last creep went this share of the way the model predicted (a resistance
+            # the model underrates, say): aim this one as much further; if it did not
+            # move the train at all, pull twice as hard
+            gain = (s_rest - prev.start_m) / (prev.predicted_m - prev.start_m)
+            if gain < 0.1:
+                self._creep_accel *= 2.0
+            else:
+                self._creep_gain = float(np.clip(gain, 0.25, 4.0))
+        plan = plan_creep(
+            self.predictor,
+            y.t,
+            s_rest,
+            s_rest + (dest - s_rest) / self._creep_gain,
+            self._last,
+            self.period_s,
+            self.rate_limit,
+            self.hold_brake_n,
+            self._creep_accel,
+        )
+        self._short_since = np.inf
+        if plan is None:
+            self._creep_failed = True
+            return
+        self._creep = plan
+        self.creeps += 1
+        self.plan_over = True  # after the creep: hold the train
+
+    def _creep_command(self, t: float) -> Command | None:
+        """The creep's command at ``t``, slewed as the creep was planned (None: no creep
+        under way)."""
+        if not self._creeping(t):
+            return None
+        assert self._creep is not None
+        cmd = self._creep.command(t)
+        if self.rate_limit is not None:
+            cmd = cmd.slewed(self._last, self.rate_limit * self.period_s, exclusive=True)
+        return cmd
 
     def _observe(self, y: Measurement) -> Measurement:
         """Take measurement ``y`` (through the estimator), re-plan if due; the state the
@@ -82,9 +181,13 @@ class ReplanningController:
         self._t_last = y.t
         if self.estimator is not None:
             y = self.estimator.update(y)
+        self._y_last = y
         fa = self.final_approach
         if fa.done(y):
             self.plan_over = True
+        self._consider_creep(y)
+        if self._creeping(y.t):
+            return y
         has_plan = self._plan_end_s() is not None
         due = y.s >= self._next_trigger or fa.due(y, self._off_plan_in_reach) or fa.retry(y, has_plan)
         if due and not self.plan_over:

@@ -38,6 +38,10 @@ class EqualizingController:
         return self.inner.estimates
 
     @property
+    def creeps(self) -> int:
+        return self.inner.creeps
+
+    @property
     def finished(self) -> bool:
         return self.inner.finished
 

@@ -1,0 +1,86 @@
+"""Creeping on to the stop after stopping short (railmpc.controllers.creep)."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from conftest import short_tp3_data, tp1_train
+from railmpc import run
+from railmpc.controllers.creep import plan_creep
+from railmpc.plant import Command, Plant
+from railmpc.predictor import Predictor
+from railmpc.scenario.loader import scenario_from_dict
+from railmpc.track import flat_track
+
+T = 0.07
+
+
+@pytest.mark.parametrize("gap_m", [0.3, 1.0, 12.0])
+def test_a_creep_reaches_its_target_on_a_perfect_model(gap_m: float) -> None:
+    """From rest with the holding brake on (1.4/2.8 s delays, 0.2 N/s ramps), the creep's
+    commands drive a plant with the controller's own model to the target, without ever
+    applying traction and braking together."""
+    train = replace(
+        tp1_train(),
+        traction_delay_s=1.4,
+        braking_delay_s=2.8,
+        traction_rate_limit_n_per_s=0.2,
+        braking_rate_limit_n_per_s=0.2,
+    )
+    track = flat_track(2000.0, 100.0)
+    start, target = 1000.0, 1000.0 + gap_m
+    plant = Plant(train, track, T, 4, start_m=start)
+    pred = Predictor(train, track, T, 4)
+    hold = Command(0.0, 1.25)
+    last = Command(0.0, 0.0)
+    for _ in range(120):  # the holding brake ramps on and arrives
+        cmd = hold.slewed(last, 0.2 * T, exclusive=True)
+        y = plant.measure()
+        pred.record(y.t, cmd)
+        plant.advance(cmd)
+        last = cmd
+    y = plant.measure()
+    plan = plan_creep(pred, y.t, y.s, target, last, T, 0.2, 1.25)
+    assert plan is not None
+    assert plan.predicted_m == pytest.approx(target, abs=1e-3)
+    while plant.state.t < plan.end_s:
+        y = plant.measure()
+        cmd = plan.command(y.t).slewed(last, 0.2 * T, exclusive=True)
+        pred.record(y.t, cmd)
+        plant.advance(cmd)
+        last = cmd
+    assert not plant.state.moving
+    assert plant.state.s == pytest.approx(target, abs=1e-3)
+    assert plant.monitor.both_applied_s == 0.0
+
+
+def _short_heavy_resistance(estimator: str) -> object:
+    """A 1.5 km TP3 trip, no noise, the true Davis resistance 50 % above the model's."""
+    data = short_tp3_data()
+    data["controller"]["estimator"] = estimator
+    if estimator == "none":
+        for key in ("estimate_mass", "planning_mass_sigmas"):
+            data["controller"].pop(key, None)
+    sim = data["simulation"]
+    sim.update(sensor_position_var_m2=0.0, sensor_speed_var_m2ps2=0.0, process_accel_bound_mps2=0.0, davis_error=0.5)
+    return scenario_from_dict(data, "short, heavy resistance")
+
+
+@pytest.mark.parametrize("estimator", ["none", "kalman"])
+def test_a_train_that_stops_short_creeps_on_to_the_stop(estimator: str) -> None:
+    """The model underrates the resistance by a third, so the train first comes to rest
+    well short of the stop; creeping (aimed further after a creep that fell short) ends
+    it within the stop tolerance."""
+    res = run(_short_heavy_resistance(estimator))  # type: ignore[arg-type]
+    log, m = res.log, res.metrics
+    moving = np.flatnonzero(log.v_mps > 0.5)
+    first_rest = moving[0] + int(np.flatnonzero(log.v_mps[moving[0] :] == 0.0)[0])
+    assert m.target_position_m - log.s_m[first_rest] > 0.25  # it did stop short
+    assert m.status == "arrived"
+    assert m.creeps >= 1
+    assert abs(m.stop_error_m) <= 0.25
+    assert m.max_overspeed_mps < 0.0
+    assert m.both_applied_s == 0.0
