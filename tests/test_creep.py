@@ -12,7 +12,7 @@ from railmpc import run
 from railmpc.controllers.creep import plan_creep
 from railmpc.plant import Command, Plant
 from railmpc.predictor import Predictor
-from railmpc.scenario.loader import scenario_from_dict
+from railmpc.scenario.loader import ScenarioError, scenario_from_dict
 from railmpc.track import flat_track
 
 T = 0.07
@@ -84,3 +84,44 @@ def test_a_train_that_stops_short_creeps_on_to_the_stop(estimator: str) -> None:
     assert abs(m.stop_error_m) <= 0.25
     assert m.max_overspeed_mps < 0.0
     assert m.both_applied_s == 0.0
+
+
+def test_plans_aimed_short_stop_short_and_creep_on_to_the_mark() -> None:
+    """With ``aim_short_m`` the plans end that far short (the first stop, on a perfect
+    model, is there) and the creep brings the train to the stop itself."""
+    data = short_tp3_data()
+    data["controller"].update(estimate_mass=False, planning_mass_sigmas=0.0, aim_short_m=0.6)
+    data["simulation"].update(sensor_position_var_m2=0.0, sensor_speed_var_m2ps2=0.0, process_accel_bound_mps2=0.0)
+    m = run(scenario_from_dict(data, "aimed short")).metrics
+    assert m.first_stop_error_m == pytest.approx(-0.6, abs=0.05)
+    assert m.creeps == 1
+    assert abs(m.stop_error_m) < 0.05
+    assert m.both_applied_s == 0.0
+
+
+@pytest.mark.parametrize(
+    ("field", "value", "message"),
+    [
+        ("delay_mode", "ignore", "aim_short_m needs a delay-aware controller"),
+        ("aim_short_m", 4.9, None),  # within the field's bound: valid on a long trip
+    ],
+)
+def test_aim_short_is_validated(field: str, value: object, message: str | None) -> None:
+    data = short_tp3_data()
+    data["controller"].update(aim_short_m=0.3, estimator="none")
+    for key in ("estimate_mass", "planning_mass_sigmas"):
+        data["controller"].pop(key, None)
+    data["controller"][field] = value
+    if message is None:
+        scenario_from_dict(data, "x")
+        return
+    with pytest.raises(ScenarioError, match=message):
+        scenario_from_dict(data, "x")
+
+
+def test_aim_short_must_leave_a_trip() -> None:
+    data = short_tp3_data()
+    data["track"]["length_m"] = data["schedule"]["destination_m"] = 8.0
+    data["controller"]["aim_short_m"] = 4.0
+    with pytest.raises(ScenarioError, match="aim_short_m = 4 m is not short of a 8 m trip"):
+        scenario_from_dict(data, "x")

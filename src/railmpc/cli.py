@@ -73,7 +73,7 @@ def _kpi_table(res: RunResult) -> Table:
     row("traction & braking together [s]", f"{m.both_applied_s:.2f}")
     row("solves (failed)", f"{m.solves} ({m.failed_solves})")
     if m.creeps:
-        row("creeps after stopping short", f"{m.creeps}")
+        row("creeps after stopping short", f"{m.creeps} (first stop {m.first_stop_error_m:+.3f} m)")
     row(
         "solve time median / p95 / max [ms]",
         f"{m.solve_time_median_s * 1e3:.1f} / {m.solve_time_p95_s * 1e3:.1f} / {m.solve_time_max_s * 1e3:.1f}",

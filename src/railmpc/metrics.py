@@ -42,6 +42,7 @@ class Metrics:
     mass_estimate_at_braking_kg: float = math.nan  # and when the final braking began
     true_mass_kg: float = math.nan  # the plant's mass (for comparison)
     creeps: int = 0  # creeps on to the stop after stopping short (controllers.creep)
+    first_stop_error_m: float = math.nan  # where the train first came to rest, past half the trip, - target
 
     def to_dict(self) -> dict[str, object]:
         d = asdict(self)
@@ -62,6 +63,16 @@ def _mass_at_braking(log: TripLog) -> float:
     last_off = off[off < np.flatnonzero(on)[-1]]
     start = int(last_off[-1]) + 1 if last_off.size else int(np.flatnonzero(on)[0])
     return float(log.estimate[min(start, len(log.estimate) - 1), 2])
+
+
+def _first_stop(log: TripLog, target_m: float) -> float:
+    """Where the train first came to rest past half its trip, less the target (before
+    any creep); NaN if it never did."""
+    if log.s_m.size == 0:
+        return math.nan
+    half = 0.5 * (log.s_m[0] + target_m)
+    rest = np.flatnonzero((log.s_m > half) & (log.v_mps == 0.0))
+    return float(log.s_m[rest[0]] - target_m) if rest.size else log.final_s_m - target_m
 
 
 def compute_metrics(
@@ -107,4 +118,5 @@ def compute_metrics(
         mass_estimate_at_braking_kg=_mass_at_braking(log),
         true_mass_kg=true_mass_kg,
         creeps=log.creeps,
+        first_stop_error_m=_first_stop(log, target_m),
     )

@@ -43,6 +43,7 @@ FIELDS = (
     "failed_solves",
     "budget_exceeded",
     "creeps",
+    "first_stop_error_m",
     "solve_time_median_s",
     "solve_time_max_s",
     "mass_estimate_kg",
@@ -57,6 +58,7 @@ SUMMARY_METRICS = (
     "max_overspeed_mps",
     "failed_solves",
     "creeps",
+    "first_stop_error_m",
     "solve_time_median_s",
     "solve_time_max_s",
     "mass_estimate_kg",
@@ -174,7 +176,7 @@ def summarize(rows: list[dict[str, Any]], spec: ScenarioSpec) -> dict[str, Any]:
             truth = np.array([r["true_mass_kg"] for r in ok if isinstance(r.get(name), float)], float)
             if truth.size == vals.size and truth.size:
                 stats["within_1pct_of_true"] = float(np.mean(np.abs(vals / truth - 1.0) <= 0.01))
-        if name == "stop_error_m":
+        if name in ("stop_error_m", "first_stop_error_m"):
             a = np.abs(vals)
             stats.update(
                 {
@@ -196,13 +198,24 @@ def histogram(rows: list[dict[str, Any]], title: str, path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    errs = np.array([r["stop_error_m"] for r in rows if isinstance(r.get("stop_error_m"), (int, float))], float)
-    errs = errs[np.isfinite(errs)]
+    def values(name: str) -> np.ndarray:
+        v = np.array([r[name] for r in rows if isinstance(r.get(name), (int, float))], float)
+        return v[np.isfinite(v)]
+
+    errs, first = values("stop_error_m"), values("first_stop_error_m")
+    crept = sum(1 for r in rows if isinstance(r.get("creeps"), int) and r["creeps"] > 0)
     fig, ax = plt.subplots(figsize=(7, 4), constrained_layout=True)
     if errs.size:
-        ax.hist(errs, bins=max(10, min(60, errs.size // 2)), color="C0", alpha=0.8)
+        lo, hi = min(errs.min(), first.min() if crept else 0.0, -0.35), max(errs.max(), 0.35)
+        bins = np.linspace(lo, hi, max(10, min(60, errs.size // 2)) + 1).tolist()
+        if crept:
+            ax.hist(first, bins=bins, color="0.6", alpha=0.6, label="first stop (before creeping)")
+        ax.hist(errs, bins=bins, color="C0", alpha=0.8, label="final stop")
         within = float(np.mean(np.abs(errs) <= 0.3))
-        ax.set_title(f"{title}: stop error over {errs.size} seeds ({within:.0%} within ±0.3 m)", fontsize=10)
+        note = f", {crept} crept on" if crept else ""
+        ax.set_title(f"{title}: stop error over {errs.size} seeds ({within:.0%} within ±0.3 m{note})", fontsize=10)
+        if crept:
+            ax.legend(fontsize=8)
     for x in (-0.3, 0.3):
         ax.axvline(x, color="k", ls="--", lw=0.8)
     ax.set_xlabel("stop error [m] (positive: past the stop)")

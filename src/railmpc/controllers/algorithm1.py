@@ -81,6 +81,8 @@ class Algorithm1Controller(ReplanningController):
     estimator: if set, plan from its estimate instead of the raw measurement (and, if
         it estimates the mass, with the estimated mass).
     stop_tolerance_m, final_replan_s: the final approach (:class:`FinalApproach`).
+    stop_m: the stop, if the plans end short of it (``aim_short_m``; default: where
+        they end).
     rate_limit_n_per_s: if set, the actuators are rate-limited: the plan (made with the
         same limit) is read as a ramp, each issued command being the plan's force at the end
         of the period it acts in, and each channel's issued command moves at most this much
@@ -102,6 +104,7 @@ class Algorithm1Controller(ReplanningController):
         estimator: KalmanEstimator | None = None,
         final_replan_s: float = 0.25,
         stop_tolerance_m: float = 0.25,
+        stop_m: float | None = None,
     ) -> None:
         self.estimator = estimator
         self.formulation = formulation
@@ -113,7 +116,10 @@ class Algorithm1Controller(ReplanningController):
         self.period_s = period_s
         self.mode = mode
         self.final_approach = FinalApproach(
-            float(self.nodes[-1]), final_replan_s, stop_tolerance_m, mode is not DelayMode.IGNORE
+            float(self.nodes[-1]) if stop_m is None else stop_m,
+            final_replan_s,
+            stop_tolerance_m,
+            mode is not DelayMode.IGNORE,
         )
         self.hold_brake_n = hold_brake_n
         self.plan: Plan | None = None

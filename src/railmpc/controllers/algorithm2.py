@@ -39,6 +39,8 @@ class Algorithm2Controller(ReplanningController):
     estimator: if set, plan from its estimate instead of the raw measurement (and, if
         it estimates the mass, with the estimated mass).
     stop_tolerance_m, final_replan_s: the final approach (:class:`FinalApproach`).
+    stop_m: the stop, if the plans end short of it (``aim_short_m``; default: where
+        they end).
     """
 
     formulation: NonconvexFormulation
@@ -57,6 +59,7 @@ class Algorithm2Controller(ReplanningController):
         estimator: KalmanEstimator | None = None,
         final_replan_s: float = 0.25,
         stop_tolerance_m: float = 0.25,
+        stop_m: float | None = None,
     ) -> None:
         self.estimator = estimator
         self.formulation = formulation
@@ -64,7 +67,10 @@ class Algorithm2Controller(ReplanningController):
         self.predictor = predictor
         self.mode = mode
         self.final_approach = FinalApproach(
-            float(np.asarray(mileposts_m)[-1]), final_replan_s, stop_tolerance_m, mode is not DelayMode.IGNORE
+            float(np.asarray(mileposts_m)[-1]) if stop_m is None else stop_m,
+            final_replan_s,
+            stop_tolerance_m,
+            mode is not DelayMode.IGNORE,
         )
         blind = mode is DelayMode.IGNORE
         self.d_trk = 0.0 if blind else traction_delay_s

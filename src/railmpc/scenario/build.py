@@ -99,7 +99,7 @@ def build(spec: ScenarioSpec) -> Built:
     ctl_model = model
     if mode is DelayMode.EQUALIZE:  # the controller sees both channels after the longer delay
         ctl_model = replace(model, traction_delay_s=d_long, braking_delay_s=d_long)
-    nodes = np.linspace(sch.origin_m, sch.destination_m, ctl.nodes)
+    nodes = np.linspace(sch.origin_m, sch.destination_m - ctl.aim_short_m, ctl.nodes)
     v_top = min(track.max_limit_mps, 1.25 * model.balancing_speed(v_cap=max(track.max_limit_mps, 1.0)) + 1.0)
     envelope = fit_envelope(model.traction, v_top, ctl.envelope_pieces)
     settings = ConvexSettings(
@@ -125,6 +125,7 @@ def build(spec: ScenarioSpec) -> Built:
         hold_brake_n=model.max_braking_force_n,
         rate_limit_n_per_s=model.command_rate_limit_n_per_s,
         estimator=make_estimator(spec, ctl_model, track),
+        stop_m=sch.destination_m,
     )
     controller: Algorithm1Controller | EqualizingController = inner
     if mode is DelayMode.EQUALIZE and pad > 0:
@@ -150,10 +151,11 @@ def _build_nonconvex(
         budget_s=ctl.solve_budget_s,
         braking_reserve=ctl.braking_reserve,
     )
+    aim = sch.destination_m - ctl.aim_short_m
     formulation = NonconvexFormulation(
-        model, track, sch.destination_m, sim.period_s, n_cc, "traction" if diff >= 0 else "braking", settings
+        model, track, aim, sim.period_s, n_cc, "traction" if diff >= 0 else "braking", settings
     )
-    mileposts = np.linspace(sch.origin_m, sch.destination_m, ctl.mileposts)
+    mileposts = np.linspace(sch.origin_m, aim, ctl.mileposts)
     controller = Algorithm2Controller(
         formulation,
         Predictor(model, track, sim.period_s, sim.substeps),
@@ -164,6 +166,7 @@ def _build_nonconvex(
         mode,
         model.max_braking_force_n,
         estimator=make_estimator(spec, model, track),
+        stop_m=sch.destination_m,
     )
     return Built(spec, model, true_train, track, mileposts, None, plant, controller, timeout)
 

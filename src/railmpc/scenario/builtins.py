@@ -233,7 +233,9 @@ def _disturbed(key: str, kalman: bool) -> Callable[[], Scenario]:
         mass = "" if mass_error == 0 else f", true mass {mass_error:+.0%} against the model"
         est = (
             "; Kalman filter with online mass estimation, planning with the mass estimate plus two of its"
-            " standard deviations, and a 3 % braking reserve (railmpc's extension)"
+            " standard deviations, and a 3 % braking reserve"
+            + ("" if "energy" in key else ", aiming 0.2 m short of the stop and creeping on if left short")
+            + " (railmpc's extension)"
             if kalman
             else "; planned from the raw noisy measurement (as the thesis)"
         )
@@ -259,6 +261,8 @@ def _disturbed(key: str, kalman: bool) -> Callable[[], Scenario]:
                 "planning_mass_sigmas": 2.0,
                 "braking_reserve": 0.03,
             }
+            if "energy" not in key:  # an overshoot cannot be undone, a short stop can
+                sc["controller"]["aim_short_m"] = 0.2
         sc["reference"] = {
             "source": f"thesis Fig. {fig} caption (a single noisy run)",
             "final_position_m": ref[0],

@@ -176,6 +176,12 @@ class ControllerSpec(_Strict):
         le=10.0,
         description="estimate_mass: plan with the mass estimate plus this many of its standard deviations",
     )
+    aim_short_m: NonNegative = Field(
+        0.0,
+        le=5.0,
+        description="the plans end this far short of the stop; a train left more than 0.25 m short creeps on"
+        " to it (an overshoot cannot be undone, a short stop can)",
+    )
 
     @model_validator(mode="after")
     def _check(self) -> ControllerSpec:
@@ -183,6 +189,8 @@ class ControllerSpec(_Strict):
             raise ValueError('estimate_mass needs estimator = "kalman"')
         if self.planning_mass_sigmas > 0 and not self.estimate_mass:
             raise ValueError("planning_mass_sigmas needs estimate_mass = true")
+        if self.aim_short_m > 0 and self.delay_mode == "ignore":
+            raise ValueError('aim_short_m needs a delay-aware controller (delay_mode "compensate" or "equalize")')
         return self
 
 
@@ -232,6 +240,9 @@ class ScenarioSpec(_Strict):
                 f"(track.length_m = {self.track.length_m})"
             )
         ctl, t, period = self.controller, self.train, self.simulation.period_s
+        trip = self.schedule.destination_m - self.schedule.origin_m
+        if ctl.aim_short_m >= 0.5 * trip:
+            raise ValueError(f"controller.aim_short_m = {ctl.aim_short_m:g} m is not short of a {trip:g} m trip")
         unequal = abs(t.traction_delay_s - t.braking_delay_s) > 1e-9
         if ctl.delay_mode == "compensate" and ctl.formulation == "convex" and unequal:
             raise ValueError(
