@@ -125,3 +125,11 @@ def test_aim_short_must_leave_a_trip() -> None:
     data["controller"]["aim_short_m"] = 4.0
     with pytest.raises(ScenarioError, match="aim_short_m = 4 m is not short of a 8 m trip"):
         scenario_from_dict(data, "x")
+
+
+def test_an_arrival_allowance_must_leave_a_window() -> None:
+    data = short_tp3_data()
+    data["schedule"].update(arrival_min_s=100.0, arrival_max_s=120.0)
+    data["controller"]["arrival_allowance_s"] = 20.0
+    with pytest.raises(ScenarioError, match="arrival_allowance_s = 20 s leaves no arrival window"):
+        scenario_from_dict(data, "x")

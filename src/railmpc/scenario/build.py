@@ -108,7 +108,7 @@ def build(spec: ScenarioSpec) -> Built:
         energy_term=EnergyTerm(ctl.energy_term),
         regen_factor=ctl.regen_factor,
         arrival_min_s=sch.arrival_min_s,
-        arrival_max_s=sch.arrival_max_s,
+        arrival_max_s=sch.arrival_max_s - ctl.arrival_allowance_s,
         tol=ctl.solver_tol,
         rate_limit_n_per_s=model.command_rate_limit_n_per_s,
         braking_reserve=ctl.braking_reserve,
@@ -147,7 +147,7 @@ def _build_nonconvex(
         w_e=ctl.w_e,
         w_dctrl=ctl.w_dctrl,
         arrival_min_s=sch.arrival_min_s,
-        arrival_max_s=sch.arrival_max_s,
+        arrival_max_s=sch.arrival_max_s - ctl.arrival_allowance_s,
         budget_s=ctl.solve_budget_s,
         braking_reserve=ctl.braking_reserve,
     )

@@ -233,9 +233,9 @@ def _disturbed(key: str, kalman: bool) -> Callable[[], Scenario]:
         mass = "" if mass_error == 0 else f", true mass {mass_error:+.0%} against the model"
         est = (
             "; Kalman filter with online mass estimation, planning with the mass estimate plus two of its"
-            " standard deviations, and a 3 % braking reserve"
-            + ("" if "energy" in key else ", aiming 0.2 m short of the stop and creeping on if left short")
-            + " (railmpc's extension)"
+            " standard deviations, "
+            + ("a 15 % braking reserve and 15 s in hand" if "energy" in key else "a 3 % braking reserve")
+            + ", aiming 0.2 m short of the stop and creeping on if left short (railmpc's extension)"
             if kalman
             else "; planned from the raw noisy measurement (as the thesis)"
         )
@@ -261,8 +261,15 @@ def _disturbed(key: str, kalman: bool) -> Callable[[], Scenario]:
                 "planning_mass_sigmas": 2.0,
                 "braking_reserve": 0.03,
             }
-            if "energy" not in key:  # an overshoot cannot be undone, a short stop can
-                sc["controller"]["aim_short_m"] = 0.2
+            # an overshoot cannot be undone, a short stop can: aim short, creep on if left
+            # short (beyond the stop tolerance)
+            sc["controller"]["aim_short_m"] = 0.2
+            if "energy" in key:
+                # a minimum-energy plan coasts, then ramps its braking up at the rate limit:
+                # braking at most 85 % leaves the re-plans room to brake harder, and 15 s
+                # in hand keep a creep within the schedule
+                sc["controller"]["braking_reserve"] = 0.15
+                sc["controller"]["arrival_allowance_s"] = 15.0
         sc["reference"] = {
             "source": f"thesis Fig. {fig} caption (a single noisy run)",
             "final_position_m": ref[0],

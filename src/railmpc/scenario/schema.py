@@ -182,6 +182,10 @@ class ControllerSpec(_Strict):
         description="the plans end this far short of the stop; a train left more than 0.25 m short creeps on"
         " to it (an overshoot cannot be undone, a short stop can)",
     )
+    arrival_allowance_s: NonNegative = Field(
+        0.0,
+        description="the plans arrive this long before schedule.arrival_max_s, keeping time in hand for a creep",
+    )
 
     @model_validator(mode="after")
     def _check(self) -> ControllerSpec:
@@ -241,6 +245,12 @@ class ScenarioSpec(_Strict):
             )
         ctl, t, period = self.controller, self.train, self.simulation.period_s
         trip = self.schedule.destination_m - self.schedule.origin_m
+        sch = self.schedule
+        if ctl.arrival_allowance_s > 0 and sch.arrival_max_s - ctl.arrival_allowance_s <= sch.arrival_min_s:
+            raise ValueError(
+                f"controller.arrival_allowance_s = {ctl.arrival_allowance_s:g} s leaves no arrival window "
+                f"(schedule: {sch.arrival_min_s:g} to {sch.arrival_max_s:g} s)"
+            )
         if ctl.aim_short_m >= 0.5 * trip:
             raise ValueError(f"controller.aim_short_m = {ctl.aim_short_m:g} m is not short of a {trip:g} m trip")
         unequal = abs(t.traction_delay_s - t.braking_delay_s) > 1e-9
