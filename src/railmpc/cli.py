@@ -193,6 +193,13 @@ def montecarlo_cmd(
             f"max {stats['abs_max']:.3f} m",
             highlight=False,
         )
+    crept, first = campaign.summary["runs_that_crept"], campaign.summary["metrics"].get("first_stop_error_m", {})
+    if crept and first:
+        out.print(
+            f"{crept} of {seeds} runs crept on after stopping short (first stops within ±0.3 m: "
+            f"{first['within_0.3_m']:.0%})",
+            highlight=False,
+        )
     out.print(f"wrote {target / 'runs.csv'}, {target / 'summary.json'}, {target / 'stop_errors.png'}", highlight=False)
     errors = campaign.summary["errors"]
     if errors:

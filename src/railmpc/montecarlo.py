@@ -159,6 +159,7 @@ def summarize(rows: list[dict[str, Any]], spec: ScenarioSpec) -> dict[str, Any]:
         "runs": len(rows),
         "by_status": {s: statuses.count(s) for s in sorted(set(statuses))},
         "errors": [{"seed": r["seed"], "error": r["error"]} for r in rows if r.get("status") == "error"],
+        "runs_that_crept": sum(1 for r in ok if isinstance(r.get("creeps"), int) and r["creeps"] > 0),
         "metrics": {},
     }
     for name in SUMMARY_METRICS:
