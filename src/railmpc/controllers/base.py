@@ -14,7 +14,15 @@ from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 
-from railmpc.controllers.creep import CREEP_ACCEL_MPS2, MAX_CREEPS, SETTLE_S, STUCK_S, CreepPlan, plan_creep
+from railmpc.controllers.creep import (
+    CREEP_ACCEL_MPS2,
+    MAX_CREEPS,
+    REST_WAIT_S,
+    SETTLE_S,
+    STUCK_S,
+    CreepPlan,
+    plan_creep,
+)
 from railmpc.controllers.final_approach import FinalApproach, left_plan
 from railmpc.formulations.base import SolveStatus
 from railmpc.plant import Command, Measurement
@@ -53,8 +61,9 @@ class ReplanningController:
     _creep_accel: float = CREEP_ACCEL_MPS2  # the creep's acceleration (doubled after one that did not move)
     _creep_gain: float = 1.0  # how far the last creep went, per metre predicted
     _creep_failed: bool = False  # no creep reaches the stop: stay where the train is
-    _short_since: float = np.inf  # since when the train rests short of the stop
-    _rest_s: list[float]  # the positions observed since then
+    _rest_since: float = np.inf  # since when the train reads at rest
+    _rest_s: list[float]  # the positions read since then
+    _t_over: float = np.inf  # when the plan was first over
     _moved: bool = False  # the train has been seen running (faster than 1 m/s)
     _y_last: Measurement | None = None
     solves: list[SolveRecord]
@@ -91,13 +100,19 @@ class ReplanningController:
     def finished(self) -> bool:
         """Nothing left to plan, or the plan is over, and no creep under way or to come:
         the train is held where it is."""
-        if self._creep is not None and self._t_last < self._creep.end_s:
-            return False
-        if self._y_last is not None and self._may_creep() and self._short(self._y_last):
+        if self._creeping(self._t_last):
             return False
         end = self._plan_end_s()
         over = end is not None and self._t_last >= end + FINISH_GRACE_S
-        return self.plan_over or over
+        normal = self.plan_over or over
+        if not self._may_creep():
+            return normal
+        if self._rest_since < np.inf:
+            # at rest: decide on the estimate once it has settled
+            settled = self._t_last - self._rest_since >= SETTLE_S - 1e-9
+            return normal and settled and not self._short_at_rest()
+        # not seen at rest (a raw sensor's noisy speed never reads so): do not wait long
+        return normal and self._t_last - self._t_over >= REST_WAIT_S - 1e-9
 
     # --- creeping on after stopping short
     def _may_creep(self) -> bool:
@@ -106,9 +121,30 @@ class ReplanningController:
         fa = self.final_approach
         return fa.enabled and (fa.final or self._moved) and self.creeps < MAX_CREEPS and not self._creep_failed
 
-    def _short(self, y: Measurement) -> bool:
+    def _rest_position(self) -> float:
+        """Where the train rests: the estimate, or the mean of the raw readings since it
+        came to rest (at rest the position is constant, so a raw sensor's noise averages
+        out; an estimator has averaged it already)."""
+        assert self._y_last is not None
+        return self._y_last.s if self.estimator is not None else float(np.mean(self._rest_s))
+
+    def _short_at_rest(self) -> bool:
         fa = self.final_approach
-        return fa.destination_m - y.s > fa.stop_tolerance_m
+        return fa.destination_m - self._rest_position() > fa.stop_tolerance_m
+
+    def _track_rest(self, y: Measurement) -> None:
+        """Since when the train reads at rest (and its readings since), and when the plan
+        was first over."""
+        self._moved = self._moved or y.v > 1.0
+        if y.v <= 0.05:
+            if self._rest_since == np.inf:
+                self._rest_since, self._rest_s = y.t, []
+            self._rest_s.append(y.s)
+        else:
+            self._rest_since = np.inf
+        end = self._plan_end_s()
+        if self._t_over == np.inf and (self.plan_over or (end is not None and y.t >= end)):
+            self._t_over = y.t
 
     def _creeping(self, t: float) -> bool:
         return self._creep is not None and t < self._creep.end_s
@@ -118,22 +154,15 @@ class ReplanningController:
         plan to move it (the plan is over, or the last re-plan failed: a position-domain
         plan cannot start and end at rest within one interval), or ``STUCK_S`` whatever
         its plan says."""
-        self._moved = self._moved or y.v > 1.0
-        if not (self._may_creep() and not self._creeping(y.t) and y.v <= 0.05 and self._short(y)):
-            self._short_since = np.inf
+        if not self._may_creep() or self._creeping(y.t) or self._rest_since == np.inf or not self._short_at_rest():
             return
-        if self._short_since == np.inf:
-            self._short_since, self._rest_s = y.t, []
-        self._rest_s.append(y.s)
-        rested = y.t - self._short_since
+        rested = y.t - self._rest_since
         end = self._plan_end_s()
         failed = bool(self.solves) and self.solves[-1].status in (SolveStatus.INFEASIBLE, SolveStatus.FAILED)
         stuck = self.plan_over or (end is not None and y.t >= end) or failed
         if not ((stuck and rested >= SETTLE_S - 1e-9) or rested >= STUCK_S - 1e-9):
             return
-        # at rest the position is constant: a raw sensor's noise averages out over the
-        # rest; an estimator has averaged it already
-        s_rest = y.s if self.estimator is not None else float(np.mean(self._rest_s))
+        s_rest = self._rest_position()
         dest = self.final_approach.destination_m
         prev = self._creep
         if prev is not None and prev.predicted_m - prev.start_m > 0.05:
@@ -156,7 +185,7 @@ class ReplanningController:
             self.hold_brake_n,
             self._creep_accel,
         )
-        self._short_since = np.inf
+        self._rest_since = np.inf  # a new rest is looked for after the creep
         if plan is None:
             self._creep_failed = True
             return
@@ -185,6 +214,7 @@ class ReplanningController:
         fa = self.final_approach
         if fa.done(y):
             self.plan_over = True
+        self._track_rest(y)
         self._consider_creep(y)
         if self._creeping(y.t):
             return y

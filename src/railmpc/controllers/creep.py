@@ -31,7 +31,8 @@ from railmpc.predictor import Predictor
 
 CREEP_ACCEL_MPS2 = 0.1  # the creep's traction beyond the resistance at rest [m/s^2]
 CREEP_DECEL_MPS2 = 0.3  # its braking once the traction is off [m/s^2]
-SETTLE_S = 1.0  # at rest this long, with no plan to move on, before a creep is planned [s]
+SETTLE_S = 2.0  # at rest this long before the trip ends or a creep is planned [s]
+REST_WAIT_S = 3.0  # a plan over this long with the train never read at rest: the trip ends [s]
 STUCK_S = 5.0  # at rest this long short of the stop, a creep is planned whatever the plan [s]
 MAX_CREEPS = 5  # per trip
 HORIZON_S = 180.0  # the longest creep [s]
