@@ -3,13 +3,13 @@
 With a 2.8 s braking delay and braking ramped at 0.2 N/s, the last re-plan that can
 still change where the train stops is made some 5 s before it stops, from an estimate
 whose speed error (about 0.03 m/s with the thesis's sensors) alone moves the stop by
-0.15 m. So the stops spread by about 0.2 m whatever the planner does, and a quarter of
-them end more than 0.25 m from the mark. A train past the mark must stay there (it does
+0.15 m. So the stops spread by about 0.2 m whatever the planner does, and 10-20 % of
+them ended more than 0.3 m from the mark (docs/robustness.md). A train past the mark must stay there (it does
 not reverse), but one short of it can creep on, as metro ATO systems do when a train
 stops short of the platform-door window.
 
-Once the train has rested for :data:`SETTLE_S` (the estimate of its position then
-rests on many measurements) more than the stop tolerance short of the stop, the
+Once the train has read at rest for :data:`SETTLE_S` (the estimate of its position
+then rests on many measurements) more than the stop tolerance short of the stop, the
 controller plans a creep from the estimate, with its own model and the commands already
 in the delay lines: release the holding brake; once it will be off, traction at the
 resistance at rest plus :data:`CREEP_ACCEL_MPS2` for tau seconds; then a service brake
