@@ -234,7 +234,7 @@ def _disturbed(key: str, kalman: bool) -> Callable[[], Scenario]:
         est = (
             "; Kalman filter with online mass estimation, planning with the mass estimate plus two of its"
             " standard deviations, "
-            + ("a 15 % braking reserve and 15 s in hand" if "energy" in key else "a 3 % braking reserve")
+            + ("a 15 % braking reserve and 20 s in hand" if "energy" in key else "a 3 % braking reserve")
             + ", aiming 0.2 m short of the stop and creeping on if left short (railmpc's extension)"
             if kalman
             else "; planned from the raw noisy measurement (as the thesis)"
@@ -266,10 +266,10 @@ def _disturbed(key: str, kalman: bool) -> Callable[[], Scenario]:
             sc["controller"]["aim_short_m"] = 0.2
             if "energy" in key:
                 # a minimum-energy plan coasts, then ramps its braking up at the rate limit:
-                # braking at most 85 % leaves the re-plans room to brake harder, and 15 s
+                # braking at most 85 % leaves the re-plans room to brake harder, and 20 s
                 # in hand keep a creep within the schedule
                 sc["controller"]["braking_reserve"] = 0.15
-                sc["controller"]["arrival_allowance_s"] = 15.0
+                sc["controller"]["arrival_allowance_s"] = 20.0
         sc["reference"] = {
             "source": f"thesis Fig. {fig} caption (a single noisy run)",
             "final_position_m": ref[0],
