@@ -214,7 +214,7 @@ def histogram(rows: list[dict[str, Any]], title: str, path: Path) -> None:
         ax.hist(errs, bins=bins, color="C0", alpha=0.8, label="final stop")
         within = float(np.mean(np.abs(errs) <= 0.3))
         note = f", {crept} crept on" if crept else ""
-        ax.set_title(f"{title}: stop error over {errs.size} seeds ({within:.0%} within ±0.3 m{note})", fontsize=10)
+        ax.set_title(f"{title}: stop error over {errs.size} seeds\n({within:.0%} within ±0.3 m{note})", fontsize=10)
         if crept:
             ax.legend(fontsize=8)
     for x in (-0.3, 0.3):
