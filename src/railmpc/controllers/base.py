@@ -136,7 +136,7 @@ class ReplanningController:
         """Since when the train reads at rest (and its readings since), and when the plan
         was first over."""
         self._moved = self._moved or y.v > 1.0
-        if y.v <= 0.05:
+        if y.v <= 0.05 and not self._creeping(y.t):  # a rest counts from the creep's end
             if self._rest_since == np.inf:
                 self._rest_since, self._rest_s = y.t, []
             self._rest_s.append(y.s)
