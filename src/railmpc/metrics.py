@@ -67,7 +67,7 @@ def _mass_at_braking(log: TripLog) -> float:
 
 def _first_stop(log: TripLog, target_m: float) -> float:
     """Where the train first came to rest past half its trip, less the target (before
-    any creep); NaN if it never did."""
+    any creep); the final position's error if it never did (NaN for an empty log)."""
     if log.s_m.size == 0:
         return math.nan
     half = 0.5 * (log.s_m[0] + target_m)

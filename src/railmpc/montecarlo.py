@@ -149,6 +149,10 @@ def _execute(data: dict[str, Any], seeds: range, jobs: int) -> Iterator[dict[str
                     yield {"seed": seed, "status": "error", "error": f"worker died: {exc}", "wall_s": math.nan}
 
 
+def _runs_that_crept(rows: list[dict[str, Any]]) -> int:
+    return sum(1 for r in rows if isinstance(r.get("creeps"), int) and r["creeps"] > 0)
+
+
 def summarize(rows: list[dict[str, Any]], spec: ScenarioSpec) -> dict[str, Any]:
     """Per metric: mean, median, p95, max (over runs that finished); the fraction of stops
     within +-0.3 m and +-0.5 m; counts by status."""
@@ -159,7 +163,7 @@ def summarize(rows: list[dict[str, Any]], spec: ScenarioSpec) -> dict[str, Any]:
         "runs": len(rows),
         "by_status": {s: statuses.count(s) for s in sorted(set(statuses))},
         "errors": [{"seed": r["seed"], "error": r["error"]} for r in rows if r.get("status") == "error"],
-        "runs_that_crept": sum(1 for r in ok if isinstance(r.get("creeps"), int) and r["creeps"] > 0),
+        "runs_that_crept": _runs_that_crept(ok),
         "metrics": {},
     }
     for name in SUMMARY_METRICS:
@@ -204,7 +208,7 @@ def histogram(rows: list[dict[str, Any]], title: str, path: Path) -> None:
         return v[np.isfinite(v)]
 
     errs, first = values("stop_error_m"), values("first_stop_error_m")
-    crept = sum(1 for r in rows if isinstance(r.get("creeps"), int) and r["creeps"] > 0)
+    crept = _runs_that_crept(rows)
     fig, ax = plt.subplots(figsize=(7, 4), constrained_layout=True)
     if errs.size:
         lo, hi = min(errs.min(), first.min() if crept else 0.0, -0.35), max(errs.max(), 0.35)

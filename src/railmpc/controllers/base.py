@@ -3,8 +3,8 @@
 Both take the measurement through the optional estimator, decide whether a re-plan is
 due (a node or milepost passed, the final approach, or no plan yet), tell the predictor
 and the estimator every command issued, plan with the estimated mass, creep on to the
-stop after stopping short of it (:mod:`railmpc.controllers.creep`, with an estimator),
-and report when the trip is over. Each controller supplies where its plan ends, its plan's nodes, its
+stop after stopping short of it (:mod:`railmpc.controllers.creep`), and report when the
+trip is over. Each controller supplies where its plan ends, its plan's nodes, its
 prediction horizon and its next trigger position.
 """
 
@@ -142,9 +142,13 @@ class ReplanningController:
             self._rest_s.append(y.s)
         else:
             self._rest_since = np.inf
-        end = self._plan_end_s()
-        if self._t_over == np.inf and (self.plan_over or (end is not None and y.t >= end)):
+        if self._t_over == np.inf and self._plan_done(y.t):
             self._t_over = y.t
+
+    def _plan_done(self, t: float) -> bool:
+        """Nothing left to plan, or the plan has ended by ``t``."""
+        end = self._plan_end_s()
+        return self.plan_over or (end is not None and t >= end)
 
     def _creeping(self, t: float) -> bool:
         return self._creep is not None and t < self._creep.end_s
@@ -157,9 +161,8 @@ class ReplanningController:
         if not self._may_creep() or self._creeping(y.t) or self._rest_since == np.inf or not self._short_at_rest():
             return
         rested = y.t - self._rest_since
-        end = self._plan_end_s()
         failed = bool(self.solves) and self.solves[-1].status in (SolveStatus.INFEASIBLE, SolveStatus.FAILED)
-        stuck = self.plan_over or (end is not None and y.t >= end) or failed
+        stuck = self._plan_done(y.t) or failed
         if not ((stuck and rested >= SETTLE_S - 1e-9) or rested >= STUCK_S - 1e-9):
             return
         s_rest = self._rest_position()
@@ -199,10 +202,7 @@ class ReplanningController:
         if not self._creeping(t):
             return None
         assert self._creep is not None
-        cmd = self._creep.command(t)
-        if self.rate_limit is not None:
-            cmd = cmd.slewed(self._last, self.rate_limit * self.period_s, exclusive=True)
-        return cmd
+        return self._creep.issued(t, self._last, self.rate_limit)
 
     def _observe(self, y: Measurement) -> Measurement:
         """Take measurement ``y`` (through the estimator), re-plan if due; the state the

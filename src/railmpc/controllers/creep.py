@@ -69,6 +69,14 @@ class CreepPlan:
             return Command(self.traction_n * frac, 0.0)
         return Command(0.0, self.braking_n)
 
+    def issued(self, t: float, last: Command, rate_limit_n_per_s: float | None) -> Command:
+        """The command issued at ``t`` after ``last``: :meth:`command`, slewed at the rate
+        limit (the way the creep is planned and the way it is issued)."""
+        cmd = self.command(t)
+        if rate_limit_n_per_s is None:
+            return cmd
+        return cmd.slewed(last, rate_limit_n_per_s * self.period_s, exclusive=True)
+
 
 def plan_creep(
     predictor: Predictor,
@@ -100,9 +108,8 @@ def plan_creep(
     release = last.braking_n / rate + train.braking_delay_s - train.traction_delay_s
     wait = max(math.ceil(release / T - 1e-9) + 1, 0) if last.braking_n > 0 else 0
 
-    overspeed = [0.0]
-
-    def simulate(tau: float) -> CreepPlan:
+    def simulate(tau: float) -> tuple[CreepPlan, float]:
+        """The creep with traction for ``tau``, and its worst overspeed [m/s]."""
         plan = CreepPlan(t0_s, s0_m, T, wait, traction, tau, braking, math.nan, math.nan)
         mon = StepMonitor()
         acts = predictor.actuators.copy()
@@ -111,20 +118,16 @@ def plan_creep(
         brake_from = t0_s + (wait + math.ceil(tau / T) + 1) * T
         settle = brake_from + train.braking_delay_s + braking / rate + T
         while t < t0_s + HORIZON_S:
-            cmd = plan.command(t)
-            if rate_limit_n_per_s is not None:
-                cmd = cmd.slewed(prev, rate_limit_n_per_s * T, exclusive=True)
-            prev = cmd
+            cmd = prev = plan.issued(t, prev, rate_limit_n_per_s)
             acts.issue(t, cmd.traction_n, cmd.braking_n)
             integrate(model, state, acts, T, predictor.h_max, mon)
             t += T
             if t >= settle and not state.moving:
                 break
-        overspeed[0] = mon.max_overspeed_mps
-        return CreepPlan(t0_s, s0_m, T, wait, traction, tau, braking, t, state.s)
+        return CreepPlan(t0_s, s0_m, T, wait, traction, tau, braking, t, state.s), mon.max_overspeed_mps
 
     def miss(tau: float) -> float:
-        return simulate(tau).predicted_m - target_m
+        return simulate(tau)[0].predicted_m - target_m
 
     lo, hi = 0.0, T
     while miss(hi) < 0.0:
@@ -132,5 +135,5 @@ def plan_creep(
         if hi > TAU_MAX_S:
             return None
     tau = brentq(miss, lo, hi, xtol=1e-4)
-    plan = simulate(tau)
-    return plan if overspeed[0] <= 0.0 else None
+    plan, overspeed = simulate(tau)
+    return plan if overspeed <= 0.0 else None

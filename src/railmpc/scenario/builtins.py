@@ -253,23 +253,21 @@ def _disturbed(key: str, kalman: bool) -> Callable[[], Scenario]:
             "process_accel_bound_mps2": 0.1,
         }
         if kalman:  # railmpc's robust setting: estimate state and mass, plan for a train on
-            # the heavy side of the estimate, keep 3 % braking in hand
+            # the heavy side of the estimate, keep braking in hand, and aim short (an
+            # overshoot cannot be undone, a short stop can be crept on from). A
+            # minimum-energy plan coasts, then ramps its braking up at the rate limit:
+            # braking at most 85 % leaves its re-plans room to brake harder, and 20 s in
+            # hand keep a creep within the schedule
+            energy = "energy" in key
             sc["controller"] = {
                 **sc["controller"],
                 "estimator": "kalman",
                 "estimate_mass": True,
                 "planning_mass_sigmas": 2.0,
-                "braking_reserve": 0.03,
+                "braking_reserve": 0.15 if energy else 0.03,
+                "aim_short_m": 0.2,
+                "arrival_allowance_s": 20.0 if energy else 0.0,
             }
-            # an overshoot cannot be undone, a short stop can: aim short, creep on if left
-            # short (beyond the stop tolerance)
-            sc["controller"]["aim_short_m"] = 0.2
-            if "energy" in key:
-                # a minimum-energy plan coasts, then ramps its braking up at the rate limit:
-                # braking at most 85 % leaves the re-plans room to brake harder, and 20 s
-                # in hand keep a creep within the schedule
-                sc["controller"]["braking_reserve"] = 0.15
-                sc["controller"]["arrival_allowance_s"] = 20.0
         sc["reference"] = {
             "source": f"thesis Fig. {fig} caption (a single noisy run)",
             "final_position_m": ref[0],
