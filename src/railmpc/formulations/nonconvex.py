@@ -60,6 +60,11 @@ class NonconvexSettings:
         (1 - reserve) B_max costs (a slack per tau node, weighted like lateness), so the
         plan brakes short of the limit and the re-plans can brake harder when noise or a
         model error leaves the train behind its plan. 0: the thesis's hard limit only.
+    braking_rate_reserve: the same for the braking rate limit: braking that rises faster
+        than (1 - reserve) times the rate limit costs (a slack per tau interval). With a
+        slow rate limit a plan's braking is mostly its ramp, so a reserve on the level
+        alone leaves the re-plans little to add; one on the ramp lets them brake harder
+        from the start of the braking. 0: the rate limit only.
     """
 
     w_t: float = 1.0
@@ -72,6 +77,7 @@ class NonconvexSettings:
     budget_s: float = 2.0
     max_iter: int = 500
     braking_reserve: float = 0.0
+    braking_rate_reserve: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -254,6 +260,7 @@ class NonconvexFormulation:
             "over": 1,
             "under": 1,
             "res": (n_tau + 1) if st.braking_reserve > 0 else 0,
+            "rres": n_tau if st.braking_rate_reserve > 0 and self._mu is not None else 0,
         }
         layout: dict[str, slice] = {}
         off = 0
@@ -349,6 +356,13 @@ class NonconvexFormulation:
         if st.braking_reserve > 0:  # braking beyond (1 - reserve) B_max goes into the slack
             b_soft = (1.0 - st.braking_reserve) * self.model.max_braking_force_n
             ineq += [-F[k] - b_soft - res[k] for k in range(n_tau + 1)]
+        rres = x[layout["rres"]]
+        if rres.numel() > 0:  # braking rising faster than (1 - reserve) mu goes into the slack
+            assert mu is not None
+            eps = 1e-3 * self.model.max_braking_force_n
+            brk = [0.5 * (ca.sqrt(F[k] * F[k] + eps * eps) - F[k]) for k in range(n_tau + 1)]  # smooth max(-F, 0)
+            mu_soft = (1.0 - st.braking_rate_reserve) * mu
+            ineq += [brk[k + 1] - brk[k] - mu_soft * h * dtau[k] - rres[k] for k in range(n_tau)]
         w_late = st.lateness_weight
         if w_late is None:
             w_late = 1e3 * (st.w_t + st.w_e * self.model.traction.max_force_n * 30.0)
@@ -358,6 +372,8 @@ class NonconvexFormulation:
         )
         if st.braking_reserve > 0:
             obj = obj + w_late * ca.sum1(res)
+        if rres.numel() > 0:
+            obj = obj + w_late * ca.sum1(rres)
         g = ca.vertcat(*eq, *ineq)
         nlp = {"x": x, "p": p, "f": obj, "g": g}
         opts: dict[str, Any] = {
@@ -475,6 +491,7 @@ class NonconvexFormulation:
         lbx[L["d"]] = 0.0
         lbx[L["late"]] = lbx[L["early"]] = lbx[L["over"]] = lbx[L["under"]] = 0.0
         lbx[L["res"]] = 0.0
+        lbx[L["rres"]] = 0.0
         # --- initial guess: the previous plan shifted in time, or a trapezoid profile
         t_nodes = np.concatenate((t0 + T * np.arange(n_cc + 1), np.zeros(N)))
         w = self._warm

@@ -150,6 +150,7 @@ def _build_nonconvex(
         arrival_max_s=sch.arrival_max_s - ctl.arrival_allowance_s,
         budget_s=ctl.solve_budget_s,
         braking_reserve=ctl.braking_reserve,
+        braking_rate_reserve=ctl.braking_rate_reserve,
     )
     aim = sch.destination_m - ctl.aim_short_m
     formulation = NonconvexFormulation(

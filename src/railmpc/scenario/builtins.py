@@ -234,7 +234,7 @@ def _disturbed(key: str, kalman: bool) -> Callable[[], Scenario]:
         est = (
             "; Kalman filter with online mass estimation, planning with the mass estimate plus two of its"
             " standard deviations, "
-            + ("a 15 % braking reserve and 20 s in hand" if "energy" in key else "a 3 % braking reserve")
+            + ("a 15 % reserve on the braking level and on its rate, and 20 s in hand" if "energy" in key else "a 3 % braking reserve")
             + ", aiming 0.2 m short of the stop and creeping on if left short (railmpc's extension)"
             if kalman
             else "; planned from the raw noisy measurement (as the thesis)"
@@ -255,9 +255,11 @@ def _disturbed(key: str, kalman: bool) -> Callable[[], Scenario]:
         if kalman:  # railmpc's robust setting: estimate state and mass, plan for a train on
             # the heavy side of the estimate, keep braking in hand, and aim short (an
             # overshoot cannot be undone, a short stop can be crept on from). A
-            # minimum-energy plan coasts, then ramps its braking up at the rate limit:
-            # braking at most 85 % leaves its re-plans room to brake harder, and 20 s in
-            # hand keep a creep within the schedule
+            # minimum-energy plan coasts, then ramps its braking up at the rate limit as
+            # late as it can: braking at most 85 % of the limit, rising at most at 85 % of
+            # the rate limit, leaves its re-plans room to brake harder (the level alone
+            # left 4 of 20 TP5 runs 0.4-0.6 m past the stop), and 20 s in hand keep a
+            # creep within the schedule
             energy = "energy" in key
             sc["controller"] = {
                 **sc["controller"],
@@ -265,6 +267,7 @@ def _disturbed(key: str, kalman: bool) -> Callable[[], Scenario]:
                 "estimate_mass": True,
                 "planning_mass_sigmas": 2.0,
                 "braking_reserve": 0.15 if energy else 0.03,
+                **({"braking_rate_reserve": 0.15} if energy else {}),
                 "aim_short_m": 0.2,
                 "arrival_allowance_s": 20.0 if energy else 0.0,
             }

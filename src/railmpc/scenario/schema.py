@@ -159,6 +159,12 @@ class ControllerSpec(_Strict):
         lt=0.5,
         description="share of the braking limit the plan keeps in hand for the re-plans (0: the hard limit only)",
     )
+    braking_rate_reserve: float = Field(
+        0.0,
+        ge=0.0,
+        lt=0.5,
+        description="nonconvex: share of the braking rate limit the plan keeps in hand (0: the rate limit only)",
+    )
     estimator: Literal["none", "kalman"] = Field(
         "none", description="none: plan from the raw measurement; kalman: from a Kalman filter's estimate"
     )
@@ -195,6 +201,8 @@ class ControllerSpec(_Strict):
             raise ValueError("planning_mass_sigmas needs estimate_mass = true")
         if self.aim_short_m > 0 and self.delay_mode == "ignore":
             raise ValueError('aim_short_m needs a delay-aware controller (delay_mode "compensate" or "equalize")')
+        if self.braking_rate_reserve > 0 and self.formulation != "nonconvex":
+            raise ValueError('braking_rate_reserve is implemented in the nonconvex formulation only')
         return self
 
 
