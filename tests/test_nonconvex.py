@@ -8,10 +8,12 @@ import pytest
 from scipy.integrate import solve_ivp
 from scipy.optimize import brentq
 
+from conftest import short_tp3_data
 from railmpc.formulations.base import SolveStatus
 from railmpc.formulations.convex import ConvexFormulation, ConvexSettings
 from railmpc.formulations.envelope_fit import fit_envelope
-from railmpc.formulations.nonconvex import NonconvexFormulation, NonconvexSettings
+from railmpc.formulations.nonconvex import NonconvexFormulation, NonconvexSettings, TimePlan
+from railmpc.scenario.loader import ScenarioError, scenario_from_dict
 from railmpc.track import flat_track
 from railmpc.train import EnvelopeKind, TractionEnvelope, Train
 
@@ -21,15 +23,21 @@ def _nlp(train: Train, length: float, **kw: float) -> NonconvexFormulation:
     return NonconvexFormulation(train, flat_track(length, 1000.0), length, 0.07, 0, "traction", settings)
 
 
-def _bang_bang_time(U: float, B: float, mu: float, length: float) -> float:
+def _bang_bang_time(U: float, B: float, mu: float, length: float, mu_brake: float | None = None) -> float:
     """Minimum time from rest to rest over ``length`` with no resistance, traction <= U,
     braking <= B, |dF/dt| <= mu: ramp up, hold U, ramp U -> -B, hold -B until rest.
+    With ``mu_brake`` the braking rises at that rate once the traction is off.
     The ramp-down start t1 is found by root-finding on the stopping position."""
+    mb = mu if mu_brake is None else mu_brake
 
     def force(t: float, t1: float) -> float:
         if t < t1:
             return min(mu * t, U)
-        return max(min(mu * t, U) - mu * (t - t1), -B)
+        top = min(mu * t1, U)
+        t0 = t1 + top / mu  # traction off
+        if t < t0:
+            return top - mu * (t - t1)
+        return max(-mb * (t - t0), -B)
 
     def stop(t1: float) -> tuple[float, float]:
         def rhs(t: float, y: np.ndarray) -> list[float]:
@@ -56,6 +64,37 @@ def test_min_time_matches_an_independent_bang_bang_with_rate_limits() -> None:
     # trapezoidal dynamics with a first-order hold over 200 intervals: 0.1 % of the trip
     assert res.plan.arrival_s == pytest.approx(expected, rel=1e-3)
     assert res.plan.traction_n.max() <= U + 1e-6 and res.plan.braking_n.max() <= B + 1e-6
+
+
+def _braking_rise(plan: TimePlan) -> np.ndarray:
+    """The braking's rate of rise between a plan's knots where it already brakes (where the
+    net force crosses zero the knot is the crossing, and the net force's rate applies)."""
+    dt = np.maximum(np.diff(plan.knots_t), 1e-12)
+    return (np.diff(plan.braking_n) / dt)[plan.braking_n[:-1] > 1e-6]
+
+
+def test_a_braking_rate_reserve_ramps_the_braking_slower_until_the_stop_needs_more() -> None:
+    """With ``braking_rate_reserve`` r the plan's braking rises at (1 - r) mu, checked
+    against the independent bang-bang with that braking ramp; from a state where that
+    ramp no longer stops the train in time the plan uses the full rate and still stops
+    on the mark."""
+    U, B, mu, length, r = 1.0, 1.0, 0.1, 500.0, 0.2
+    train = Train(1.0, 0.0, 0.0, 0.0, TractionEnvelope(EnvelopeKind.CONSTANT, U), B, mu, mu)
+    f = _nlp(train, length, braking_rate_reserve=r)
+    res = f.solve(0.0, 0.0, 0.0, 200, np.zeros(0), 0.0, (0.0, 0.0))
+    assert res.status is SolveStatus.OPTIMAL and res.plan is not None
+    p = res.plan
+    assert p.arrival_s == pytest.approx(_bang_bang_time(U, B, mu, length, (1 - r) * mu), rel=1e-3)
+    assert p.arrival_s > _bang_bang_time(U, B, mu, length) * (1 + 5e-3)  # the reserve costs time
+    assert _braking_rise(p).max() <= (1 - r) * mu * (1 + 1e-2)
+    # coasting at 4 m/s, 25 m from the stop: a braking ramp at 0.08 N/s needs 26.7 m, at
+    # 0.1 N/s 23.9 m (ramping all the way to rest takes sqrt(2 v0 / mu) s over (2/3) v0 of that)
+    assert (2 / 3) * 4.0 * np.sqrt(2 * 4.0 / ((1 - r) * mu)) > 25.0 > (2 / 3) * 4.0 * np.sqrt(2 * 4.0 / mu)
+    res = f.solve(100.0, length - 25.0, 4.0, 200, np.zeros(0), 0.0, (0.0, 0.0))
+    assert res.ok and res.plan is not None
+    q = res.plan
+    assert q.s_m[-1] == pytest.approx(length, abs=1e-3)
+    assert (1 - r) * mu * 1.05 < _braking_rise(q).max() <= mu * (1 + 1e-5)  # IPOPT tolerance
 
 
 def test_tau_nlp_and_convex_agree_without_delays() -> None:
@@ -91,3 +130,10 @@ def test_the_budget_stops_a_solve_and_is_reported() -> None:
     f = _nlp(train, 10000.0, budget_s=1e-4)
     res = f.solve(0.0, 0.0, 0.0, 200, np.zeros(0), 0.0, (0.0, 0.0))
     assert not res.ok and res.budget_exceeded
+
+
+def test_a_braking_rate_reserve_is_refused_outside_the_nonconvex_formulation() -> None:
+    data = short_tp3_data()  # the convex controller
+    data["controller"]["braking_rate_reserve"] = 0.15
+    with pytest.raises(ScenarioError, match="braking_rate_reserve is implemented in the nonconvex formulation only"):
+        scenario_from_dict(data, "x")

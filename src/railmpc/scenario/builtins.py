@@ -234,7 +234,11 @@ def _disturbed(key: str, kalman: bool) -> Callable[[], Scenario]:
         est = (
             "; Kalman filter with online mass estimation, planning with the mass estimate plus two of its"
             " standard deviations, "
-            + ("a 15 % reserve on the braking level and on its rate, and 20 s in hand" if "energy" in key else "a 3 % braking reserve")
+            + (
+                "a 15 % reserve on the braking level and on its rate, and 20 s in hand"
+                if "energy" in key
+                else "a 3 % braking reserve"
+            )
             + ", aiming 0.2 m short of the stop and creeping on if left short (railmpc's extension)"
             if kalman
             else "; planned from the raw noisy measurement (as the thesis)"

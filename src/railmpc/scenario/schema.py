@@ -202,7 +202,7 @@ class ControllerSpec(_Strict):
         if self.aim_short_m > 0 and self.delay_mode == "ignore":
             raise ValueError('aim_short_m needs a delay-aware controller (delay_mode "compensate" or "equalize")')
         if self.braking_rate_reserve > 0 and self.formulation != "nonconvex":
-            raise ValueError('braking_rate_reserve is implemented in the nonconvex formulation only')
+            raise ValueError("braking_rate_reserve is implemented in the nonconvex formulation only")
         return self
 
 
