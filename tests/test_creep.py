@@ -94,7 +94,7 @@ def test_plans_aimed_short_stop_short_and_creep_on_to_the_mark() -> None:
     data["simulation"].update(sensor_position_var_m2=0.0, sensor_speed_var_m2ps2=0.0, process_accel_bound_mps2=0.0)
     m = run(scenario_from_dict(data, "aimed short")).metrics
     assert m.first_stop_error_m == pytest.approx(-0.6, abs=0.05)
-    assert m.creeps == 1
+    assert m.creeps == 1 and not m.creep_failed
     assert abs(m.stop_error_m) < 0.05
     assert m.both_applied_s == 0.0
 
@@ -133,3 +133,17 @@ def test_an_arrival_allowance_must_leave_a_window() -> None:
     data["controller"]["arrival_allowance_s"] = 20.0
     with pytest.raises(ScenarioError, match="arrival_allowance_s = 20 s leaves no arrival window"):
         scenario_from_dict(data, "x")
+
+
+def test_a_train_left_short_with_no_creep_to_take_it_on_is_reported(monkeypatch: pytest.MonkeyPatch) -> None:
+    """When no creep reaches the stop (here: the creep planner finds none), the run says so
+    in its metrics instead of passing off the short stop as a finished trip."""
+    import railmpc.controllers.base as base
+
+    monkeypatch.setattr(base, "plan_creep", lambda *args, **kwargs: None)
+    data = short_tp3_data()
+    data["controller"].update(estimate_mass=False, planning_mass_sigmas=0.0, aim_short_m=0.6)
+    data["simulation"].update(sensor_position_var_m2=0.0, sensor_speed_var_m2ps2=0.0, process_accel_bound_mps2=0.0)
+    m = run(scenario_from_dict(data, "no creep")).metrics
+    assert m.stop_error_m == pytest.approx(-0.6, abs=0.05)
+    assert m.creeps == 0 and m.creep_failed

@@ -126,6 +126,12 @@ def run_cmd(
         out.print(f"wrote {', '.join(str(p) for p in paths)}", highlight=False, soft_wrap=True)
     if m.failed_solves:
         err.print(f"[yellow]note:[/] {m.failed_solves} of {m.solves} re-solves failed; the last good plan was kept")
+    if m.creep_failed:
+        err.print(
+            f"[bold yellow]warning:[/] the train was left {-m.stop_error_m:.2f} m short of the stop "
+            f"and no creep could take it there (after {m.creeps} creeps)",
+            highlight=False,
+        )
     if m.status != "arrived":
         err.print(
             f"[bold yellow]warning:[/] the train did not come to rest within the time-out "
@@ -201,6 +207,14 @@ def montecarlo_cmd(
             highlight=False,
         )
     out.print(f"wrote {target / 'runs.csv'}, {target / 'summary.json'}, {target / 'stop_errors.png'}", highlight=False)
+    gave_up = campaign.summary["runs_left_short"]
+    if gave_up:
+        seeds_short = ", ".join(str(s) for s in gave_up)
+        err.print(
+            f"[bold yellow]warning:[/] {len(gave_up)} run(s) left short with no creep to take them to the stop "
+            f"(seeds {seeds_short})",
+            highlight=False,
+        )
     errors = campaign.summary["errors"]
     if errors:
         err.print(f"[bold yellow]warning:[/] {len(errors)} run(s) raised; see the error column of runs.csv")

@@ -32,6 +32,9 @@ class Controller(Protocol):
     @property
     def creeps(self) -> int: ...  # creeps on to the stop after stopping short
 
+    @property
+    def creep_failed(self) -> bool: ...  # left short of the stop with no creep to take it there
+
     def step(self, y: Measurement) -> Command: ...
 
 
@@ -64,6 +67,7 @@ class TripLog:
     # the controller's estimate at each period (s [m], v [m/s], mass [kg]); None without one
     estimate: FloatArray | None = None
     creeps: int = 0  # creeps on to the stop after stopping short
+    creep_failed: bool = False  # left short of the stop with no creep to take it there
 
 
 def simulate(
@@ -123,4 +127,5 @@ def simulate(
         max_overspeed_mps=mon.max_overspeed_mps,
         estimate=estimate,
         creeps=controller.creeps,
+        creep_failed=controller.creep_failed,
     )

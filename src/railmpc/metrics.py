@@ -42,6 +42,7 @@ class Metrics:
     mass_estimate_at_braking_kg: float = math.nan  # and when the final braking began
     true_mass_kg: float = math.nan  # the plant's mass (for comparison)
     creeps: int = 0  # creeps on to the stop after stopping short (controllers.creep)
+    creep_failed: bool = False  # left short of the stop with no creep to take it there
     first_stop_error_m: float = math.nan  # where the train first came to rest, past half the trip, - target
 
     def to_dict(self) -> dict[str, object]:
@@ -118,5 +119,6 @@ def compute_metrics(
         mass_estimate_at_braking_kg=_mass_at_braking(log),
         true_mass_kg=true_mass_kg,
         creeps=log.creeps,
+        creep_failed=log.creep_failed,
         first_stop_error_m=_first_stop(log, target_m),
     )

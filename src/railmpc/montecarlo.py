@@ -43,6 +43,7 @@ FIELDS = (
     "failed_solves",
     "budget_exceeded",
     "creeps",
+    "creep_failed",
     "first_stop_error_m",
     "solve_time_median_s",
     "solve_time_max_s",
@@ -164,6 +165,7 @@ def summarize(rows: list[dict[str, Any]], spec: ScenarioSpec) -> dict[str, Any]:
         "by_status": {s: statuses.count(s) for s in sorted(set(statuses))},
         "errors": [{"seed": r["seed"], "error": r["error"]} for r in rows if r.get("status") == "error"],
         "runs_that_crept": _runs_that_crept(ok),
+        "runs_left_short": [r["seed"] for r in ok if r.get("creep_failed") is True],
         "metrics": {},
     }
     for name in SUMMARY_METRICS:

@@ -10,6 +10,7 @@ prediction horizon and its next trigger position.
 
 from __future__ import annotations
 
+import math
 from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
@@ -17,9 +18,12 @@ import numpy as np
 from railmpc.controllers.creep import (
     CREEP_ACCEL_MPS2,
     MAX_CREEPS,
+    MIN_CREEP_M,
     REST_WAIT_S,
     SETTLE_S,
+    STOP_WINDOW_M,
     STUCK_S,
+    WINDOW_SIGMAS,
     CreepPlan,
     plan_creep,
 )
@@ -114,6 +118,15 @@ class ReplanningController:
         # not seen at rest (a raw sensor's noisy speed never reads so): do not wait long
         return normal and self._t_last - self._t_over >= REST_WAIT_S - 1e-9
 
+    @property
+    def creep_failed(self) -> bool:
+        """The train rests short of the stop and no creep will take it there: none planned
+        reaches it, or the creeps ran out."""
+        if self._creep_failed:
+            return True
+        at_rest = self._rest_since < np.inf and self._y_last is not None
+        return self.creeps >= MAX_CREEPS and at_rest and self._short_at_rest()
+
     # --- creeping on after stopping short
     def _may_creep(self) -> bool:
         """A creep is possible: a delay-aware controller, a train that has run, and creeps
@@ -128,9 +141,23 @@ class ReplanningController:
         assert self._y_last is not None
         return self._y_last.s if self.estimator is not None else float(np.mean(self._rest_s))
 
+    def _rest_sd(self) -> float:
+        """The standard deviation of :meth:`_rest_position`: the estimator's own (its model
+        lets the train drift under process noise, so at rest it overstates it), or that of
+        the mean of the raw readings (nan with fewer than two)."""
+        if self.estimator is not None:
+            return math.sqrt(float(self.estimator.P[0, 0]))
+        n = len(self._rest_s)
+        return float(np.std(self._rest_s, ddof=1)) / math.sqrt(n) if n >= 2 else math.nan
+
     def _short_at_rest(self) -> bool:
+        """Short enough of the stop to creep on: more than the platform-door window less
+        two standard deviations of the rest position (where the train may well be outside
+        the window), and at least 0.1 m; with no spread known yet, the stop tolerance."""
         fa = self.final_approach
-        return fa.destination_m - self._rest_position() > fa.stop_tolerance_m
+        sd = self._rest_sd()
+        limit = fa.stop_tolerance_m if math.isnan(sd) else max(STOP_WINDOW_M - WINDOW_SIGMAS * sd, MIN_CREEP_M)
+        return fa.destination_m - self._rest_position() > limit
 
     def _track_rest(self, y: Measurement) -> None:
         """Since when the train reads at rest (and its readings since), and when the plan

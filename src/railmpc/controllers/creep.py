@@ -4,16 +4,18 @@ With a 2.8 s braking delay and braking ramped at 0.2 N/s, the last re-plan that 
 still change where the train stops is made some 5 s before it stops, from an estimate
 whose speed error (about 0.03 m/s with the thesis's sensors) alone moves the stop by
 0.15 m. So the stops spread by about 0.2 m whatever the planner does, and 10-20 % of
-them ended more than 0.3 m from the mark (docs/robustness.md). A train past the mark must stay there (it does
-not reverse), but one short of it can creep on, as metro ATO systems do when a train
-stops short of the platform-door window.
+them ended more than 0.3 m from the mark (docs/robustness.md). A train past the mark
+must stay there (it does not reverse), but one short of it can creep on, as metro ATO
+systems do when a train stops short of the platform-door window.
 
 Once the train has read at rest for :data:`SETTLE_S` (the estimate of its position
-then rests on many measurements) more than the stop tolerance short of the stop, the
-controller plans a creep from the estimate, with its own model and the commands already
-in the delay lines: release the holding brake; once it will be off, traction at the
-resistance at rest plus :data:`CREEP_ACCEL_MPS2` for tau seconds; then a service brake
-of :data:`CREEP_DECEL_MPS2`. The rest position grows with tau, and tau is the root of
+then rests on many measurements) short of the stop by more than the platform-door
+window :data:`STOP_WINDOW_M` less :data:`WINDOW_SIGMAS` standard deviations of that
+estimate (at least :data:`MIN_CREEP_M`), the controller plans a creep from the
+estimate, with its own model and the commands already in the delay lines: release the
+holding brake; once it will be off, traction at the resistance at rest plus
+:data:`CREEP_ACCEL_MPS2` for tau seconds; then a service brake of
+:data:`CREEP_DECEL_MPS2`. The rest position grows with tau, and tau is the root of
 (predicted rest position - stop), found with Brent's method on the same
 period-by-period integration the predictor uses. At most :data:`MAX_CREEPS` per trip.
 """
@@ -35,6 +37,9 @@ SETTLE_S = 2.0  # at rest this long before the trip ends or a creep is planned [
 REST_WAIT_S = 3.0  # a plan over this long with the train never read at rest: the trip ends [s]
 STUCK_S = 5.0  # at rest this long short of the stop, a creep is planned whatever the plan [s]
 MAX_CREEPS = 5  # per trip
+STOP_WINDOW_M = 0.3  # the platform-door window: a stop farther short than this is a miss [m]
+WINDOW_SIGMAS = 2.0  # a creep unless the rest position is this many sd inside the window
+MIN_CREEP_M = 0.1  # never creep for less [m]
 HORIZON_S = 180.0  # the longest creep [s]
 TAU_MAX_S = 60.0  # the longest traction of a creep [s]
 

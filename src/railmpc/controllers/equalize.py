@@ -42,6 +42,10 @@ class EqualizingController:
         return self.inner.creeps
 
     @property
+    def creep_failed(self) -> bool:
+        return self.inner.creep_failed
+
+    @property
     def finished(self) -> bool:
         return self.inner.finished
 

@@ -185,7 +185,8 @@ class ControllerSpec(_Strict):
     aim_short_m: NonNegative = Field(
         0.0,
         le=5.0,
-        description="the plans end this far short of the stop; a train left more than 0.25 m short creeps on"
+        description="the plans end this far short of the stop; a train left short of the 0.3 m window (less two sd of"
+        " its rest position) creeps on"
         " to it (an overshoot cannot be undone, a short stop can)",
     )
     arrival_allowance_s: NonNegative = Field(
