@@ -1,0 +1,138 @@
+"""``railmpc reproduce thesis``: the case selection, the row checks, a whole output folder,
+and the regression against our own committed KPIs."""
+
+from __future__ import annotations
+
+import csv
+import json
+import re
+from pathlib import Path
+from typing import Any
+
+import pytest
+from typer.testing import CliRunner
+
+import railmpc.reproduce as rp
+from railmpc.cli import app
+from railmpc.scenario import load_scenario
+
+DATA = Path(__file__).parent / "data"
+
+# The regression reference: tests/data/thesis-kpis.json is the kpis.json of a full
+# `railmpc reproduce thesis` on this machine (2026-12-15), reviewed against the thesis in
+# docs/reproduction.md. The tolerances are what may move between machines, not what
+# makes a test pass: the runs are deterministic (noise-free, or seeded), but the
+# solvers' floating point and iteration counts may differ with the BLAS and the CPU.
+STOP_TOL_M = 0.02  # the final approach re-plans on 1 cm / 1 cm/s of difference
+TRIP_TOL_S = 0.1  # a period is 0.07 s: one period more or less
+ENERGY_TOL_REL = 2e-3  # 0.2 %: a period's traction at cruise is ~0.1 % of the trip's energy
+FAST_CASES = ("thesis-tp1-min-time-2.8",)  # the regression subset CI re-runs (convex, ~20 s)
+
+
+def test_only_selects_by_pattern_and_an_empty_selection_is_refused(tmp_path: Path) -> None:
+    names = rp.thesis_cases("*tp1-min-time*")
+    assert names == [
+        "thesis-tp1-min-time-2.8",
+        "thesis-tp1-min-time-7.0",
+        "thesis-tp1-min-time-2.8-ignore",
+        "thesis-tp1-min-time-7.0-ignore",
+    ]
+    with pytest.raises(rp.ReproduceError, match="selects none"):
+        rp.thesis_cases("*tp9*")
+    out = tmp_path / "rep"
+    res = CliRunner().invoke(app, ["reproduce", "thesis", "--only", "*tp9*", "--out", str(out)])
+    assert res.exit_code == 2
+    assert "--only '*tp9*' selects none" in res.output
+    assert "Traceback" not in res.output
+    assert not out.exists() and list(tmp_path.iterdir()) == []
+
+
+def test_the_24_thesis_cases_carry_their_figures_and_numbers() -> None:
+    """Every case the thesis ran (a built-in with a reference and not our variant) has its
+    figure number; Figs. 8.1-8.47 in steps of two, one per closed-loop response."""
+    cases = [rp._case(load_scenario(n)) for n in rp.thesis_cases()]
+    thesis = [c for c in cases if not c.ours_only]
+    assert len(thesis) == 24
+    assert sorted(int(str(c.figure).split(".")[1]) for c in thesis) == list(range(1, 48, 2))
+    tp1 = next(c for c in thesis if c.name == "thesis-tp1-min-energy-2.8")
+    # Fig. 8.5 caption: 10,000.73 m, overshoot 0.73 m, trip 1003.73 s, delay 3.73 s, 3463.84 J
+    assert tp1.thesis_overshoot_m == pytest.approx(0.73)
+    assert tp1.thesis_delay_s == pytest.approx(3.73)
+    assert next(c for c in thesis if c.name == "thesis-tp1-min-time-2.8").thesis_delay_s is None  # "N/A"
+    assert {c.family for c in cases if c.name.startswith("thesis-tp4a")} == {"tp4-min-time"}
+
+
+def _kpi(**kw: Any) -> dict[str, Any]:
+    base = {"status": "arrived", "stop_error_m": 0.1, "lateness_s": 0.0, "max_overspeed_mps": -1.0}
+    return {**base, "both_applied_s": 0.0, **kw}
+
+
+def test_the_row_checks_follow_the_earlier_issues() -> None:
+    cases = {n: rp._case(load_scenario(n)) for n in rp.thesis_cases()}
+    clean_energy = cases["thesis-tp2-min-energy-short"]
+    assert rp.requirements(clean_energy, _kpi())[0] == "pass"
+    assert rp.requirements(clean_energy, _kpi(stop_error_m=-0.31))[0] == "FAIL"
+    assert rp.requirements(clean_energy, _kpi(lateness_s=0.6))[0] == "FAIL"  # issue 2: t_max + 0.5 s
+    assert rp.requirements(clean_energy, _kpi(max_overspeed_mps=0.06))[0] == "FAIL"
+    assert rp.requirements(clean_energy, _kpi(both_applied_s=0.07))[0] == "FAIL"
+    assert rp.requirements(cases["thesis-tp2-min-time-short-ignore"], _kpi(stop_error_m=30.0))[0] == "n/a"
+    raw = cases["thesis-tp4-min-time"]  # the raw noisy measurement: no stop figure (issue 4)
+    assert rp.requirements(raw, _kpi(stop_error_m=8.0)) == ("pass", "safety, raw measurement: no stop figure")
+    kal = cases["thesis-tp5-min-energy-kalman"]
+    assert rp.requirements(kal, _kpi(lateness_s=0.9))[0] == "pass"  # issue 4: 1 s
+    camp = {"runs": 20, "metrics": {"stop_error_m": {"within_0.3_m": 0.95, "abs_max": 0.9}}}
+    camp["metrics"]["lateness_s"] = {"p95": 1.0}
+    assert rp.requirements(kal, _kpi(stop_error_m=0.5), camp)[0] == "pass"  # the campaign decides
+    camp["metrics"]["stop_error_m"]["within_0.3_m"] = 0.9
+    assert rp.requirements(kal, _kpi(), camp) == ("FAIL", "90% within ±0.3 m")
+    assert rp.requirements(kal, _kpi(status="timeout"))[0] == "FAIL"
+
+
+def test_an_interrupted_reproduction_leaves_the_previous_folder_whole(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    out = tmp_path / "rep"
+    out.mkdir()
+    (out / "table.md").write_text("the previous result\n")
+
+    def interrupted(names: list[str], fig_dir: Path, jobs: int) -> Any:
+        yield {"name": names[0], "status": "arrived"}
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(rp, "_execute", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        rp.reproduce(out, ["thesis-tp1-min-time-2.8", "thesis-tp1-min-time-7.0"], jobs=1)
+    assert (out / "table.md").read_text() == "the previous result\n"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["rep"]  # no partial folder left
+
+
+def test_a_reproduction_writes_a_whole_self_contained_folder_matching_the_regression(tmp_path: Path) -> None:
+    out = tmp_path / "rep"
+    res = CliRunner().invoke(
+        app, ["reproduce", "thesis", "--only", ",".join(FAST_CASES), "--out", str(out), "--jobs", "1"]
+    )
+    assert res.exit_code == 0, res.output
+    assert "tp1-min-time-2.8" in res.output and "pass" in res.output
+    names = {p.name for p in out.iterdir()}
+    assert names == {"figures", "index.html", "table.md", "table.csv", "kpis.json"}
+    for case in FAST_CASES:
+        for suffix in ("response", "solve-times"):
+            assert (out / "figures" / f"{case}-{suffix}.png").stat().st_size > 10_000
+    page = (out / "index.html").read_text()
+    assert page.count('src="data:image/png;base64,') == 2 * len(FAST_CASES)
+    assert not re.search(r'src="(?!data:)', page)  # nothing loaded from disk or the network
+    assert "Compensating removes the overshoot" in page
+    assert "8.1" in (out / "table.md").read_text()
+    ours = json.loads((out / "kpis.json").read_text())["cases"]
+    reference = json.loads((DATA / "thesis-kpis.json").read_text())["cases"]
+    for case in FAST_CASES:
+        got, want = ours[case], reference[case]
+        assert got["status"] == want["status"]
+        assert got["stop_error_m"] == pytest.approx(want["stop_error_m"], abs=STOP_TOL_M), case
+        assert got["trip_time_s"] == pytest.approx(want["trip_time_s"], abs=TRIP_TOL_S), case
+        assert got["energy_j"] == pytest.approx(want["energy_j"], rel=ENERGY_TOL_REL), case
+        assert got["failed_solves"] == want["failed_solves"], case
+    with (out / "table.csv").open() as fh:
+        rows = list(csv.DictReader(fh))
+    assert [r["case"] for r in rows] == list(FAST_CASES)
+    assert all(r["meets"].startswith("pass") for r in rows)
