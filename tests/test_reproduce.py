@@ -80,6 +80,8 @@ def test_the_row_checks_follow_the_earlier_issues() -> None:
     assert rp.requirements(raw, _kpi(stop_error_m=8.0)) == ("pass", "safety, raw measurement: no stop figure")
     kal = cases["thesis-tp5-min-energy-kalman"]
     assert rp.requirements(kal, _kpi(lateness_s=0.9))[0] == "pass"  # issue 4: 1 s
+    assert rp.requirements(kal, _kpi(stop_error_m=0.6))[0] == "pass"  # one seed: within 1 m
+    assert rp.requirements(kal, _kpi(stop_error_m=-1.1))[0] == "FAIL"
     camp = {"runs": 20, "metrics": {"stop_error_m": {"within_0.3_m": 0.95, "abs_max": 0.9}}}
     camp["metrics"]["lateness_s"] = {"p95": 1.0}
     assert rp.requirements(kal, _kpi(stop_error_m=0.5), camp)[0] == "pass"  # the campaign decides

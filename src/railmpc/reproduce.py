@@ -156,9 +156,9 @@ def requirements(case: Case, kpi: dict[str, Any], campaign: dict[str, Any] | Non
       braking never together (issues 2-3);
     - noise-free ``compensate``/``equalize`` rows: stop within +-0.3 m, a min-energy row
       at most 0.5 s late (issues 2-3);
-    - ``-kalman`` rows: one seed within +-0.3 m (and at most 1 s late in min energy);
-      with a campaign, 95 % of the stops within +-0.3 m, none beyond 1 m, lateness p95
-      <= 1 s (issue 4);
+    - ``-kalman`` rows (issue 4): with a campaign, 95 % of the stops within +-0.3 m, none
+      beyond 1 m, lateness p95 <= 1 s; one seed can only be held to what holds for
+      every seed: within 1 m (and at most 1 s late in min energy);
     - the raw-measurement disturbed rows have no stop figure: they show why estimation
       matters (issue 4); the baselines show what ignoring the delays costs.
     """
@@ -190,12 +190,12 @@ def requirements(case: Case, kpi: dict[str, Any], campaign: dict[str, Any] | Non
                 if not lp95 <= LATE_KALMAN_S:
                     missed.append(f"lateness p95 {lp95:.2f} s")
             checked.append(f"{campaign.get('runs', 0)} seeds")
-        else:
-            if not (isinstance(err, float) and abs(err) <= STOP_WINDOW_M):
-                missed.append(f"stop {err:+.2f} m (one seed)")
+        else:  # one seed: "none beyond 1 m" holds for each; "95 % within 0.3 m" needs --seeds
+            if not (isinstance(err, float) and abs(err) <= CAMPAIGN_MAX_M):
+                missed.append(f"stop {err:+.2f} m")
             if case.min_energy and not (isinstance(late, float) and late <= LATE_KALMAN_S):
                 missed.append(f"late {late:.2f} s")
-            checked.append("stop, one seed")
+            checked.append("within 1 m (one seed; the 95 % figure needs --seeds)")
     elif case.noisy:
         checked.append("raw measurement: no stop figure")
     else:
