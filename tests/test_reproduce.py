@@ -12,7 +12,7 @@ from typing import Any
 import pytest
 from typer.testing import CliRunner
 
-import railmpc.reproduce as rp
+import railmpc.report.reproduce as rp
 from railmpc.cli import app
 from railmpc.scenario import load_scenario
 

@@ -647,7 +647,7 @@ def reading(rep: Reproduction) -> list[str]:
 
 
 def _interpretation_link() -> str:
-    doc = Path(__file__).resolve().parents[2] / "docs" / "thesis-interpretation.md"
+    doc = Path(__file__).resolve().parents[3] / "docs" / "thesis-interpretation.md"
     return doc.as_uri() if doc.exists() else "docs/thesis-interpretation.md"
 
 
