@@ -138,3 +138,45 @@ def test_a_reproduction_writes_a_whole_self_contained_folder_matching_the_regres
         rows = list(csv.DictReader(fh))
     assert [r["case"] for r in rows] == list(FAST_CASES)
     assert all(r["meets"].startswith("pass") for r in rows)
+
+
+def test_with_seeds_the_disturbed_rows_carry_their_campaign_and_are_judged_by_it(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The glue of ``--seeds`` (the runs themselves are montecarlo's, tested there): each
+    disturbed case gets a campaign, its p50/p95 columns, and its verdict from it."""
+    import railmpc.montecarlo as mc
+
+    names = ["thesis-tp4-min-time-kalman", "thesis-tp1-min-time-2.8"]
+
+    def fake_execute(names: list[str], fig_dir: Path, jobs: int) -> Any:
+        for n in names:
+            yield {"name": n, **_kpi(stop_error_m=0.05, trip_time_s=600.0, energy_j=6000.0, final_position_m=1e4)}
+
+    started: list[tuple[str, int]] = []
+
+    def fake_campaign(spec: Any, seeds: int, out_dir: Path, jobs: Any = None, **kw: Any) -> Any:
+        started.append((spec.name, seeds))
+        summary = {
+            "runs": seeds,
+            "metrics": {
+                "stop_error_m": {"within_0.3_m": 0.9, "abs_max": 0.5, "median": 0.01, "abs_p95": 0.35},
+                "trip_time_s": {"median": 620.0, "p95": 630.0},
+                "lateness_s": {"p95": 0.0},
+                "energy_j": {"median": 6400.0},
+            },
+        }
+        return mc.Campaign([], summary, out_dir)
+
+    monkeypatch.setattr(rp, "_execute", fake_execute)
+    monkeypatch.setattr(mc, "run_campaign", fake_campaign)
+    rep = rp.reproduce(tmp_path / "rep", names, jobs=1, seeds=7)
+    assert started == [("thesis-tp4-min-time-kalman", 7)]  # the noise-free case has no campaign
+    with (tmp_path / "rep" / "table.csv").open() as fh:
+        rows = {r["case"]: r for r in csv.DictReader(fh)}
+    kal = rows["thesis-tp4-min-time-kalman"]
+    assert kal["mc_seeds"] == "7" and float(kal["mc_within"]) == 0.9 and float(kal["mc_trip_p95"]) == 630.0
+    assert kal["meets"].startswith("FAIL") and "90% within ±0.3 m" in kal["meets"]  # one seed passed; 7 did not
+    assert rows["thesis-tp1-min-time-2.8"]["mc_seeds"] == ""
+    assert rep.verdicts()["thesis-tp1-min-time-2.8"][0] == "pass"
+    assert "of their stops within ±0.3 m over their campaigns" in (tmp_path / "rep" / "index.html").read_text()

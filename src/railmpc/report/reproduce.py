@@ -682,7 +682,13 @@ def index_html(rep: Reproduction, fig_dir: Path) -> str:
         figs.append(
             f'<section id="{html.escape(c.name)}"><h3>{html.escape(title)}</h3>{err}'
             f"{_img(fig_dir / f'{c.name}-response.png', c.name + ' closed-loop response')}"
-            f"{_img(fig_dir / f'{c.name}-solve-times.png', c.name + ' computation times')}</section>"
+            f"{_img(fig_dir / f'{c.name}-solve-times.png', c.name + ' computation times')}"
+            + (
+                _img(fig_dir.parent / "montecarlo" / c.name / "stop_errors.png", c.name + " stop errors over the seeds")
+                if c.name in rep.campaigns
+                else ""
+            )
+            + "</section>"
         )
     return f"""<!DOCTYPE html>
 <html lang="en"><head><meta charset="utf-8">
