@@ -559,24 +559,46 @@ def reading(rep: Reproduction) -> list[str]:
         if late:
             text += f", and the minimum-energy ones are at most {max(late):.2f} s late (the thesis: {_span(t_late)} s)"
         out.append(text + ".")
-    eq = []
-    for variants in fam.values():
-        a, b = variants.get("compensate"), variants.get("equalize")
-        if a is None or b is None:
+    eq, speed = [], []
+    for c in rep.cases:
+        if c.variant != "equalize":
             continue
-        vals = [_num(a.get(k)) for k in ("trip_time_s", "energy_j", "solve_time_median_s")]
-        vals += [_num(b.get(k)) for k in ("trip_time_s", "energy_j", "solve_time_median_s")]
-        if any(v is None or v <= 0 for v in vals):
+        a, b = fam[c.family].get("compensate"), rep.kpis[c.name]
+        if a is None:
             continue
-        ta, ja, sa, tb, jb, sb = (float(v) for v in vals if v is not None)
-        eq.append((100 * (tb / ta - 1), 100 * (jb / ja - 1), sa / sb))
-    if eq:
-        out.append(
-            "<b>Equalising the delays to use the convex controller costs little and solves far faster.</b> "
-            f"Over {len(eq)} pairs, against compensating the unequal delays with the nonconvex controller, "
-            f"trip time {_span([e[0] for e in eq], '{:+.1f}')} % and energy {_span([e[1] for e in eq], '{:+.1f}')} %"
-            f", and median re-solves {_span([e[2] for e in eq], '{:.0f}')} times faster."
+        ks = ("trip_time_s", "energy_j", "solve_time_median_s", "solve_time_max_s", "failed_solves")
+        va, vb = [_num(a.get(k)) for k in ks], [_num(b.get(k)) for k in ks]
+        if any(v is None for v in va + vb) or not all(va[:4]) or not all(vb[:4]):
+            continue
+        ta, ja, ma, xa, fa = (float(v) for v in va if v is not None)
+        tb, jb, mb, xb, fb = (float(v) for v in vb if v is not None)
+        speed.append((ma / mb, xa / xb, 1e3 * ma, 1e3 * mb, fa, fb))
+        if not c.noisy:
+            eq.append((100 * (tb / ta - 1), 100 * (jb / ja - 1)))
+    if speed:
+        med = [s[0] for s in speed]
+        verdict = (
+            "as the thesis found"
+            if min(med) >= 10
+            else "not the one to three orders of magnitude the thesis reports (Sec. 8.2.3): our warm-started "
+            "nonconvex re-solves (IPOPT on a CasADi NLP with exact sparse derivatives) already take only "
+            f"{_span([s[2] for s in speed], '{:.0f}')} ms at the median, so there is less to gain"
         )
+        text = "<b>Equalising the delays to use the convex controller costs little and solves faster.</b> "
+        if eq:
+            text += (
+                f"Over the {len(eq)} noise-free pairs, against compensating the unequal delays with the nonconvex "
+                f"controller, the trip time changes by {_span([e[0] for e in eq], '{:+.1f}')} % and the energy by "
+                f"{_span([e[1] for e in eq], '{:+.1f}')} %. "
+            )
+        text += (
+            f"Over all {len(speed)} pairs the convex median re-solve is {_span(med, '{:.1f}')} times faster "
+            f"({_span([s[3] for s in speed], '{:.0f}')} ms against {_span([s[2] for s in speed], '{:.0f}')} ms) "
+            f"and its slowest {_span([s[1] for s in speed], '{:.1f}')} times faster: {verdict}. "
+            f"The convex controller failed {int(sum(s[5] for s in speed))} re-solves, the nonconvex "
+            f"{int(sum(s[4] for s in speed))}."
+        )
+        out.append(text)
     kal = [c for c in rep.cases if "kalman" in c.variant]
     t_kal = [x for c in kal if (x := c.thesis_overshoot_m) is not None]
     if kal and rep.campaigns:
