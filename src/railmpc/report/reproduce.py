@@ -475,9 +475,20 @@ def _cell(key: str, value: Any) -> str:
     return str(value)
 
 
+def _markdown(paragraph: str) -> str:
+    """A reading paragraph (HTML) as markdown."""
+    text = re.sub(r"</?b>", "**", paragraph)
+    text = re.sub(r"</?code>", "`", text)
+    return re.sub(r'<a href="\{interp\}">(.*?)</a>', r"[\1](docs/thesis-interpretation.md)", text)
+
+
 def table_md(rep: Reproduction) -> str:
+    """The reading, then the table."""
     cols = _columns(rep)
-    lines = [
+    lines = ["# The thesis's Chapter 8, reproduced by railmpc", ""]
+    for p in reading(rep):
+        lines += [_markdown(p), ""]
+    lines += [
         "| " + " | ".join(h for _, h in cols) + " |",
         "|" + "|".join("---" for _ in cols) + "|",
     ]
