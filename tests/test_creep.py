@@ -12,7 +12,7 @@ from railmpc import run
 from railmpc.controllers.creep import plan_creep
 from railmpc.plant import Command, Plant
 from railmpc.predictor import Predictor
-from railmpc.scenario.loader import ScenarioError, scenario_from_dict
+from railmpc.scenario.loader import ScenarioError, load_scenario, scenario_from_dict
 from railmpc.track import flat_track
 
 T = 0.07
@@ -147,3 +147,14 @@ def test_a_train_left_short_with_no_creep_to_take_it_on_is_reported(monkeypatch:
     m = run(scenario_from_dict(data, "no creep")).metrics
     assert m.stop_error_m == pytest.approx(-0.6, abs=0.05)
     assert m.creeps == 0 and m.creep_failed
+
+
+def test_a_train_whose_plan_ended_before_it_stopped_still_creeps_on() -> None:
+    """TP4-A equalised with the filter, seed 0: the plan (its end predicted a delay ahead)
+    was over 3 s before the train stopped 0.45 m short, and the trip ended as it stopped,
+    before its estimate read at rest. With an estimator the controller now waits for the
+    estimate to read at rest, and creeps on."""
+    m = run(load_scenario("thesis-tp4a-min-time-equalize-kalman")).metrics
+    assert m.first_stop_error_m < -0.3  # the short stop this is about
+    assert m.creeps >= 1 and not m.creep_failed
+    assert abs(m.stop_error_m) <= 0.3

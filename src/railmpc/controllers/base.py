@@ -17,6 +17,7 @@ import numpy as np
 
 from railmpc.controllers.creep import (
     CREEP_ACCEL_MPS2,
+    ESTIMATE_WAIT_S,
     MAX_CREEPS,
     MIN_CREEP_M,
     REST_WAIT_S,
@@ -115,8 +116,12 @@ class ReplanningController:
             # at rest: decide on the estimate once it has settled
             settled = self._t_last - self._rest_since >= SETTLE_S - 1e-9
             return normal and settled and not self._short_at_rest()
-        # not seen at rest (a raw sensor's noisy speed never reads so): do not wait long
-        return normal and self._t_last - self._t_over >= REST_WAIT_S - 1e-9
+        # not seen at rest. A raw sensor's noisy speed never reads so: do not wait long. An
+        # estimate does once the train rests, and the plan may be over seconds before
+        # that (its end predicted a delay ahead): waiting only 3 s ended a run 0.45 m
+        # short, just as the train stopped and before its estimate read at rest
+        wait = REST_WAIT_S if self.estimator is None else ESTIMATE_WAIT_S
+        return normal and self._t_last - self._t_over >= wait - 1e-9
 
     @property
     def creep_failed(self) -> bool:

@@ -34,7 +34,8 @@ from railmpc.predictor import Predictor
 CREEP_ACCEL_MPS2 = 0.1  # the creep's traction beyond the resistance at rest [m/s^2]
 CREEP_DECEL_MPS2 = 0.3  # its braking once the traction is off [m/s^2]
 SETTLE_S = 2.0  # at rest this long before the trip ends or a creep is planned [s]
-REST_WAIT_S = 3.0  # a plan over this long with the train never read at rest: the trip ends [s]
+REST_WAIT_S = 3.0  # raw sensor: a plan over this long with the train never read at rest: the trip ends [s]
+ESTIMATE_WAIT_S = 30.0  # the same with an estimator, whose speed does read at rest once the train is [s]
 STUCK_S = 5.0  # at rest this long short of the stop, a creep is planned whatever the plan [s]
 MAX_CREEPS = 5  # per trip
 STOP_WINDOW_M = 0.3  # the platform-door window: a stop farther short than this is a miss [m]
