@@ -84,6 +84,30 @@ class CreepPlan:
         return cmd.slewed(last, rate_limit_n_per_s * self.period_s, exclusive=True)
 
 
+def _braking_off_s(predictor: Predictor, t0_s: float, period_s: float, rate: float) -> float:
+    """When the braking actuator is off for good if no more braking is issued from
+    ``t0_s`` on (``t0_s`` if it is off and nothing is pending), by the predictor's mirror
+    of the delay lines."""
+    acts = predictor.actuators.copy()
+    brk = acts.braking
+    pending = max((a for a, v in brk.pending() if v > 0), default=t0_s)
+    end = max(pending, t0_s) + max(brk.applied, *(v for _, v in brk.pending()), 0.0) / rate + period_s
+    k = 0
+    while t0_s + k * period_s < end:
+        acts.issue(t0_s + k * period_s, 0.0, 0.0)
+        k += 1
+    off = t0_s if brk.applied <= 1e-9 else math.inf
+    for t_sub, h in acts.substeps(t0_s, end - t0_s + brk.delay_s, predictor.h_max):
+        for ch in (acts.traction, acts.braking):
+            ch.pull(t_sub)
+            ch.slew(h)
+        if brk.applied > 1e-9:
+            off = math.inf
+        elif off == math.inf:
+            off = t_sub + h
+    return off if math.isfinite(off) else end
+
+
 def plan_creep(
     predictor: Predictor,
     t0_s: float,
@@ -109,10 +133,10 @@ def plan_creep(
     if traction <= force_at_rest:
         return None
     rate = rate_limit_n_per_s if rate_limit_n_per_s is not None else math.inf
-    # the holding brake ramps off, then releases after the braking delay: traction may be
-    # issued once it arrives after that
-    release = last.braking_n / rate + train.braking_delay_s - train.traction_delay_s
-    wait = max(math.ceil(release / T - 1e-9) + 1, 0) if last.braking_n > 0 else 0
+    # the braking in the delay lines (the holding brake, or a re-plan's last pulses) ramps
+    # off after it arrives: traction may be issued once it acts after that
+    off = _braking_off_s(predictor, t0_s, T, rate) - t0_s - train.traction_delay_s
+    wait = max(math.ceil(off / T - 1e-9) + 1, 0) if off > -T else 0
 
     def simulate(tau: float) -> tuple[CreepPlan, float]:
         """The creep with traction for ``tau``, and its worst overspeed [m/s]."""
