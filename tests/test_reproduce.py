@@ -19,14 +19,16 @@ from railmpc.scenario import load_scenario
 DATA = Path(__file__).parent / "data"
 
 # The regression reference: tests/data/thesis-kpis.json is the kpis.json of a full
-# `railmpc reproduce thesis` on this machine (2026-12-15), reviewed against the thesis in
-# docs/reproduction.md. The tolerances are what may move between machines, not what
+# `railmpc reproduce thesis` on this machine (2026-12-15, 39 cases in 9.0 min), reviewed
+# against the thesis in docs/reproduction.md. The tolerances are what may move between machines, not what
 # makes a test pass: the runs are deterministic (noise-free, or seeded), but the
 # solvers' floating point and iteration counts may differ with the BLAS and the CPU.
 STOP_TOL_M = 0.02  # the final approach re-plans on 1 cm / 1 cm/s of difference
 TRIP_TOL_S = 0.1  # a period is 0.07 s: one period more or less
 ENERGY_TOL_REL = 2e-3  # 0.2 %: a period's traction at cruise is ~0.1 % of the trip's energy
-FAST_CASES = ("thesis-tp1-min-time-2.8",)  # the regression subset CI re-runs (convex, ~20 s)
+FAILED_SOLVES_TOL = 1  # a nonconvex re-solve near its 2 s wall-clock budget may fail on a busier machine
+# the regression subset CI re-runs: one convex (~5 s) and one nonconvex (~20 s) case
+FAST_CASES = ("thesis-tp1-min-time-2.8", "thesis-tp2-min-energy-short")
 
 
 def test_only_selects_by_pattern_and_an_empty_selection_is_refused(tmp_path: Path) -> None:
@@ -133,7 +135,7 @@ def test_a_reproduction_writes_a_whole_self_contained_folder_matching_the_regres
         assert got["stop_error_m"] == pytest.approx(want["stop_error_m"], abs=STOP_TOL_M), case
         assert got["trip_time_s"] == pytest.approx(want["trip_time_s"], abs=TRIP_TOL_S), case
         assert got["energy_j"] == pytest.approx(want["energy_j"], rel=ENERGY_TOL_REL), case
-        assert got["failed_solves"] == want["failed_solves"], case
+        assert abs(got["failed_solves"] - want["failed_solves"]) <= FAILED_SOLVES_TOL, case
     with (out / "table.csv").open() as fh:
         rows = list(csv.DictReader(fh))
     assert [r["case"] for r in rows] == list(FAST_CASES)

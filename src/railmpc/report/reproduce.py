@@ -313,10 +313,7 @@ def reproduce(
                 camp = run_campaign(load_scenario(c.name), seeds, work / "montecarlo" / c.name, jobs, on_done=on_seed)
                 rep.campaigns[c.name] = camp.summary
         rep.wall_s = time.perf_counter() - t0
-        write_atomic(work / "kpis.json", json.dumps(_kpis_json(rep), indent=2) + "\n")
-        write_atomic(work / "table.csv", table_csv(rep))
-        write_atomic(work / "table.md", table_md(rep))
-        write_atomic(work / "index.html", index_html(rep, fig_dir))
+        write_report(rep, work)
         if out_dir.exists():
             old = out_dir.with_name(f".{out_dir.name}.old-{os.getpid()}")
             out_dir.rename(old)
@@ -331,6 +328,15 @@ def reproduce(
 
 
 # ----------------------------------------------------------------------------- outputs
+def write_report(rep: Reproduction, folder: Path) -> None:
+    """kpis.json, table.csv, table.md and index.html of ``rep`` into ``folder`` (whose
+    ``figures/`` the runs filled)."""
+    write_atomic(folder / "kpis.json", json.dumps(_kpis_json(rep), indent=2) + "\n")
+    write_atomic(folder / "table.csv", table_csv(rep))
+    write_atomic(folder / "table.md", table_md(rep))
+    write_atomic(folder / "index.html", index_html(rep, folder / "figures"))
+
+
 def _kpis_json(rep: Reproduction) -> dict[str, Any]:
     return {
         "note": "railmpc's own KPIs per thesis case (railmpc reproduce thesis); not the thesis's numbers",
@@ -587,15 +593,9 @@ def reading(rep: Reproduction) -> list[str]:
         if not c.noisy:
             eq.append((100 * (tb / ta - 1), 100 * (jb / ja - 1)))
     if speed:
-        med = [s[0] for s in speed]
-        verdict = (
-            "as the thesis found"
-            if min(med) >= 10
-            else "not the one to three orders of magnitude the thesis reports (Sec. 8.2.3): our warm-started "
-            "nonconvex re-solves (IPOPT on a CasADi NLP with exact sparse derivatives) already take only "
-            f"{_span([s[2] for s in speed], '{:.0f}')} ms at the median, so there is less to gain"
-        )
-        text = "<b>Equalising the delays to use the convex controller costs little and solves faster.</b> "
+        med, worst = [s[0] for s in speed], [s[1] for s in speed]
+        faster = "faster" if min(med) >= 1 else ("faster at worst" if min(worst) >= 1 else "not always faster")
+        text = f"<b>Equalising the delays to use the convex controller costs little, and solves {faster}.</b> "
         if eq:
             text += (
                 f"Over the {len(eq)} noise-free pairs, against compensating the unequal delays with the nonconvex "
@@ -603,12 +603,17 @@ def reading(rep: Reproduction) -> list[str]:
                 f"{_span([e[1] for e in eq], '{:+.1f}')} %. "
             )
         text += (
-            f"Over all {len(speed)} pairs the convex median re-solve is {_span(med, '{:.1f}')} times faster "
-            f"({_span([s[3] for s in speed], '{:.0f}')} ms against {_span([s[2] for s in speed], '{:.0f}')} ms) "
-            f"and its slowest {_span([s[1] for s in speed], '{:.1f}')} times faster: {verdict}. "
-            f"The convex controller failed {int(sum(s[5] for s in speed))} re-solves, the nonconvex "
-            f"{int(sum(s[4] for s in speed))}."
+            f"Over all {len(speed)} pairs the convex median re-solve takes {_span([s[3] for s in speed], '{:.0f}')} "
+            f"ms against the nonconvex {_span([s[2] for s in speed], '{:.0f}')} ms ({_span(med, '{:.1f}')} times as "
+            f"fast), and its slowest re-solve is {_span(worst, '{:.1f}')} times as fast. The convex controller "
+            f"failed {int(sum(s[5] for s in speed))} re-solves, the nonconvex {int(sum(s[4] for s in speed))}. "
         )
+        if min(med) < 10:
+            text += (
+                "That is not the one to three orders of magnitude the thesis reports (Sec. 8.2.3): our "
+                "warm-started nonconvex re-solves (IPOPT on a CasADi NLP with exact sparse derivatives) take tens "
+                "of milliseconds at the median, and the gain is in the worst case and in robustness."
+            )
         out.append(text)
     kal = [c for c in rep.cases if "kalman" in c.variant]
     t_kal = [x for c in kal if (x := c.thesis_overshoot_m) is not None]
