@@ -39,6 +39,21 @@ def _fail(message: str) -> typer.Exit:
     return typer.Exit(code=2)
 
 
+def _counting_progress() -> Progress:
+    """A progress bar of counted work (runs, cases) with its rate of completion: done/total,
+    a free info field, elapsed and remaining time; on stderr, off when it is no terminal."""
+    return Progress(
+        TextColumn("[bold]{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TextColumn("{task.fields[info]}"),
+        TimeElapsedColumn(),
+        TimeRemainingColumn(),
+        console=err,
+        disable=not err.is_terminal,
+    )
+
+
 def _kpi_table(res: RunResult) -> Table:
     m: Metrics = res.metrics
     ref = res.spec.reference
@@ -164,16 +179,7 @@ def montecarlo_cmd(
     except ScenarioError as e:
         raise _fail(str(e)) from None
     target = out_dir if out_dir is not None else Path("railmpc-out") / "montecarlo" / spec.name
-    with Progress(
-        TextColumn("[bold]{task.description}"),
-        BarColumn(),
-        MofNCompleteColumn(),
-        TextColumn("{task.fields[info]}"),
-        TimeElapsedColumn(),
-        TimeRemainingColumn(),
-        console=err,
-        disable=not err.is_terminal,
-    ) as bar:
+    with _counting_progress() as bar:
         task = bar.add_task(spec.name, total=seeds, info="")
         within = [0, 0]
 
@@ -251,16 +257,7 @@ def reproduce_thesis_cmd(
         names = thesis_cases(only)
     except ReproduceError as e:
         raise _fail(str(e)) from None
-    with Progress(
-        TextColumn("[bold]{task.description}"),
-        BarColumn(),
-        MofNCompleteColumn(),
-        TextColumn("{task.fields[info]}"),
-        TimeElapsedColumn(),
-        TimeRemainingColumn(),
-        console=err,
-        disable=not err.is_terminal,
-    ) as bar:
+    with _counting_progress() as bar:
         task = bar.add_task("thesis cases", total=len(names), info="")
 
         def case_done(row: dict[str, object]) -> None:

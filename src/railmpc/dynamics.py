@@ -19,6 +19,7 @@ import bisect
 import itertools
 import math
 from collections import deque
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 
 from railmpc.track import GRAVITY_MPS2, Track
@@ -252,10 +253,18 @@ def fast_model(train: Train, track: Track) -> _FastModel:
     return _FastModel(train, track)
 
 
-def advance_actuators(actuators: Actuators, t0: float, duration: float, h_max: float) -> None:
+def actuator_steps(actuators: Actuators, t0: float, duration: float, h_max: float) -> Iterator[tuple[float, float]]:
     """Move the actuators' inputs and rate limiters over ``[t0, t0 + duration]`` exactly as
-    :func:`integrate` does, without integrating any motion (the controller's mirror)."""
+    :func:`integrate` does, without integrating any motion (the controller's mirror),
+    yielding each sub-step's (start, length) once the actuators have moved over it."""
     for t_start, h in actuators.substeps(t0, duration, h_max):
         for ch in (actuators.traction, actuators.braking):
             ch.pull(t_start)
             ch.slew(h)
+        yield t_start, h
+
+
+def advance_actuators(actuators: Actuators, t0: float, duration: float, h_max: float) -> None:
+    """:func:`actuator_steps` run to the end."""
+    for _ in actuator_steps(actuators, t0, duration, h_max):
+        pass

@@ -10,12 +10,13 @@ when the campaign ends.
 from __future__ import annotations
 
 import csv
+import functools
 import json
 import math
 import os
 import time
 import traceback
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import dataclass
 from pathlib import Path
@@ -133,21 +134,30 @@ def run_campaign(
     return Campaign(rows, summary, out_dir)
 
 
-def _execute(data: dict[str, Any], seeds: range, jobs: int) -> Iterator[dict[str, Any]]:
+def pool_rows(
+    work: Callable[[Any], dict[str, Any]], items: Iterable[Any], jobs: int, key: str
+) -> Iterator[dict[str, Any]]:
+    """``work(item)`` for every item on ``jobs`` processes, each row as soon as it is done
+    (in order with one job). A worker process that dies gives a row ``{key: item,
+    "status": "error", ...}`` instead of ending the campaign."""
     if jobs == 1:
-        for seed in seeds:
-            yield _one_run(data, seed)
+        for item in items:
+            yield work(item)
         return
     with ProcessPoolExecutor(max_workers=jobs) as pool:
-        pending: dict[Future[dict[str, Any]], int] = {pool.submit(_one_run, data, s): s for s in seeds}
+        pending: dict[Future[dict[str, Any]], Any] = {pool.submit(work, item): item for item in items}
         while pending:
             done, _ = wait(pending, return_when=FIRST_COMPLETED)
             for fut in done:
-                seed = pending.pop(fut)
+                item = pending.pop(fut)
                 try:
                     yield fut.result()
                 except Exception as exc:  # the worker process itself died
-                    yield {"seed": seed, "status": "error", "error": f"worker died: {exc}", "wall_s": math.nan}
+                    yield {key: item, "status": "error", "error": f"worker died: {exc}", "wall_s": math.nan}
+
+
+def _execute(data: dict[str, Any], seeds: range, jobs: int) -> Iterator[dict[str, Any]]:
+    return pool_rows(functools.partial(_one_run, data), seeds, jobs, "seed")
 
 
 def _runs_that_crept(rows: list[dict[str, Any]]) -> int:

@@ -19,6 +19,7 @@ import numpy as np
 from railmpc.controllers.algorithm1 import DelayMode, SolveRecord
 from railmpc.controllers.base import ReplanningController
 from railmpc.controllers.final_approach import FinalApproach
+from railmpc.dynamics import actuator_steps
 from railmpc.estimation import KalmanEstimator
 from railmpc.formulations.base import SolveStatus
 from railmpc.formulations.nonconvex import NonconvexFormulation, TimePlan
@@ -171,14 +172,11 @@ class Algorithm2Controller(ReplanningController):
         while t + k * T < end - d_short:  # released after this command, as fast as it can be
             short.issue(t + k * T, 0.0)
             k += 1
-        for t_sub, h in acts.substeps(t, end - t, self.predictor.h_max):
-            for ch in (acts.traction, acts.braking):
-                ch.pull(t_sub)
-            s0, o0 = short.applied, other.applied
-            for ch in (acts.traction, acts.braking):
-                ch.slew(h)
+        s0, o0 = short.applied, other.applied  # the outputs at each sub-step's start (a pull keeps them)
+        for t_sub, h in actuator_steps(acts, t, end - t, self.predictor.h_max):
             if t_sub + h > t + d_short + 1e-9 and max(s0, short.applied) > 1e-9 and max(o0, other.applied) > 1e-9:
                 return Command(0.0, cmd.braking_n) if traction_short else Command(cmd.traction_n, 0.0)
+            s0, o0 = short.applied, other.applied
         return cmd
 
     def _fixed_buffer(self, t_pred: float) -> np.ndarray:

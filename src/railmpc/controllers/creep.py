@@ -27,7 +27,7 @@ from dataclasses import dataclass
 
 from scipy.optimize import brentq
 
-from railmpc.dynamics import KinematicState, StepMonitor, integrate
+from railmpc.dynamics import KinematicState, StepMonitor, actuator_steps, integrate
 from railmpc.plant import Command
 from railmpc.predictor import Predictor
 
@@ -97,10 +97,7 @@ def _braking_off_s(predictor: Predictor, t0_s: float, period_s: float, rate: flo
         acts.issue(t0_s + k * period_s, 0.0, 0.0)
         k += 1
     off = t0_s if brk.applied <= 1e-9 else math.inf
-    for t_sub, h in acts.substeps(t0_s, end - t0_s + brk.delay_s, predictor.h_max):
-        for ch in (acts.traction, acts.braking):
-            ch.pull(t_sub)
-            ch.slew(h)
+    for t_sub, h in actuator_steps(acts, t0_s, end - t0_s + brk.delay_s, predictor.h_max):
         if brk.applied > 1e-9:
             off = math.inf
         elif off == math.inf:

@@ -27,6 +27,7 @@ from __future__ import annotations
 import base64
 import csv
 import fnmatch
+import functools
 import html
 import io
 import json
@@ -37,7 +38,6 @@ import shutil
 import tempfile
 import time
 from collections.abc import Callable, Iterator
-from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -241,21 +241,10 @@ def _expected_cost(name: str) -> float:
 
 
 def _execute(names: list[str], fig_dir: Path, jobs: int) -> Iterator[dict[str, Any]]:
+    from railmpc.montecarlo import pool_rows
+
     order = sorted(names, key=_expected_cost, reverse=True)
-    if jobs == 1:
-        for n in order:
-            yield _run_case(n, str(fig_dir))
-        return
-    with ProcessPoolExecutor(max_workers=jobs) as pool:
-        pending: dict[Future[dict[str, Any]], str] = {pool.submit(_run_case, n, str(fig_dir)): n for n in order}
-        while pending:
-            done, _ = wait(pending, return_when=FIRST_COMPLETED)
-            for fut in done:
-                name = pending.pop(fut)
-                try:
-                    yield fut.result()
-                except Exception as exc:  # the worker process died
-                    yield {"name": name, "status": "error", "error": f"worker died: {exc}", "wall_s": math.nan}
+    return pool_rows(functools.partial(_run_case, fig_dir=str(fig_dir)), order, jobs, "name")
 
 
 @dataclass
