@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 from typing import Annotated
 
@@ -23,6 +24,7 @@ from railmpc.api import RunResult, run, write_outputs
 from railmpc.metrics import Metrics
 from railmpc.scenario import ScenarioError, builtin_names, load_scenario, scenario_to_toml
 from railmpc.scenario.builtins import DEFAULT_SCENARIO
+from railmpc.scenario.schema import ScenarioSpec
 
 app = typer.Typer(
     add_completion=False,
@@ -84,6 +86,8 @@ def _kpi_table(res: RunResult) -> Table:
         max(0.0, ref.trip_time_s - hi) if ref and ref.trip_time_s else None,
     )
     row("energy at the wheel [J]", f"{m.energy_j:.2f}", ref.energy_j if ref else None)
+    if m.energy_j > 1e5:
+        row("energy at the pantograph [kWh]", f"{m.energy_kwh:.2f}")
     row("max overspeed [m/s]", f"{m.max_overspeed_mps:.3f}")
     row("traction & braking together [s]", f"{m.both_applied_s:.2f}")
     row("solves (failed)", f"{m.solves} ({m.failed_solves})")
@@ -115,6 +119,9 @@ def run_cmd(
     except ScenarioError as e:
         raise _fail(str(e)) from None
     target = out_dir if out_dir is not None else Path("railmpc-out") / spec.name
+    if spec.schedule.is_journey:
+        _run_journey(spec, target, as_json, no_figures)
+        return
     dest = spec.schedule.destination_m - spec.schedule.origin_m
     with Progress(
         TextColumn("[bold]{task.description}"),
@@ -321,6 +328,202 @@ def reproduce_thesis_cmd(
         )
     if errors or failed:
         raise typer.Exit(code=1)
+
+
+def _run_journey(spec: ScenarioSpec, target: Path, as_json: bool, no_figures: bool) -> None:
+    """``railmpc run`` on a journey: every section in closed loop, a table of sections."""
+    from railmpc.journey import run_journey, write_journey_outputs
+
+    sch = spec.schedule
+    with Progress(
+        TextColumn("[bold]{task.description}"),
+        BarColumn(),
+        TextColumn("{task.fields[info]}"),
+        TimeElapsedColumn(),
+        TimeRemainingColumn(),
+        console=err,
+        transient=True,
+        disable=not err.is_terminal,
+    ) as bar:
+        n = len(sch.sections())
+        task = bar.add_task(spec.name, total=sch.destination_m - sch.origin_m, info="")
+
+        def tick(i: int, y: object) -> None:
+            s, v = y.s, y.v  # type: ignore[attr-defined]
+            info = f"section {i + 1}/{n}  s={s:8.0f} m  v={v * 3.6:5.1f} km/h"
+            bar.update(task, completed=s - sch.origin_m, info=info)
+
+        try:
+            result = run_journey(spec, on_period=tick)
+        except ScenarioError as e:
+            raise _fail(str(e)) from None
+    paths = write_journey_outputs(result, target, figures=not no_figures)
+    d = result.to_dict()
+    if as_json:
+        out.print_json(json.dumps(json.loads((target / "metrics.json").read_text())))
+    else:
+        table = Table(title=f"{spec.name}: {d['sections_run']} sections")
+        cols = ("section", "from [m]", "to [m]", "stop error [m]", "arrival [s]", "window [s]", "overspeed [m/s]",
+                "energy [kWh]", "max solve [s]")  # fmt: skip
+        for col in cols:
+            table.add_column(escape(col), justify="right")
+        for s in d["sections"]:
+            lo, hi = s["window_s"]
+            mark = "" if s["on_time"] else " [bold red]late/early[/]"
+            table.add_row(
+                str(s["index"] + 1), f"{s['from_m']:.0f}", f"{s['to_m']:.0f}", f"{s['stop_error_m']:+.3f}",
+                f"{s['arrival_s']:.1f}{mark}", escape(f"[{lo:.0f}, {hi:.0f}]" if hi is not None else f"[{lo:.0f}, -]"),
+                f"{s['max_overspeed_mps']:+.3f}", f"{s['energy_kwh']:.2f}", f"{s['solve_time_max_s']:.2f}",
+            )  # fmt: skip
+        table.add_row(
+            "journey", "", "", f"{d['max_abs_stop_error_m']:.3f} (worst)", f"{d['arrival_s']:.1f}",
+            f"{d['arrivals_on_time']}/{d['sections_run']} on time", f"{d['max_overspeed_mps']:+.3f}",
+            f"{d['energy_kwh']:.2f}", f"{d['solve_time_max_s']:.2f}",
+        )  # fmt: skip
+        out.print(table)
+        out.print(f"computing time {d['wall_s']:.1f} s; wrote {', '.join(str(p) for p in paths)}", highlight=False)
+    if not result.arrived:
+        last = result.sections[-1]
+        err.print(
+            f"[bold yellow]warning:[/] section {last.index + 1} did not come to rest within its time-out: the train is "
+            f"at {last.result.metrics.final_position_m:.1f} m of {last.section.to_m:.1f} m; the journey stopped there",
+            highlight=False,
+        )
+        raise typer.Exit(code=1)
+
+
+def _load(scenario: str):  # type: ignore[no-untyped-def]
+    try:
+        return load_scenario(scenario)
+    except ScenarioError as e:
+        raise _fail(str(e)) from None
+
+
+@app.command("runtime")
+def runtime_cmd(
+    scenario: Annotated[str, typer.Argument(help="A scenario TOML file or a built-in name.")],
+    out_dir: Annotated[
+        Path | None, typer.Option("--out", help="Output folder [default: railmpc-out/NAME/runtime].")
+    ] = None,
+    as_json: Annotated[bool, typer.Option("--json", help="Print the result as JSON on stdout.")] = False,
+    no_figures: Annotated[bool, typer.Option("--no-figures", help="Skip the PNG figure.")] = False,
+) -> None:
+    """The minimum running time of every section by the max-effort envelope (full traction
+    forwards, full braking backwards from every stop and lower limit): no optimiser, the
+    calculation of running-time tools such as OSRD and TrainRuns.jl."""
+    from railmpc.planning.api import min_running_times, write_runtime
+
+    spec = _load(scenario)
+    try:
+        report = min_running_times(spec)
+    except ValueError as e:
+        raise _fail(f"{scenario}: {e}") from None
+    paths = write_runtime(report, out_dir or Path("railmpc-out") / spec.name / "runtime", figures=not no_figures)
+    if as_json:
+        out.print_json(json.dumps(report.to_dict()))
+        return
+    table = Table(title=f"{spec.name}: minimum running time (max-effort envelope)")
+    for col in ("section", "from [m]", "to [m]", "min running time [s]", "scheduled [s]", "top speed [km/h]"):
+        table.add_column(escape(col), justify="right")
+    for i, (sec, env) in enumerate(report.sections, start=1):
+        allowed = f"{sec.allowance_s:.1f}" if math.isfinite(sec.allowance_s) else "-"
+        table.add_row(
+            str(i), f"{sec.from_m:.1f}", f"{sec.to_m:.1f}", f"{env.running_time_s:.1f}", allowed,
+            f"{env.v_mps.max() * 3.6:.1f}",
+        )  # fmt: skip
+    table.add_row("total", "", "", f"{report.total_s:.1f}", "", "")
+    out.print(table)
+    out.print(f"wrote {', '.join(str(p) for p in paths)}", highlight=False, soft_wrap=True)
+
+
+@app.command("plan")
+def plan_cmd(
+    scenario: Annotated[str, typer.Argument(help="A scenario TOML file or a built-in name.")],
+    formulation: Annotated[str, typer.Option("--formulation", help="convex (SOCP) or nonconvex (NLP).")] = "convex",
+    objective: Annotated[
+        str | None,
+        typer.Option(
+            "--objective", help="min-time, min-energy or mixed [default: min-energy if the scenario's w_e > 0]."
+        ),
+    ] = None,
+    running_time: Annotated[
+        float | None,
+        typer.Option("--running-time", help="Running time of each section [s] [default: the schedule's]."),
+    ] = None,
+    energy_weight: Annotated[
+        float, typer.Option("--energy-weight", help="mixed: seconds one kWh at the pantograph is worth.")
+    ] = 60.0,
+    intervals: Annotated[int, typer.Option("--intervals", min=10, max=20000, help="N, intervals per section.")] = 300,
+    v_start: Annotated[float, typer.Option("--v-start", min=0.0, help="Speed at the start [m/s].")] = 0.0,
+    v_end: Annotated[float, typer.Option("--v-end", min=0.0, help="Speed at the end [m/s].")] = 0.0,
+    out_dir: Annotated[
+        Path | None, typer.Option("--out", help="Output folder [default: railmpc-out/NAME/plan].")
+    ] = None,
+    as_json: Annotated[bool, typer.Option("--json", help="Print the result as JSON on stdout.")] = False,
+    no_figures: Annotated[bool, typer.Option("--no-figures", help="Skip the PNG figure.")] = False,
+) -> None:
+    """The optimal open-loop trajectory of every section (no plant, no delays): profile CSV,
+    energy (wheel and pantograph), trip time and a figure of the line."""
+    from railmpc.planning.api import plan_scenario, write_plan
+    from railmpc.planning.planner import Objective, PlanError
+
+    spec = _load(scenario)
+    if formulation not in ("convex", "nonconvex"):
+        raise _fail(f"--formulation: {formulation!r} is neither convex nor nonconvex")
+    choices = [o.value for o in Objective]
+    if objective is not None and objective not in choices:
+        raise _fail(f"--objective: {objective!r} is none of {', '.join(choices)}")
+    obj = (
+        Objective(objective) if objective else (Objective.MIN_ENERGY if spec.controller.w_e > 0 else Objective.MIN_TIME)
+    )
+    if running_time is not None and running_time <= 0:
+        raise _fail(f"--running-time: {running_time:g} s must be positive")
+    try:
+        report = plan_scenario(spec, formulation, obj, running_time, energy_weight, intervals, v_start, v_end)
+    except PlanError as e:
+        raise _fail(f"{scenario}: {e}") from None
+    paths = write_plan(report, out_dir or Path("railmpc-out") / spec.name / "plan", figures=not no_figures)
+    late = [p for p in report.sections if p.late_s > 0.05]
+    if as_json:
+        out.print_json(json.dumps(report.to_dict()))
+    else:
+        table = Table(title=f"{spec.name}: {formulation} plan, {obj.value}")
+        for col in (
+            "section",
+            "from [m]",
+            "to [m]",
+            "time [s]",
+            "limit [s]",
+            "wheel [MJ]",
+            "pantograph [kWh]",
+            "solve [s]",
+        ):
+            table.add_column(escape(col), justify="right")
+        for i, p in enumerate(report.sections, start=1):
+            lim = p.request.running_time_s
+            table.add_row(
+                str(i), f"{p.request.from_m:.1f}", f"{p.request.to_m:.1f}", f"{p.trip_time_s:.1f}",
+                "-" if lim is None or obj is Objective.MIN_TIME else f"{lim:.1f}", f"{p.energy_j / 1e6:.2f}",
+                f"{p.energy_kwh:.2f}", f"{p.build_s + p.solve_s:.2f}",
+            )  # fmt: skip
+        table.add_row(
+            "total",
+            "",
+            "",
+            f"{report.trip_time_s:.1f}",
+            "",
+            f"{report.energy_j / 1e6:.2f}",
+            f"{report.energy_kwh:.2f}",
+            "",
+        )
+        out.print(table)
+        out.print(f"wrote {', '.join(str(p) for p in paths)}", highlight=False, soft_wrap=True)
+    for p in late:
+        err.print(
+            f"[bold yellow]warning:[/] section {p.request.from_m:g}-{p.request.to_m:g} m cannot be run in "
+            f"{p.request.running_time_s:g} s: the plan is {p.late_s:.1f} s late",
+            highlight=False,
+        )
 
 
 @app.command("scenarios")

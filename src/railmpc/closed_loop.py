@@ -12,6 +12,7 @@ from numpy.typing import NDArray
 
 from railmpc.controllers.algorithm1 import SolveRecord
 from railmpc.plant import Command, Measurement, Plant
+from railmpc.train import Train
 
 FloatArray = NDArray[np.float64]
 
@@ -68,6 +69,8 @@ class TripLog:
     estimate: FloatArray | None = None
     creeps: int = 0  # creeps on to the stop after stopping short
     creep_failed: bool = False  # left short of the stop with no creep to take it there
+    regenerated_j: float = 0.0  # the electric brake's share of the braking work [J]
+    energy_kwh: float = 0.0  # at the pantograph: traction / eta_trk - eta_reg * regenerated
 
 
 def simulate(
@@ -128,4 +131,11 @@ def simulate(
         estimate=estimate,
         creeps=controller.creeps,
         creep_failed=controller.creep_failed,
+        regenerated_j=mon.regenerated_j,
+        energy_kwh=pantograph_kwh(plant.train, mon.energy_j, mon.regenerated_j),
     )
+
+
+def pantograph_kwh(train: Train, traction_j: float, regenerated_j: float) -> float:
+    """Energy at the pantograph [kWh]: ``traction / eta_trk - eta_reg * regenerated``."""
+    return (traction_j / train.traction_efficiency - train.regen_efficiency * regenerated_j) / 3.6e6

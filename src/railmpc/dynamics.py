@@ -7,7 +7,7 @@ with a perfect model reproduces the plant exactly.
 Physics (thesis Eq. 3.1.4.1, physically consistent reading, see
 ``docs/thesis-interpretation.md``)::
 
-    m dv/dt = min(F_trk, F_max(v)) - F_brk - C(v) + F_grade(s)
+    m (1 + rho_rot) dv/dt = min(F_trk, F_max(v)) - min(F_brk, B(v)) - C(v) + F_grade(s)
 
 with the constant Davis term acting only while the train moves (static friction
 holds a train at rest unless the forward force exceeds it) and no rolling back.
@@ -130,6 +130,7 @@ class StepMonitor:
     """Integrals and extremes the plant accumulates while it integrates."""
 
     energy_j: float = 0.0  # ∫ F_trk_applied · v dt
+    regenerated_j: float = 0.0  # ∫ F_regen · v dt: the electric brake's share of the braking work
     both_applied_s: float = 0.0
     max_overspeed_mps: float = -math.inf
     traction_impulse: float = 0.0  # ∫ F_trk dt over the current period
@@ -140,7 +141,13 @@ class _FastModel:
     """Scalar (pure-Python float) evaluation of forces: the integrator's hot path."""
 
     def __init__(self, train: Train, track: Track) -> None:
-        self.m = train.mass_kg
+        self.train = train
+        self.rot = 1.0 + train.rotating_mass_factor
+        self.m = train.mass_kg * self.rot  # the inertial mass
+        self.brk_cap = train.max_braking_force_n
+        self.regen_cap = train.regen_max_force_n
+        self.regen_power = train.regen_power_w
+        self.pn = train.pneumatic_max_force_n
         self.a, self.b, self.c = train.davis_a_n, train.davis_b_n_per_mps, train.davis_c_n_per_mps2
         self.extra_force_n = 0.0  # a disturbance force [N] (process noise), held by the caller
         env = train.traction
@@ -152,13 +159,14 @@ class _FastModel:
         self.env = env
         self.g_starts = list(track.gradient.starts_m)
         self._sines = list(track.gradient.values)
-        self.g_forces = [-self.m * GRAVITY_MPS2 * x for x in self._sines]
+        self.g_forces = [-train.mass_kg * GRAVITY_MPS2 * x for x in self._sines]
         self.l_starts = list(track.speed_limit.starts_m)
         self.l_values = list(track.speed_limit.values)
 
     def set_mass(self, mass_kg: float) -> None:
-        """Use ``mass_kg`` from now on (an estimated mass); grade forces scale with it."""
-        self.m = mass_kg
+        """Use ``mass_kg`` (the static mass) from now on (an estimated mass); the inertia and
+        the grade forces scale with it."""
+        self.m = mass_kg * self.rot
         self.g_forces = [-mass_kg * GRAVITY_MPS2 * x for x in self._sines]
 
     def max_traction(self, v: float) -> float:
@@ -175,6 +183,18 @@ class _FastModel:
             out = min(out, self.fw / (v * v))
         return out
 
+    def regen_limit(self, v: float) -> float:
+        if self.regen_cap is None:
+            return 0.0
+        if self.regen_power is not None and v > 0 and self.regen_power < self.regen_cap * v:
+            return self.regen_power / v
+        return self.regen_cap
+
+    def max_braking(self, v: float) -> float:
+        if self.regen_cap is None:
+            return self.brk_cap
+        return min(self.brk_cap, self.regen_limit(v) + self.pn)
+
     def grade(self, s: float) -> float:
         i = bisect.bisect_right(self.g_starts, s) - 1
         return self.g_forces[max(i, 0)]
@@ -186,8 +206,9 @@ class _FastModel:
     def accel(self, s: float, v: float, f_trk: float, f_brk: float) -> tuple[float, float]:
         """(acceleration [m/s^2], applied traction [N]) of a moving train."""
         trk = min(f_trk, self.max_traction(v)) if f_trk > 0 else 0.0
+        brk = min(f_brk, self.max_braking(v))
         drag = self.a + self.b * v + self.c * v * v
-        return (trk - f_brk - drag + self.grade(s) + self.extra_force_n) / self.m, trk
+        return (trk - brk - drag + self.grade(s) + self.extra_force_n) / self.m, trk
 
 
 def integrate(
@@ -234,13 +255,16 @@ def integrate(
             if monitor is not None:
                 power = (p1 * v + 2 * p2 * (v + 0.5 * h * k1v) + 2 * p3 * v2 + p4 * v3) / 6.0
                 monitor.energy_j += max(power, 0.0) * h
+                if model.regen_cap is not None and f_brk > 0:
+                    vm = 0.5 * (v + v_new)
+                    monitor.regenerated_j += min(f_brk, model.regen_limit(vm)) * vm * h
                 monitor.traction_impulse += p1 * h
         else:
             s_new, v_new = s, 0.0
             if monitor is not None and f_trk > 0:
                 monitor.traction_impulse += min(f_trk, model.max_traction(0.0)) * h
         if monitor is not None:
-            monitor.braking_impulse += f_brk * h
+            monitor.braking_impulse += min(f_brk, model.max_braking(v)) * h
             if f_trk > 1e-9 and f_brk > 1e-9:
                 monitor.both_applied_s += h
             over = max(v, v_new) - min(model.limit(s), model.limit(s_new))

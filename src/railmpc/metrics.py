@@ -24,7 +24,7 @@ class Metrics:
     trip_time_s: float
     arrival_window_s: tuple[float, float]
     lateness_s: float
-    energy_j: float
+    energy_j: float  # traction work at the wheel
     max_overspeed_mps: float
     both_applied_s: float
     solves: int
@@ -44,6 +44,8 @@ class Metrics:
     creeps: int = 0  # creeps on to the stop after stopping short (controllers.creep)
     creep_failed: bool = False  # left short of the stop with no creep to take it there
     first_stop_error_m: float = math.nan  # where the train first came to rest, past half the trip, - target
+    energy_kwh: float = math.nan  # at the pantograph: traction / eta_trk - eta_reg * regenerated
+    regenerated_j: float = 0.0  # braking work taken by the electric brake, at the wheel
 
     def to_dict(self) -> dict[str, object]:
         d = asdict(self)
@@ -121,4 +123,6 @@ def compute_metrics(
         creeps=log.creeps,
         creep_failed=log.creep_failed,
         first_stop_error_m=_first_stop(log, target_m),
+        energy_kwh=log.energy_kwh,
+        regenerated_j=log.regenerated_j,
     )

@@ -66,7 +66,7 @@ class PeriodRecord:
 class Disturbance:
     """What the real world adds (thesis Sec. 8.2.4): Gaussian sensor noise on position and
     speed, and a uniform random acceleration, held over each control period and applied
-    as the force ``true mass * a``. ``seed`` makes a run reproducible; the sensor and the
+    as the force ``true inertial mass * a``. ``seed`` makes a run reproducible; the sensor and the
     process draw from independent streams of it.
     """
 
@@ -138,7 +138,7 @@ class Plant:
         d = self.disturbance
         if d is not None and d.accel_bound_mps2 > 0:
             a = self._process_rng.uniform(-d.accel_bound_mps2, d.accel_bound_mps2)
-            self._model.extra_force_n = self.train.mass_kg * a
+            self._model.extra_force_n = self.train.inertial_mass_kg * a
         integrate(self._model, st, self.actuators, self.period_s, self.h_max, mon)
         T = self.period_s
         return PeriodRecord(t0, s0, v0, (st.v - v0) / T, mon.traction_impulse / T, mon.braking_impulse / T)

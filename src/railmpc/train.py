@@ -90,6 +90,18 @@ class Train:
         braking_rate_limit_n_per_s: max |dF_brk/dt| [N/s], None = unlimited.
         traction_delay_s: time from a traction command to its effect [s].
         braking_delay_s: time from a braking command to its effect [s].
+        rotating_mass_factor: rho_rot >= 0: the inertia is ``mass_kg (1 + rho_rot)``
+            (wheels, axles, motors); gravity acts on ``mass_kg`` alone.
+        regen_max_force_n, regen_power_w: the regenerative (electric) brake's force and
+            power limits [N], [W]; None: the train has no regenerative brake.
+        pneumatic_max_force_n: the pneumatic (friction) brake's force limit [N], blended on
+            top of the electric brake (electric first).
+        traction_efficiency: eta_trk in (0, 1], wheel over pantograph while motoring.
+        regen_efficiency: eta_reg in [0, 1], pantograph over wheel while regenerating.
+        length_m: the train's length [m] (a speed limit holds until the tail has left it).
+
+    ``max_braking_force_n`` is the overall cap (comfort included); with a regenerative
+    brake the limit at speed v is ``min(cap, min(F_reg, P_reg / v) + F_pn)``.
     """
 
     mass_kg: float
@@ -102,6 +114,85 @@ class Train:
     braking_rate_limit_n_per_s: float | None = None
     traction_delay_s: float = 0.0
     braking_delay_s: float = 0.0
+    rotating_mass_factor: float = 0.0
+    regen_max_force_n: float | None = None
+    regen_power_w: float | None = None
+    pneumatic_max_force_n: float = 0.0
+    traction_efficiency: float = 1.0
+    regen_efficiency: float = 1.0
+    length_m: float = 0.0
+
+    @property
+    def inertial_mass_kg(self) -> float:
+        """The mass the forces accelerate [kg]: ``mass_kg (1 + rotating_mass_factor)``."""
+        return self.mass_kg * (1.0 + self.rotating_mass_factor)
+
+    @property
+    def gravity_share(self) -> float:
+        """Gravity's acceleration per unit of ``g sin(slope)``: 1 / (1 + rotating factor)."""
+        return 1.0 / (1.0 + self.rotating_mass_factor)
+
+    def regen_limit(self, v: ArrayLike) -> FloatArray:
+        """The regenerative brake's force limit [N] at speed ``v`` [m/s] (0 without one)."""
+        speed = np.maximum(np.asarray(v, dtype=float), 0.0)
+        if self.regen_max_force_n is None:
+            return np.zeros_like(speed)
+        out = np.full_like(speed, self.regen_max_force_n)
+        if self.regen_power_w is not None:
+            with np.errstate(divide="ignore"):
+                out = np.minimum(out, np.where(speed > 0, self.regen_power_w / speed, np.inf))
+        return out
+
+    def max_braking(self, v: ArrayLike) -> FloatArray:
+        """The braking limit [N] at speed ``v`` [m/s]."""
+        speed = np.asarray(v, dtype=float)
+        cap = np.full_like(speed, self.max_braking_force_n)
+        if self.regen_max_force_n is None:
+            return cap
+        return np.minimum(cap, self.regen_limit(speed) + self.pneumatic_max_force_n)
+
+    def braking_speed_dependent(self, v_top_mps: float) -> bool:
+        """True if the braking limit falls below its cap at some speed up to ``v_top_mps``."""
+        if self.regen_max_force_n is None or self.regen_power_w is None:
+            return False
+        return bool(self.max_braking(v_top_mps) < self.max_braking_force_n - 1e-9)
+
+    def regenerated(self, braking_n: ArrayLike, v: ArrayLike) -> FloatArray:
+        """The share [N] of a braking force the electric brake takes at speed ``v`` (blending:
+        electric first, the pneumatic brake tops up)."""
+        return np.minimum(np.asarray(braking_n, dtype=float), self.regen_limit(v))
+
+    def per_unit_mass(self) -> Train:
+        """The same train per kilogram of inertia: every force, power and rate limit divided
+        by ``inertial_mass_kg`` (an inertial mass of 1; the thesis's scaling), so that an NLP
+        sees O(1) numbers."""
+        k = 1.0 / self.inertial_mass_kg
+        env = self.traction
+
+        def scale(x: float | None) -> float | None:
+            return None if x is None else x * k
+
+        traction = replace(
+            env,
+            max_force_n=env.max_force_n * k,
+            power_w=scale(env.power_w),
+            coefficients=None if env.coefficients is None else tuple(c * k for c in env.coefficients),  # type: ignore[arg-type]
+            forces_n=None if env.forces_n is None else tuple(f * k for f in env.forces_n),
+        )
+        return replace(
+            self,
+            mass_kg=self.mass_kg * k,
+            davis_a_n=self.davis_a_n * k,
+            davis_b_n_per_mps=self.davis_b_n_per_mps * k,
+            davis_c_n_per_mps2=self.davis_c_n_per_mps2 * k,
+            traction=traction,
+            max_braking_force_n=self.max_braking_force_n * k,
+            traction_rate_limit_n_per_s=scale(self.traction_rate_limit_n_per_s),
+            braking_rate_limit_n_per_s=scale(self.braking_rate_limit_n_per_s),
+            regen_max_force_n=scale(self.regen_max_force_n),
+            regen_power_w=scale(self.regen_power_w),
+            pneumatic_max_force_n=self.pneumatic_max_force_n * k,
+        )
 
     def resistance(self, v: ArrayLike) -> FloatArray:
         """Running resistance C(v) [N] of a moving train at speed ``v`` [m/s]."""

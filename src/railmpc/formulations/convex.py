@@ -33,7 +33,7 @@ import scipy.sparse as sp
 from numpy.typing import NDArray
 
 from railmpc.formulations.base import Plan, SolveResult, SolveStatus
-from railmpc.formulations.envelope_fit import EnvelopeFit
+from railmpc.formulations.envelope_fit import EnvelopeFit, braking_envelope
 from railmpc.track import Track
 from railmpc.train import Train
 
@@ -141,24 +141,34 @@ class ConvexFormulation:
         self.nodes = nodes
         self.settings = settings
         self.envelope = envelope
-        m = model.mass_kg
+        m = model.inertial_mass_kg  # everything below is per unit of the inertial mass
+        self._m = m
         self._ca = model.davis_a_n / m
         self._cb = model.davis_b_n_per_mps / m
         self._cc = model.davis_c_n_per_mps2 / m
         self._bmax = model.max_braking_force_n / m
         self._cap = envelope.cap_n / m
         self._pieces = [(p.a / m, p.b / m, p.c / m) for p in envelope.pieces]
+        # a power-limited electric brake R(v) >= a + b v + c v^2 per fitted piece; where it
+        # limits the braking: -gamma <= (a + F_pn) rho + b + c v_bar
+        self.braking_fit = braking_envelope(model, envelope.v_top_mps, len(envelope.pieces) or 3)
+        pn = model.pneumatic_max_force_n
+        self._bpieces = (
+            [((p.a + pn) / m, p.b / m, p.c / m) for p in self.braking_fit.pieces]
+            if self.braking_fit is not None and model.braking_speed_dependent(envelope.v_top_mps)
+            else []
+        )
         self._use_e = settings.w_e != 0.0
         self.n_per = 4 if self._use_e else 3
         self.ds_ref = float((nodes[-1] - nodes[0]) / (nodes.size - 1))
         ds = np.diff(nodes)
-        grade = track.mean_grade_force(nodes[:-1], nodes[1:], 1.0)
+        grade = track.mean_grade_force(nodes[:-1], nodes[1:], 1.0) * model.gravity_share
         self._ds, self._grade = ds, grade
         # speed limit at a node: the lowest limit on the intervals either side of it
         lo = np.concatenate(([nodes[0]], nodes[:-1]))
         hi = np.concatenate((nodes[1:], [nodes[-1]]))
         self._vmax = track.speed_limit.minimum(lo, hi)
-        if envelope.fitted:  # fitted pieces hold up to v_top only (beyond it they may grow)
+        if envelope.fitted or self._bpieces:  # fitted pieces hold up to v_top only (beyond it they may grow)
             self._vmax = np.minimum(self._vmax, envelope.v_top_mps)
         # objective scale: keeps Clarabel's cost vector O(1)
         self._late_w = (
@@ -255,6 +265,8 @@ class ConvexFormulation:
         groups.append(([rho, gam], [-self._cap * one, one], np.zeros(n)))  # traction cap
         for a, b, c in self._pieces:  # traction envelope pieces
             groups.append(([rho, gam, v0, v1], [-a * one, one, -0.5 * c * one, -0.5 * c * one], b * one))
+        for a, b, c in self._bpieces:  # braking envelope pieces (power-limited electric brake)
+            groups.append(([rho, gam, v0, v1], [-a * one, -one, -0.5 * c * one, -0.5 * c * one], b * one))
         if self._use_e:
             sigma = self.settings.regen_factor if self.settings.energy_term is EnergyTerm.REGENERATIVE else 0.0
             groups.append(([gam, e], [one, -one], np.zeros(n)))  # e >= gamma
@@ -348,7 +360,7 @@ class ConvexFormulation:
         if k0 >= nodes.size or (k0 == nodes.size - 1 and v0 <= 1e-6 and nodes[-1] - s0 < min_gap):
             return SolveResult(SolveStatus.NOTHING_TO_PLAN, None, time.perf_counter() - wall0, 0.0, 0, 0.0, np.nan)
         ds0 = np.array([nodes[k0] - s0])
-        g0 = self.track.mean_grade_force(np.array([s0]), np.array([nodes[k0]]), 1.0)
+        g0 = self.track.mean_grade_force(np.array([s0]), np.array([nodes[k0]]), 1.0) * self.model.gravity_share
         npr = self.n_per
         # fresh first interval at columns 2.. (0, 1: lateness and earliness slacks)
         fZ, fN, fS = self._blocks(
@@ -395,8 +407,8 @@ class ConvexFormulation:
         )
         s = self.settings
         win_b = np.array([s.arrival_max_s - t0, -(s.arrival_min_s - t0), 0.0, 0.0])
-        if not np.isfinite(s.arrival_max_s):
-            win_b[0] = 1e9
+        if not np.isfinite(s.arrival_max_s):  # no limit: a bound far beyond any trip (1e9 made Clarabel
+            win_b[0] = 1e6  # report a feasible problem infeasible)
         pad = lambda blk: sp.csr_matrix((blk.A.data, blk.A.indices, blk.A.indptr), shape=(blk.A.shape[0], nx))  # noqa: E731
         eq_A = [init, pad(fZ), tail[0][0]]
         eq_b = [np.array([v0]), fZ.b, tail[0][1]]
@@ -507,9 +519,9 @@ class ConvexFormulation:
             self._vbar_hat[k0:], self._vbar_hat[k0 - 1] = vbar_hat[1:], vbar_hat[0]
             self._fbar_hat[k0:], self._fbar_hat[k0 - 1] = fbar_hat[1:], fbar_hat[0]
             self._vnode_hat[k0:] = vnode_hat[1:]
-        node_force = None if rate is None else x[ncols : ncols + ng] * self.model.mass_kg
+        node_force = None if rate is None else x[ncols : ncols + ng] * self._m
         plan, gap = self._extract(x[:ncols], t0, s0, k0, ds_all, dt_per_rho, node_force)
-        self._stop_hat = (float(plan.v_mps[-2]), float(plan.force_n[-1]) / self.model.mass_kg)
+        self._stop_hat = (float(plan.v_mps[-2]), float(plan.force_n[-1]) / self._m)
         return SolveResult(status, plan, wall, solver_time, iterations, float(sol.obj_val) / self._qscale, gap)
 
     def _secant_rows(self, vbar_hat: FloatArray, ncols: int) -> tuple[sp.csr_matrix, FloatArray]:
@@ -571,7 +583,7 @@ class ConvexFormulation:
         to the bounds and the rate limit, and the caller solves again from the plan.
         """
         n = ds.size
-        m = self.model.mass_kg
+        m = self._m
         g = ncols + np.arange(n + 1)
         rho = 3 + self.n_per * np.arange(n)
         k = np.arange(n)
@@ -822,7 +834,7 @@ class ConvexFormulation:
         vbar = 0.5 * (v[:-1] + v[1:])
         gap = float(np.max(np.abs(rho * vbar - 1.0)))
         t_nodes = t0 + np.concatenate(([0.0], np.cumsum(dt_per_rho * rho)))
-        force = self.model.mass_kg * gam / rho
+        force = self._m * gam / rho
         return Plan(s_nodes, t_nodes, np.maximum(v, 0.0), force, float(x[0]), node_force_n), gap
 
 

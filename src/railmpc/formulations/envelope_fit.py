@@ -13,13 +13,14 @@ more traction than the train has at those speeds.
 
 from __future__ import annotations
 
+import functools
 import itertools
 from dataclasses import dataclass
 
 import numpy as np
 from scipy.optimize import linprog
 
-from railmpc.train import EnvelopeKind, TractionEnvelope
+from railmpc.train import EnvelopeKind, TractionEnvelope, Train
 
 
 @dataclass(frozen=True)
@@ -55,6 +56,20 @@ class EnvelopeFit:
         return out
 
 
+def braking_envelope(train: Train, v_top_mps: float, n_pieces: int = 3) -> EnvelopeFit | None:
+    """The convex inner description of a power-limited electric brake ``min(F_reg, P_reg / v)``
+    on ``[0, v_top_mps]`` (the braking limit is these pieces plus the pneumatic brake
+    ``F_pn``, under the cap ``max_braking_force_n``, a constraint of its own); None if the
+    electric brake's force limit holds at every speed up to ``v_top``."""
+    if train.regen_max_force_n is None or train.regen_power_w is None:
+        return None
+    if train.regen_power_w >= train.regen_max_force_n * v_top_mps:
+        return None
+    electric = TractionEnvelope(EnvelopeKind.CONSTANT_POWER, train.regen_max_force_n, power_w=train.regen_power_w)
+    return fit_envelope(electric, v_top_mps, n_pieces)
+
+
+@functools.lru_cache(maxsize=64)
 def fit_envelope(env: TractionEnvelope, v_top_mps: float, n_pieces: int = 3) -> EnvelopeFit:
     """Fit the convex inner description of ``env`` valid on ``[0, v_top_mps]``."""
     cap = env.max_force_n
@@ -104,10 +119,13 @@ def fit_envelope(env: TractionEnvelope, v_top_mps: float, n_pieces: int = 3) -> 
         # on a 20x finer grid of its window, so the bound holds between grid points too
         fine = np.linspace(max(lo, v_knee), hi, 20 * max(int(window.sum()), 2))
         excess = float(np.max(a + b * fine + c * fine**2 - env.max_force(fine)))
-        pieces.append(QuadraticPiece(a - max(excess, 0.0) - 1e-12, b, c, float(lo), float(hi)))
+        # (and by a margin of 1e-12 N, scaled up for trains above 1 kN; the closed loop is
+        # sensitive to it: a margin of 1e-7 of the cap moved TP2 min-time-short-equalize's stop
+        # by 0.9 m, so the thesis's per-kilogram trains keep 1e-12)
+        pieces.append(QuadraticPiece(a - max(excess, 0.0) - 1e-12 * max(cap / 1e3, 1.0), b, c, float(lo), float(hi)))
     fit = EnvelopeFit(cap, tuple(pieces), v_top_mps, 0.0)
     fine = np.linspace(0.0, v_top_mps, 20 * grid.size)
     gap = env.max_force(fine) - fit.max_force(fine)
-    if np.any(gap < -1e-9):
+    if np.any(gap < -1e-8 * max(cap, 1.0)):  # (relative: a 214 kN curve, 8 pieces: -3e-4 N between grid points)
         raise RuntimeError("traction envelope fit is not a lower bound (internal error)")
     return EnvelopeFit(cap, tuple(pieces), v_top_mps, float(np.max(gap)), fitted=True)

@@ -78,6 +78,9 @@ class NonconvexSettings:
     max_iter: int = 500
     braking_reserve: float = 0.0
     braking_rate_reserve: float = 0.0
+    energy_at: str = "wheel"  # "pantograph": traction / eta_trk, regeneration credited at eta_reg
+    final_speed_mps: float = 0.0
+    speed_margin_mps: float = 0.0  # the plans keep this far below every speed limit
 
 
 @dataclass(frozen=True)
@@ -177,6 +180,15 @@ class NonconvexFormulation:
     _solvers: dict[int, _Solver] = field(default_factory=dict)
     _warm: _Warm | None = None
     mass_ratio: float = 1.0  # planning mass / model mass (set_mass)
+    origin_m: float = 0.0  # where the section starts (the grade and limits before it are left out)
+    # the NLP works per kilogram of inertia (O(1) forces for IPOPT): forces in and out are
+    # scaled by 1 / _m and _m
+    _tr: Train = field(init=False)
+    _m: float = field(init=False)
+
+    def __post_init__(self) -> None:
+        self._tr = self.model.per_unit_mass()
+        self._m = self.model.inertial_mass_kg
 
     # --------------------------------------------------------------- model pieces
     def set_mass(self, mass_kg: float) -> None:
@@ -192,34 +204,53 @@ class NonconvexFormulation:
         braking outlasts the motion stays feasible (it simply stops). The tau region's
         force is free, and there the fade would only blunt the last braking step.
         """
-        tr = self.model
+        tr = self._tr
         drag = tr.davis_a_n * ca.tanh(v / STATIC_FRICTION_SPEED_MPS) + tr.davis_b_n_per_mps * v
         drag = drag + tr.davis_c_n_per_mps2 * v * v
         if fade:
             brk = 0.5 * (f - ca.sqrt(f * f + 1e-6))
             f = f - brk + brk * ca.tanh(v / BRAKE_FADE_SPEED_MPS)
-        return (f - drag) / (ratio * tr.mass_kg) + self._grade(s) / tr.mass_kg
+        return (f - drag) / (ratio * tr.inertial_mass_kg) + self._grade(s) / tr.inertial_mass_kg
+
+    def _steps(self, starts: tuple[float, ...], values: list[float]) -> tuple[float, list[tuple[float, float, float]]]:
+        """The value at the section's start and the (start, before, after) changes within it:
+        changes outside ``[origin_m - 50, destination_m + 50]`` never act on the plan, and
+        leaving them out keeps the NLP small on a long line."""
+        lo, hi = self.origin_m - 50.0, self.destination_m + 50.0
+        first = max(int(np.searchsorted(starts, lo, side="right")) - 1, 0)
+        changes = [
+            (s, a, b)
+            for s, a, b in zip(starts[1:], values, values[1:], strict=False)
+            if lo < s < hi and s > starts[first]
+        ]
+        return values[first], changes
 
     def _grade(self, s: ca.SX) -> ca.SX:
         g = self.track.gradient
-        vals = [-self.model.mass_kg * GRAVITY_MPS2 * x for x in g.values]
-        out: Any = vals[0]
-        for start, a, b in zip(g.starts_m[1:], vals, vals[1:], strict=False):
+        start_value, changes = self._steps(g.starts_m, [-self._tr.mass_kg * GRAVITY_MPS2 * x for x in g.values])
+        out: Any = start_value
+        for start, a, b in changes:
             out = out + (b - a) * 0.5 * (1 + ca.tanh((s - start) / 2.0))
         return out
+
+    @property
+    def _limit_changes(self) -> bool:
+        """True if a speed limit changes within the section."""
+        return bool(self._steps(self.track.speed_limit.starts_m, list(self.track.speed_limit.values))[1])
 
     def _limit(self, s: ca.SX) -> ca.SX:
         """Smooth speed limit, shifted so that a lower limit holds from its start."""
         lim = self.track.speed_limit
-        out: Any = lim.values[0]
-        for start, a, b in zip(lim.starts_m[1:], lim.values, lim.values[1:], strict=False):
+        start_value, changes = self._steps(lim.starts_m, list(lim.values))
+        out: Any = start_value
+        for start, a, b in changes:
             shift = -6.0 if b < a else 6.0  # reach the lower value before the change
             out = out + (b - a) * 0.5 * (1 + ca.tanh((s - start - shift) / 1.5))
         return out
 
     def _traction_cons(self, f: ca.SX, v: ca.SX) -> list[ca.SX]:
         """Expressions that must be <= 0 for traction f at speed v (f may be negative)."""
-        env = self.model.traction
+        env = self._tr.traction
         out: list[ca.SX] = []
         if env.kind in (EnvelopeKind.CONSTANT_POWER, EnvelopeKind.FIELD_WEAKENING):
             assert env.power_w is not None
@@ -237,9 +268,35 @@ class NonconvexFormulation:
             out.append(f - table(v))
         return out
 
+    def _braking_cons(self, brk: ca.SX, v: ca.SX) -> list[ca.SX]:
+        """Expressions that must be <= 0 for a braking force ``brk`` >= 0 (or any signed
+        force's negative) at speed v: the electric brake's power limit, the pneumatic brake
+        on top (the cap is a bound of its own)."""
+        tr = self._tr
+        if not tr.braking_speed_dependent(float(self.track.max_limit_mps)):
+            return []
+        assert tr.regen_power_w is not None
+        return [(brk - tr.pneumatic_max_force_n) * v - tr.regen_power_w]
+
+    def _energy_cons(self, f: ca.SX, v: ca.SX, e: ca.SX) -> list[ca.SX]:
+        """Expressions <= 0 making ``e`` the power drawn: at the wheel ``e >= f v`` (and
+        ``e >= 0`` by its bound); at the pantograph ``e >= f v / eta_trk``, ``e >= eta_reg f v``
+        and ``e >= -eta_reg R(v) v``, R the electric brake's limit (credit up to it)."""
+        tr = self._tr
+        if self.settings.energy_at != "pantograph":
+            return [f * v - e]
+        out = [f * v / tr.traction_efficiency - e]
+        if tr.regen_max_force_n is None or tr.regen_efficiency == 0.0:
+            return [*out, -e]
+        eta = tr.regen_efficiency
+        out += [eta * f * v - e, -eta * tr.regen_max_force_n * v - e]
+        if tr.regen_power_w is not None:
+            out.append(-eta * tr.regen_power_w - e)
+        return out
+
     @property
     def _mu(self) -> float | None:
-        return self.model.command_rate_limit_n_per_s
+        return self._tr.command_rate_limit_n_per_s
 
     # --------------------------------------------------------------------- build
     def _build(self, n_tau: int) -> _Solver:
@@ -305,9 +362,11 @@ class NonconvexFormulation:
                 * (self._accel(v[j], s[j], f0, ratio, True) + self._accel(v[j + 1], s[j + 1], fj, ratio, True))
                 * T
             )
-            if self.free_channel == "traction":
-                for vv in (v[j + 1],) if foh else (v[j], v[j + 1]):
+            for vv in (v[j + 1],) if foh else (v[j], v[j + 1]):
+                if self.free_channel == "traction":
                     ineq += self._traction_cons(u[j], vv)
+                else:
+                    ineq += self._braking_cons(u[j], vv)
             energy = energy + 0.5 * (trk0 * v[j] + trk * v[j + 1]) * T
             prev_net, prev_trk = fj, trk
         # --- tau region (FOH)
@@ -322,11 +381,19 @@ class NonconvexFormulation:
             )
         for k in range(n_tau + 1):
             ineq += self._traction_cons(F[k], v[n_cc + k])
+            ineq += self._braking_cons(-F[k], v[n_cc + k])
+        margin = st.speed_margin_mps
+        lim = [self._limit(s[j]) - margin for j in range(n_nodes)]
         for j in range(1, n_nodes):
-            ineq.append(v[j] - self._limit(s[j]))
+            ineq.append(v[j] - lim[j])
+            if j > n_cc + 1 and self._limit_changes:
+                # the train crosses a change of limit somewhere inside an interval: both of
+                # its node speeds keep both nodes' limits (a lower limit ahead holds from the
+                # interval's start, a higher one only from its end)
+                ineq += [v[j - 1] - lim[j], v[j] - lim[j - 1]]
         if use_e:
             for k in range(n_tau + 1):
-                ineq.append(F[k] * v[n_cc + k] - e[k])
+                ineq += self._energy_cons(F[k], v[n_cc + k], e[k])
             for k in range(n_tau):
                 energy = energy + 0.5 * (e[k] + e[k + 1]) * h * dtau[k]
         # --- rate limits on the issued command sequences
@@ -354,21 +421,25 @@ class NonconvexFormulation:
         eq.append(s[n_nodes - 1] - self.destination_m - over + under)
         res = x[layout["res"]]
         if st.braking_reserve > 0:  # braking beyond (1 - reserve) B_max goes into the slack
-            b_soft = (1.0 - st.braking_reserve) * self.model.max_braking_force_n
+            b_soft = (1.0 - st.braking_reserve) * self._tr.max_braking_force_n
             ineq += [-F[k] - b_soft - res[k] for k in range(n_tau + 1)]
         rres = x[layout["rres"]]
         if rres.numel() > 0:  # braking rising faster than (1 - reserve) mu goes into the slack
             assert mu is not None
-            eps = 1e-3 * self.model.max_braking_force_n
+            eps = 1e-3 * self._tr.max_braking_force_n
             brk = [0.5 * (ca.sqrt(F[k] * F[k] + eps * eps) - F[k]) for k in range(n_tau + 1)]  # smooth max(-F, 0)
             mu_soft = (1.0 - st.braking_rate_reserve) * mu
             ineq += [brk[k + 1] - brk[k] - mu_soft * h * dtau[k] - rres[k] for k in range(n_tau)]
         w_late = st.lateness_weight
         if w_late is None:
-            w_late = 1e3 * (st.w_t + st.w_e * self.model.traction.max_force_n * 30.0)
+            w_late = 1e3 * (st.w_t + st.w_e * self._m * self._tr.traction.max_force_n * 30.0)
         w_over = 1e3 * w_late  # a metre past the stop costs more than any lateness
         obj = (
-            st.w_t * arrival + st.w_e * energy + st.w_dctrl * dctrl + w_late * (late + early) + w_over * (over + under)
+            st.w_t * arrival
+            + st.w_e * self._m * energy
+            + st.w_dctrl * self._m * dctrl
+            + w_late * (late + early)
+            + w_over * (over + under)
         )
         if st.braking_reserve > 0:
             obj = obj + w_late * ca.sum1(res)
@@ -420,12 +491,16 @@ class NonconvexFormulation:
                 predictor; with rate-limited actuators the plan starts from them.
         """
         wall0 = time.perf_counter()
+        k = 1.0 / self._m  # forces per kilogram of inertia inside the NLP
+        fixed = np.asarray(fixed, dtype=float) * k
+        last_free *= k
+        start_applied = (start_applied[0] * k, start_applied[1] * k)
         if self.destination_m - s0 < 0.05:  # at (or predicted past) the stop: hold the brake
             return NonconvexResult(SolveStatus.NOTHING_TO_PLAN, None, 0.0, 0, math.nan)
         n_tau = max(n_tau, 2)
         sol = self._solver_for(n_tau)
         # the actuators cannot deliver more than the envelope at the start speed
-        cap0 = float(self.model.max_traction(max(v0, 0.0))) * (1.0 - 1e-9)
+        cap0 = float(self._tr.max_traction(max(v0, 0.0))) * (1.0 - 1e-9)
         start_applied = (min(start_applied[0], cap0), start_applied[1])
         N = sol.n_tau
         dtau = np.zeros(N)
@@ -472,7 +547,7 @@ class NonconvexFormulation:
     ) -> tuple[FloatArray, FloatArray, FloatArray]:
         L, nx = sol.layout, sol.nx
         n_cc, T, N = self.n_cc, self.period_s, sol.n_tau
-        tr = self.model
+        tr = self._tr
         lbx, ubx = np.full(nx, -np.inf), np.full(nx, np.inf)
         lbx[L["h"]], ubx[L["h"]] = 1e-3, 1e5
         lbx[L["s"]], ubx[L["s"]] = s0, self.destination_m + 1e3
@@ -480,14 +555,14 @@ class NonconvexFormulation:
         sS, vS = L["s"].start, L["v"].start
         lbx[sS] = ubx[sS] = s0
         lbx[vS] = ubx[vS] = v0
-        lbx[L["v"].stop - 1] = ubx[L["v"].stop - 1] = 0.0
+        lbx[L["v"].stop - 1] = ubx[L["v"].stop - 1] = self.settings.final_speed_mps
         cap = tr.traction.max_force_n
         if n_cc:
             hi = cap if self.free_channel == "traction" else tr.max_braking_force_n
             ub_u = np.where(np.asarray(fixed) > 1e-9, 0.0, hi)  # never both channels at once
             lbx[L["u"]], ubx[L["u"]] = 0.0, ub_u
         lbx[L["F"]], ubx[L["F"]] = -tr.max_braking_force_n, cap
-        lbx[L["e"]] = 0.0
+        lbx[L["e"]] = 0.0 if self.settings.energy_at != "pantograph" else -np.inf
         lbx[L["d"]] = 0.0
         lbx[L["late"]] = lbx[L["early"]] = lbx[L["over"]] = lbx[L["under"]] = 0.0
         lbx[L["res"]] = 0.0
@@ -515,7 +590,7 @@ class NonconvexFormulation:
             x0[L["v"]] = np.minimum(vpk, np.minimum(v0 + 1.0 * (t_nodes - t0), 1.0 * (t_nodes[-1] - t_nodes)))
             x0[L["F"]] = 0.0
         x0[sS], x0[vS] = s0, v0
-        x0[L["s"].stop - 1], x0[L["v"].stop - 1] = self.destination_m, 0.0
+        x0[L["s"].stop - 1], x0[L["v"].stop - 1] = self.destination_m, self.settings.final_speed_mps
         if n_cc:
             x0[L["u"]] = np.clip(x0[L["F"]][0], 0, None) * (ubx[L["u"]] > 0) if self.free_channel == "traction" else 0.0
         x0[L["e"]] = np.maximum(x0[L["F"]] * x0[L["v"]][n_cc:], 0.0) if L["e"].stop > L["e"].start else x0[L["e"]]
@@ -585,9 +660,22 @@ class NonconvexFormulation:
             arrival=float(t_tau[-1]),
         )
         late = float(xo[L["late"]][0])
+        m = self._m  # back to newtons
         return TimePlan(
-            np.asarray(kt), np.asarray(ktrk), np.asarray(kbrk), self._warm.t_nodes, self._warm.s, self._warm.v, late
+            np.asarray(kt),
+            m * np.asarray(ktrk),
+            m * np.asarray(kbrk),
+            self._warm.t_nodes,
+            self._warm.s,
+            self._warm.v,
+            late,
         )
 
     def reset_warm_start(self) -> None:
         self._warm = None
+
+    def set_initial_guess(self, t_s: FloatArray, s_m: FloatArray, v_mps: FloatArray) -> None:
+        """Start the next solve from this (t, s, v) trajectory with zero force (an open-loop
+        plan's guess, e.g. the max-effort envelope slowed down to the running time)."""
+        t, s, v = (np.asarray(x, dtype=float) for x in (t_s, s_m, v_mps))
+        self._warm = _Warm(t, s, v, t, np.zeros(t.size), float(t[-1] - t[0]), float(t[-1]))

@@ -38,32 +38,108 @@ def traction_envelope(spec: TractionSpec) -> TractionEnvelope:
 
 
 def make_train(spec: TrainSpec) -> Train:
+    """The train of ``spec`` in SI, the comfort limits folded into the force caps: traction
+    at most ``inertial mass * max_acceleration``, braking at most ``inertial mass *
+    max_deceleration`` (the acceleration the force alone would give; resistance and grade
+    come on top, as in TTOBench's point-mass model)."""
+    m_eff = spec.mass_kg * (1.0 + spec.rotating_mass_factor)
+    traction = traction_envelope(spec.traction)
+    if spec.max_acceleration_mps2 is not None:
+        traction = replace(traction, max_force_n=min(traction.max_force_n, m_eff * spec.max_acceleration_mps2))
+    caps = [c for c in (spec.max_braking_force_n,) if c is not None]
+    if spec.regen_max_force_n is not None:
+        caps.append(spec.regen_max_force_n + spec.pneumatic_max_force_n)
+    if spec.max_deceleration_mps2 is not None:
+        caps.append(m_eff * spec.max_deceleration_mps2)
     return Train(
         mass_kg=spec.mass_kg,
         davis_a_n=spec.davis_a_n,
         davis_b_n_per_mps=spec.davis_b_n_per_mps,
         davis_c_n_per_mps2=spec.davis_c_n_per_mps2,
-        traction=traction_envelope(spec.traction),
-        max_braking_force_n=spec.max_braking_force_n,
+        traction=traction,
+        max_braking_force_n=min(caps),
         traction_rate_limit_n_per_s=spec.traction_rate_limit_n_per_s,
         braking_rate_limit_n_per_s=spec.braking_rate_limit_n_per_s,
         traction_delay_s=spec.traction_delay_s,
         braking_delay_s=spec.braking_delay_s,
+        rotating_mass_factor=spec.rotating_mass_factor,
+        regen_max_force_n=spec.regen_max_force_n,
+        regen_power_w=spec.regen_power_w,
+        pneumatic_max_force_n=spec.pneumatic_max_force_n,
+        traction_efficiency=spec.traction_efficiency,
+        regen_efficiency=spec.regen_efficiency,
+        length_m=spec.length_m,
     )
+
+
+def curve_resistance_permille(radius_m: float) -> float:
+    """Curve resistance [N/kN of weight, i.e. an equivalent gradient in permille] by Roeckl's
+    formula for standard gauge: 650 / (R - 55) for R >= 300 m, 500 / (R - 30) below."""
+    r = abs(radius_m)
+    return 650.0 / (r - 55.0) if r >= 300.0 else 500.0 / (r - 30.0)
+
+
+def _curve_profile(spec: ScenarioSpec) -> tuple[list[float], list[float]]:
+    """Curve resistance as a step function (starts [m], equivalent gradient [permille]); a
+    clothoid's curvature, linear in s, is averaged over ten equal steps."""
+    t = spec.track
+    starts: list[float] = []
+    values: list[float] = []
+    ends = [c.start_m for c in t.curvatures[1:]] + [t.length_m]
+    for c, end in zip(t.curvatures, ends, strict=True):
+        k0 = 0.0 if c.radius_start_m is None else 1.0 / abs(c.radius_start_m)
+        k1 = 0.0 if c.radius_end_m is None else 1.0 / abs(c.radius_end_m)
+        n = 1 if k0 == k1 else 10
+        for i in range(n):
+            k = k0 + (k1 - k0) * (i + 0.5) / n
+            starts.append(c.start_m + (end - c.start_m) * i / n)
+            values.append(0.0 if k == 0.0 else curve_resistance_permille(1.0 / k))
+    return starts, values
+
+
+def _merge_steps(a: PiecewiseConstant, starts: list[float], values: list[float]) -> PiecewiseConstant:
+    """The step function ``a + (starts, values)`` (both start at 0)."""
+    cuts = sorted(set(a.starts_m) | set(starts))
+    extra = PiecewiseConstant(tuple(starts), tuple(values))
+    sums = a.at(np.array(cuts)) + extra.at(np.array(cuts))
+    return PiecewiseConstant(tuple(cuts), tuple(float(x) for x in sums))
+
+
+def effective_limits(limit: PiecewiseConstant, length_m: float, max_speed_mps: float | None) -> PiecewiseConstant:
+    """The limit at the head of a train ``length_m`` long: a raise takes effect only once the
+    tail has left the lower limit (each raise moves ``length_m`` on; a restriction shorter
+    than the train merges into the next), capped at the train's own ``max_speed_mps``."""
+    starts, vals = list(limit.starts_m), list(limit.values)
+    if length_m > 0:
+        cuts = sorted({s for s in starts} | {s + length_m for s in starts[1:]})
+        # the head at x sees the lowest limit on [x - length, x]
+        lows = [float(limit.minimum(np.array([max(x - length_m, 0.0)]), np.array([x]))[0]) for x in cuts]
+        starts, vals = [], []
+        for x, v in zip(cuts, lows, strict=True):
+            if not vals or v != vals[-1]:
+                starts.append(x)
+                vals.append(v)
+    if max_speed_mps is not None:
+        vals = [min(v, max_speed_mps) for v in vals]
+    keep = [0] + [i for i in range(1, len(vals)) if vals[i] != vals[i - 1]]
+    return PiecewiseConstant(tuple(starts[i] for i in keep), tuple(vals[i] for i in keep))
 
 
 def make_track(spec: ScenarioSpec) -> Track:
+    """The track as the train's head sees it: gradients with the curve resistance added
+    (an equivalent gradient), speed limits held for the train's length and capped at its
+    maximum speed."""
     t = spec.track
-    return Track(
-        length_m=t.length_m,
-        gradient=PiecewiseConstant(
-            tuple(g.start_m for g in t.gradients),
-            tuple(float(np.sin(np.arctan(g.gradient_permille / 1000.0))) for g in t.gradients),
-        ),
-        speed_limit=PiecewiseConstant(
-            tuple(s.start_m for s in t.speed_limits), tuple(s.limit_mps for s in t.speed_limits)
-        ),
+    gradient = PiecewiseConstant(
+        tuple(g.start_m for g in t.gradients),
+        tuple(float(np.sin(np.arctan(g.gradient_permille / 1000.0))) for g in t.gradients),
     )
+    if t.curvatures:
+        starts, permille = _curve_profile(spec)
+        gradient = _merge_steps(gradient, starts, [w / 1000.0 for w in permille])
+    limits = PiecewiseConstant(tuple(s.start_m for s in t.speed_limits), tuple(s.limit_mps for s in t.speed_limits))
+    limits = effective_limits(limits, spec.train.length_m, spec.train.max_speed_mps)
+    return Track(length_m=t.length_m, gradient=gradient, speed_limit=limits)
 
 
 @dataclass
@@ -151,10 +227,12 @@ def _build_nonconvex(
         budget_s=ctl.solve_budget_s,
         braking_reserve=ctl.braking_reserve,
         braking_rate_reserve=ctl.braking_rate_reserve,
+        energy_at=ctl.energy_at,
+        speed_margin_mps=ctl.speed_margin_mps,
     )
     aim = sch.destination_m - ctl.aim_short_m
     formulation = NonconvexFormulation(
-        model, track, aim, sim.period_s, n_cc, "traction" if diff >= 0 else "braking", settings
+        model, track, aim, sim.period_s, n_cc, "traction" if diff >= 0 else "braking", settings, origin_m=sch.origin_m
     )
     mileposts = np.linspace(sch.origin_m, aim, ctl.mileposts)
     controller = Algorithm2Controller(

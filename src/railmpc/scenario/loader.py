@@ -9,12 +9,12 @@ from typing import Any
 import tomli_w
 from pydantic import ValidationError
 
+from railmpc.scenario import ttobench
 from railmpc.scenario.builtins import BUILTINS
+from railmpc.scenario.errors import ScenarioError
 from railmpc.scenario.schema import ScenarioSpec
 
-
-class ScenarioError(ValueError):
-    """Bad scenario input; the message is one line naming the file, field and problem."""
+__all__ = ["ScenarioError", "builtin_names", "expand_ttobench", "load_scenario", "scenario_from_dict"]
 
 
 def _format_validation(source: str, err: ValidationError) -> str:
@@ -32,8 +32,39 @@ def _format_validation(source: str, err: ValidationError) -> str:
     return f"{source}: {field}{msg}{tail}"
 
 
-def scenario_from_dict(data: dict[str, Any], source: str) -> ScenarioSpec:
-    """Validate ``data``; errors name ``source``, the field and the problem."""
+def expand_ttobench(data: dict[str, Any], source: str, base: Path | None) -> dict[str, Any]:
+    """``data`` with its TTOBench references read in: ``train.ttobench``, ``track.ttobench``
+    (a file path, relative to ``base``, or a shipped id) and ``schedule.journey``. The
+    scenario's own keys in those tables complete or override what the files give."""
+    out = dict(data)
+    track_id: str | None = None
+    for section, kind, reader in (("train", "trains", ttobench.read_train), ("track", "tracks", ttobench.read_track)):
+        table = out.get(section)
+        if not isinstance(table, dict) or "ttobench" not in table:
+            continue
+        rest = dict(table)
+        ref = rest.pop("ttobench")
+        if not isinstance(ref, str):
+            raise ScenarioError(f"{source}: {section}.ttobench: expected a file path or a TTOBench id, got {ref!r}")
+        path = ttobench.resolve(ref, kind, base)
+        out[section] = {**reader(path), **rest}
+        if section == "track":
+            track_id = ttobench.track_id(path)
+    sched = out.get("schedule")
+    if isinstance(sched, dict) and "journey" in sched:
+        rest = dict(sched)
+        ref = rest.pop("journey")
+        if not isinstance(ref, str):
+            raise ScenarioError(f"{source}: schedule.journey: expected a file path or a TTOBench id, got {ref!r}")
+        out["schedule"] = {"timing_points": ttobench.read_journey(ttobench.resolve(ref, "journeys", base), track_id)}
+        out["schedule"].update(rest)
+    return out
+
+
+def scenario_from_dict(data: dict[str, Any], source: str, base: Path | None = None) -> ScenarioSpec:
+    """Validate ``data`` (TTOBench references resolved against ``base``); errors name
+    ``source``, the field and the problem."""
+    data = expand_ttobench(data, source, base)
     try:
         return ScenarioSpec.model_validate(data)
     except ValidationError as err:
@@ -50,7 +81,7 @@ def load_scenario(ref: str | Path) -> ScenarioSpec:
             raise ScenarioError(f"{path}: not valid TOML: {err}") from None
         except (OSError, UnicodeDecodeError) as err:
             raise ScenarioError(f"{path}: cannot read: {err}") from None
-        return scenario_from_dict(data, str(path))
+        return scenario_from_dict(data, str(path), path.parent)
     name = str(ref)
     if name in BUILTINS:
         return scenario_from_dict(BUILTINS[name](), f"built-in {name}")

@@ -1,0 +1,220 @@
+"""Whole-line journeys: a TTOBench timetable run section after section in closed loop.
+
+Each section is one closed-loop trip (:func:`railmpc.api.run`) from where the train
+actually came to rest to the next stop. It departs at the departure point's earliest time,
+or after the least dwell if it arrived late; its arrival window is the arrival point's,
+measured from that departure (the thesis's t_min(s) / t_max(s) of Eq. 4.1.2.8 at the stop).
+Noise seeds differ per section (``simulation.seed + section index``).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from railmpc.api import RunResult, run
+from railmpc.planning.sections import Section, scenario_sections
+from railmpc.plant import Measurement
+from railmpc.scenario.loader import ScenarioError, scenario_from_dict
+from railmpc.scenario.schema import ScenarioSpec
+
+ARRIVAL_TOLERANCE_S = 1e-6
+
+
+@dataclass(frozen=True)
+class SectionRun:
+    """One section of a journey: its schedule, when it left, and its closed-loop run (in
+    the section's own time, 0 at departure)."""
+
+    index: int
+    section: Section
+    depart_s: float  # from the journey's start
+    result: RunResult
+    wall_s: float
+
+    @property
+    def arrival_s(self) -> float:
+        return self.depart_s + self.result.metrics.trip_time_s
+
+    @property
+    def on_time(self) -> bool:
+        sec = self.section
+        return sec.arrive_min_s - ARRIVAL_TOLERANCE_S <= self.arrival_s <= sec.arrive_max_s + ARRIVAL_TOLERANCE_S
+
+    def to_dict(self) -> dict[str, Any]:
+        m = self.result.metrics
+        sec = self.section
+        return {
+            "index": self.index,
+            "from_m": sec.from_m,
+            "to_m": sec.to_m,
+            "started_at_m": self.result.log.s_m[0] if self.result.log.s_m.size else sec.from_m,
+            "depart_s": self.depart_s,
+            "arrival_s": self.arrival_s,
+            "window_s": [sec.arrive_min_s, sec.arrive_max_s if math.isfinite(sec.arrive_max_s) else None],
+            "on_time": self.on_time,
+            "running_time_s": m.trip_time_s,
+            "stop_error_m": m.stop_error_m,
+            "max_overspeed_mps": m.max_overspeed_mps,
+            "energy_j": m.energy_j,
+            "energy_kwh": m.energy_kwh,
+            "status": m.status,
+            "solves": m.solves,
+            "failed_solves": m.failed_solves,
+            "budget_exceeded": m.budget_exceeded,
+            "solve_time_median_s": m.solve_time_median_s,
+            "solve_time_max_s": m.solve_time_max_s,
+            "creeps": m.creeps,
+            "both_applied_s": m.both_applied_s,
+            "wall_s": self.wall_s,
+        }
+
+
+@dataclass(frozen=True)
+class JourneyResult:
+    spec: ScenarioSpec
+    sections: list[SectionRun]
+
+    @property
+    def arrived(self) -> bool:
+        return all(s.result.metrics.status == "arrived" for s in self.sections) and len(self.sections) == len(
+            scenario_sections(self.spec)
+        )
+
+    def to_dict(self) -> dict[str, Any]:
+        secs = [s.to_dict() for s in self.sections]
+        errors = [abs(s["stop_error_m"]) for s in secs]
+        return {
+            "scenario": self.spec.name,
+            "status": "arrived" if self.arrived else "timeout",
+            "sections_run": len(secs),
+            "final_position_m": self.sections[-1].result.metrics.final_position_m if secs else math.nan,
+            "arrival_s": self.sections[-1].arrival_s if secs else math.nan,
+            "max_abs_stop_error_m": max(errors) if errors else math.nan,
+            "stops_within_0_3_m": sum(e <= 0.3 for e in errors),
+            "arrivals_on_time": sum(s["on_time"] for s in secs),
+            "max_overspeed_mps": max(s["max_overspeed_mps"] for s in secs) if secs else math.nan,
+            "energy_j": sum(s["energy_j"] for s in secs),
+            "energy_kwh": sum(s["energy_kwh"] for s in secs),
+            "solves": sum(s["solves"] for s in secs),
+            "failed_solves": sum(s["failed_solves"] for s in secs),
+            "solve_time_max_s": max(s["solve_time_max_s"] for s in secs) if secs else math.nan,
+            "wall_s": sum(s["wall_s"] for s in secs),
+            "sections": secs,
+        }
+
+
+def section_spec(spec: ScenarioSpec, index: int, sec: Section, start_m: float, depart_s: float) -> ScenarioSpec:
+    """The single trip of section ``index``: from ``start_m`` (where the train rests) to the
+    section's stop, its arrival window measured from ``depart_s``."""
+    data = spec.model_dump(mode="json", exclude_none=True)
+    data["name"] = f"{spec.name}-section-{index + 1}"
+    latest = sec.arrive_max_s - depart_s if math.isfinite(sec.arrive_max_s) else 1e6
+    earliest = max(sec.arrive_min_s - depart_s, 0.0)
+    if latest <= earliest:  # departed too late to be on time: the window is lost, arrive soonest
+        earliest, latest = 0.0, max(latest, 1.0)
+    allowance = data.get("controller", {}).get("arrival_allowance_s", 0.0)
+    if latest - allowance <= earliest:
+        data.setdefault("controller", {})["arrival_allowance_s"] = 0.0
+    data["schedule"] = {
+        "origin_m": start_m,
+        "destination_m": sec.to_m,
+        "arrival_min_s": earliest,
+        "arrival_max_s": latest,
+    }
+    sim = data.setdefault("simulation", {})
+    sim["seed"] = int(sim.get("seed", 0)) + index
+    sim.pop("timeout_s", None)
+    try:
+        return scenario_from_dict(data, f"{spec.name} section {index + 1}")
+    except ScenarioError as e:
+        raise ScenarioError(f"{spec.name}: section {index + 1} ({sec.from_m:g}-{sec.to_m:g} m): {e}") from None
+
+
+def run_journey(
+    spec: ScenarioSpec,
+    on_period: Callable[[int, Measurement], None] | None = None,
+    on_section: Callable[[SectionRun], None] | None = None,
+) -> JourneyResult:
+    """Run every section of ``spec``'s journey in closed loop; a section that does not come
+    to rest in time ends the journey (the sections run so far are kept)."""
+    sections = scenario_sections(spec)
+    runs: list[SectionRun] = []
+    start_m, arrived_s = sections[0].from_m, 0.0
+    for i, sec in enumerate(sections):
+        depart = sec.depart_s if i == 0 else max(sec.depart_s, arrived_s + sec.min_dwell_s)
+        sub = section_spec(spec, i, sec, start_m, depart)
+
+        def tick(y: Measurement, i: int = i) -> None:
+            if on_period is not None:
+                on_period(i, y)
+
+        t0 = time.perf_counter()
+        res = run(sub, on_period=tick)
+        done = SectionRun(i, sec, depart, res, time.perf_counter() - t0)
+        runs.append(done)
+        if on_section is not None:
+            on_section(done)
+        if res.metrics.status != "arrived":
+            break
+        start_m, arrived_s = res.metrics.final_position_m, done.arrival_s
+    return JourneyResult(spec, runs)
+
+
+def journey_trajectory(result: JourneyResult) -> dict[str, np.ndarray]:
+    """The whole journey's periods in journey time: section, t, s, v, forces, limit."""
+    cols: dict[str, list[np.ndarray]] = {k: [] for k in ("section", "t_s", "s_m", "v_mps", "force_n", "limit")}
+    for r in result.sections:
+        log = r.result.log
+        cols["section"].append(np.full(log.t_s.size, r.index))
+        cols["t_s"].append(log.t_s + r.depart_s)
+        cols["s_m"].append(log.s_m)
+        cols["v_mps"].append(log.v_mps)
+        cols["force_n"].append(log.traction_applied_n - log.braking_applied_n)
+        cols["limit"].append(log.speed_limit_mps)
+    return {k: np.concatenate(v) if v else np.zeros(0) for k, v in cols.items()}
+
+
+def journey_csv(result: JourneyResult) -> str:
+    """Every control period of every section: section index, journey time, then the
+    section's own trajectory columns (:data:`railmpc.api.TRAJECTORY_COLUMNS`)."""
+    from railmpc.api import trajectory_csv
+
+    lines: list[str] = []
+    for r in result.sections:
+        body = trajectory_csv(r.result.log).splitlines()
+        if not lines:
+            lines.append("section,journey_t_s," + body[0])
+        for row, t in zip(body[1:], r.result.log.t_s, strict=True):
+            lines.append(f"{r.index},{t + r.depart_s:.6g},{row}")
+    return "\n".join(lines) + "\n"
+
+
+def write_journey_outputs(result: JourneyResult, out_dir: Any, figures: bool = True) -> list[Any]:
+    """metrics.json (the journey's KPIs and a ``sections`` list), trajectory.csv,
+    scenario.toml and, with ``figures``, journey.png (speed and time against position) and
+    solve_times.png. Each file is written under a temporary name, renamed when complete."""
+    import json
+    from pathlib import Path
+
+    from railmpc.api import write_atomic
+    from railmpc.scenario import scenario_to_toml
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = [out / "metrics.json", out / "trajectory.csv", out / "scenario.toml"]
+    d = result.to_dict()
+    clean = json.loads(json.dumps(d, default=float).replace("NaN", "null").replace("Infinity", "null"))
+    write_atomic(paths[0], json.dumps(clean, indent=2) + "\n")
+    write_atomic(paths[1], journey_csv(result))
+    write_atomic(paths[2], scenario_to_toml(result.spec))
+    if figures and result.sections:
+        from railmpc.report.line import journey_figures
+
+        paths += journey_figures(result, out)
+    return paths

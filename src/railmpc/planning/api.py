@@ -1,0 +1,203 @@
+"""``railmpc runtime`` and ``railmpc plan`` as function calls: every section of a scenario's
+schedule, planned or bounded, and their files (JSON, CSV, a figure of the whole line)."""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from railmpc.api import write_atomic
+from railmpc.planning.planner import Objective, PlannedSection, PlanRequest, plan
+from railmpc.planning.runtime import Envelope, max_effort
+from railmpc.planning.sections import Section, scenario_sections
+from railmpc.report.line import Profile, line_figure, save_line_figure
+from railmpc.scenario.build import make_track, make_train
+from railmpc.scenario.schema import ScenarioSpec
+
+
+def _finite(x: float) -> float | None:
+    return x if math.isfinite(x) else None
+
+
+@dataclass(frozen=True)
+class RuntimeReport:
+    spec: ScenarioSpec
+    sections: list[tuple[Section, Envelope]]
+
+    @property
+    def total_s(self) -> float:
+        return sum(env.running_time_s for _, env in self.sections)
+
+    def to_dict(self) -> dict[str, object]:
+        return {
+            "scenario": self.spec.name,
+            "method": "max-effort envelope (full traction forwards, full braking backwards)",
+            "sections": [
+                {
+                    "from_m": sec.from_m,
+                    "to_m": sec.to_m,
+                    "min_running_time_s": env.running_time_s,
+                    "allowance_s": _finite(sec.allowance_s),
+                    "max_speed_mps": float(env.v_mps.max()),
+                }
+                for sec, env in self.sections
+            ],
+            "total_s": self.total_s,
+        }
+
+
+def min_running_times(spec: ScenarioSpec, step_m: float = 1.0) -> RuntimeReport:
+    """The max-effort minimum running time of every section of ``spec``."""
+    train, track = make_train(spec.train), make_track(spec)
+    return RuntimeReport(
+        spec, [(sec, max_effort(train, track, sec.from_m, sec.to_m, step_m=step_m)) for sec in scenario_sections(spec)]
+    )
+
+
+def _profile_csv(rows: list[tuple[int, object, object, object, object]], header: list[str]) -> str:
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(header)
+    for r in rows:
+        w.writerow([r[0], *(f"{float(x):.6g}" for x in r[1:])])  # type: ignore[arg-type]
+    return buf.getvalue()
+
+
+def write_runtime(report: RuntimeReport, out_dir: Path, figures: bool = True) -> list[Path]:
+    """runtime.json, runtime.csv (section, s, v, t of each envelope) and runtime.png."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    paths = [out_dir / "runtime.json", out_dir / "runtime.csv"]
+    write_atomic(paths[0], json.dumps(report.to_dict(), indent=2) + "\n")
+    rows = [
+        (i, s, v, t)
+        for i, (_, env) in enumerate(report.sections)
+        for s, v, t in zip(env.s_m[::10], env.v_mps[::10], env.t_s[::10], strict=True)
+    ]
+    write_atomic(paths[1], _profile_csv(rows, ["section", "s_m", "v_mps", "t_s"]))  # type: ignore[arg-type]
+    if figures:
+        spec = report.spec
+        track = make_track(spec)
+        profiles = [
+            Profile("max-effort envelope" if i == 0 else "_", env.s_m, env.v_mps)
+            for i, (_, env) in enumerate(report.sections)
+        ]
+        fig = line_figure(
+            track,
+            profiles,
+            f"{spec.name}: minimum running time {report.total_s:.1f} s (max-effort envelope)",
+            stops_m=[s.from_m for s, _ in report.sections] + [report.sections[-1][0].to_m],
+        )
+        paths.append(save_line_figure(fig, out_dir / "runtime.png"))
+    return paths
+
+
+@dataclass(frozen=True)
+class PlanReport:
+    spec: ScenarioSpec
+    formulation: str
+    objective: Objective
+    sections: list[PlannedSection]
+
+    @property
+    def trip_time_s(self) -> float:
+        return sum(p.trip_time_s for p in self.sections)
+
+    @property
+    def energy_j(self) -> float:
+        return sum(p.energy_j for p in self.sections)
+
+    @property
+    def energy_kwh(self) -> float:
+        return sum(p.energy_kwh for p in self.sections)
+
+    def to_dict(self) -> dict[str, object]:
+        return {
+            "scenario": self.spec.name,
+            "formulation": self.formulation,
+            "objective": self.objective.value,
+            "trip_time_s": self.trip_time_s,
+            "energy_j": self.energy_j,
+            "energy_kwh": self.energy_kwh,
+            "sections": [
+                {
+                    "from_m": p.request.from_m,
+                    "to_m": p.request.to_m,
+                    "running_time_limit_s": p.request.running_time_s,
+                    "trip_time_s": p.trip_time_s,
+                    "late_s": p.late_s,
+                    "energy_j": p.energy_j,
+                    "regenerated_j": p.regenerated_j,
+                    "energy_kwh": p.energy_kwh,
+                    "status": p.status.value,
+                    "intervals": p.request.intervals,
+                    "build_s": p.build_s,
+                    "solve_s": p.solve_s,
+                    "relaxation_gap": _finite(p.relaxation_gap),
+                }
+                for p in self.sections
+            ],
+        }
+
+
+def plan_scenario(
+    spec: ScenarioSpec,
+    formulation: str = "convex",
+    objective: Objective = Objective.MIN_TIME,
+    running_time_s: float | None = None,
+    energy_weight_s_per_kwh: float = 0.0,
+    intervals: int = 300,
+    v_start_mps: float = 0.0,
+    v_end_mps: float = 0.0,
+) -> PlanReport:
+    """Plan every section of ``spec`` (``running_time_s``: of each section; default the
+    schedule's allowance). ``v_start`` applies to the first section, ``v_end`` to the last."""
+    train, track = make_train(spec.train), make_track(spec)
+    secs = scenario_sections(spec)
+    out = []
+    for i, sec in enumerate(secs):
+        limit = running_time_s if running_time_s is not None else _finite(sec.allowance_s)
+        req = PlanRequest(
+            sec.from_m,
+            sec.to_m,
+            objective,
+            limit,
+            energy_weight_s_per_kwh,
+            v_start_mps if i == 0 else 0.0,
+            v_end_mps if i == len(secs) - 1 else 0.0,
+            intervals,
+        )
+        out.append(plan(train, track, req, formulation))
+    return PlanReport(spec, formulation, objective, out)
+
+
+def write_plan(report: PlanReport, out_dir: Path, figures: bool = True) -> list[Path]:
+    """plan.json, plan.csv (section, s, t, v, force at the nodes) and plan.png."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    paths = [out_dir / "plan.json", out_dir / "plan.csv"]
+    write_atomic(paths[0], json.dumps(report.to_dict(), indent=2) + "\n")
+    rows = []
+    for i, p in enumerate(report.sections):
+        # the convex plan's force holds from its node to the next (the last node has none)
+        f = p.force_n if p.force_n.size == p.s_m.size else np.append(p.force_n, np.nan)
+        rows += [(i, s, t, v, x) for s, t, v, x in zip(p.s_m, p.t_s, p.v_mps, f, strict=True)]
+    write_atomic(paths[1], _profile_csv(rows, ["section", "s_m", "t_s", "v_mps", "force_n"]))
+    if figures:
+        spec = report.spec
+        profiles = [
+            Profile(f"{report.formulation} {report.objective.value}" if i == 0 else "_", p.s_m, p.v_mps, p.force_n)
+            for i, p in enumerate(report.sections)
+        ]
+        title = (
+            f"{spec.name}: {report.formulation} plan, {report.objective.value}: {report.trip_time_s:.1f} s, "
+            f"{report.energy_kwh:.2f} kWh at the pantograph"
+        )
+        stops = [p.request.from_m for p in report.sections] + [report.sections[-1].request.to_m]
+        fig = line_figure(make_track(spec), profiles, title, stops)
+        paths.append(save_line_figure(fig, out_dir / "plan.png"))
+    return paths

@@ -1,0 +1,233 @@
+"""The open-loop planner: one optimal trajectory per section, no plant and no delays.
+
+Either formulation plans from a speed at one stop to a speed at the next (default: rest to
+rest), with the objective
+
+- ``min-time``: the running time;
+- ``min-energy``: the energy at the pantograph (traction / eta_trk less eta_reg times the
+  electric brake's share of the braking) within a running time;
+- ``mixed``: running time [s] + ``energy_weight_s_per_kwh`` * pantograph energy [kWh].
+
+The convex planner is the position-domain SOCP of :mod:`railmpc.formulations.convex` on N
+intervals; the nonconvex one is the tau-domain NLP of :mod:`railmpc.formulations.nonconvex`
+on N equal time steps (no time region: the plan is not delayed).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, replace
+from enum import StrEnum
+
+import numpy as np
+from numpy.typing import NDArray
+
+from railmpc.closed_loop import pantograph_kwh
+from railmpc.formulations.base import SolveStatus
+from railmpc.formulations.nonconvex import NonconvexFormulation, NonconvexSettings
+from railmpc.planning.runtime import max_effort
+from railmpc.planning.socp import plan_socp
+from railmpc.track import Track
+from railmpc.train import Train
+
+FloatArray = NDArray[np.float64]
+
+
+class Objective(StrEnum):
+    MIN_TIME = "min-time"
+    MIN_ENERGY = "min-energy"
+    MIXED = "mixed"
+
+
+@dataclass(frozen=True)
+class PlanRequest:
+    """Args:
+    from_m, to_m: the section [m].
+    objective: what to minimise.
+    running_time_s: min-energy and mixed: the latest arrival after departure [s] (None: no
+        limit; min-energy then needs one).
+    energy_weight_s_per_kwh: mixed: seconds one kWh at the pantograph is worth.
+    v_start_mps, v_end_mps: speeds at the two ends [m/s].
+    intervals: N, the position intervals (convex) or time steps (nonconvex).
+    """
+
+    from_m: float
+    to_m: float
+    objective: Objective = Objective.MIN_TIME
+    running_time_s: float | None = None
+    energy_weight_s_per_kwh: float = 0.0
+    v_start_mps: float = 0.0
+    v_end_mps: float = 0.0
+    intervals: int = 300
+
+
+@dataclass(frozen=True)
+class PlannedSection:
+    """One section's optimal trajectory; ``force_n[i]`` acts between nodes i and i + 1
+    (convex), or is the force at node i (nonconvex, linear in time between nodes)."""
+
+    request: PlanRequest
+    formulation: str
+    status: SolveStatus
+    s_m: FloatArray
+    t_s: FloatArray
+    v_mps: FloatArray
+    force_n: FloatArray
+    energy_j: float  # traction work at the wheel
+    regenerated_j: float  # braking work the electric brake takes, at the wheel
+    energy_kwh: float  # at the pantograph
+    build_s: float
+    solve_s: float
+    relaxation_gap: float  # convex: max |rho v_bar - 1|; NaN for the nonconvex planner
+    late_s: float  # planned arrival past the running time (0 if met)
+
+    @property
+    def trip_time_s(self) -> float:
+        return float(self.t_s[-1] - self.t_s[0])
+
+    @property
+    def ok(self) -> bool:
+        return self.status in (SolveStatus.OPTIMAL, SolveStatus.INACCURATE)
+
+
+class PlanError(ValueError):
+    """The planner could not produce a trajectory (the message says why)."""
+
+
+def plan_convex(train: Train, track: Track, req: PlanRequest) -> PlannedSection:
+    """The SOCP planner of :mod:`railmpc.planning.socp` (delays and rate limits play no part
+    in an open-loop plan)."""
+    build0 = time.perf_counter()
+    model = replace(train, traction_delay_s=0.0, braking_delay_s=0.0)
+    nodes = plan_nodes(track, req.from_m, req.to_m, req.intervals)
+    if req.objective is Objective.MIN_TIME:
+        w_t, w_e = 1.0, 1e-9 / 3.6e6  # (a tie-break: no traction and braking at once)
+    elif req.objective is Objective.MIN_ENERGY:
+        w_t, w_e = 0.0, 1.0 / 3.6e6
+    else:
+        w_t, w_e = 1.0, req.energy_weight_s_per_kwh / 3.6e6
+    limit = req.running_time_s if req.running_time_s is not None else math.inf
+    if req.objective is Objective.MIN_TIME:
+        limit = math.inf
+    # (a coarse envelope is enough for a tangent point)
+    env = max_effort(model, track, req.from_m, req.to_m, req.v_start_mps, req.v_end_mps, (req.to_m - req.from_m) / 2000)
+    mid = 0.5 * (nodes[:-1] + nodes[1:])
+    e_hat = np.interp(mid, env.s_m, env.v_mps) ** 2  # the first tangent point of the Davis a1 v term
+    build_s = time.perf_counter() - build0
+    try:
+        res = plan_socp(model, track, nodes, req.v_start_mps, req.v_end_mps, w_t, w_e, limit, e_hat)
+    except ValueError as e:
+        raise PlanError(str(e)) from None
+    if not res.ok:
+        raise PlanError(f"the convex planner failed on {req.from_m:g}-{req.to_m:g} m: Clarabel {res.status}")
+    trk = float(np.sum(np.maximum(res.force_n, 0.0) * np.diff(nodes)))
+    regen = float(np.sum(np.minimum(res.electric_braking_n, np.maximum(-res.force_n, 0.0)) * np.diff(nodes)))
+    late = max(0.0, float(res.t_s[-1]) - limit) if math.isfinite(limit) else 0.0
+    status = SolveStatus.OPTIMAL if res.status == "Solved" else SolveStatus.INACCURATE
+    return PlannedSection(
+        req, "convex", status, res.s_m, res.t_s, res.v_mps, res.force_n, trk, regen,
+        pantograph_kwh(model, trk, regen), build_s, res.solve_s, res.relaxation_gap, late,
+    )  # fmt: skip
+
+
+def plan_nodes(track: Track, from_m: float, to_m: float, intervals: int) -> FloatArray:
+    """``intervals`` equal intervals over [from_m, to_m], each split where a speed limit or
+    a gradient changes (so that every interval has one limit and one gradient: the limit
+    at a node is then the lower of its two intervals' only at a real change)."""
+    grid = np.linspace(from_m, to_m, intervals + 1)
+    cuts = [x for x in (*track.speed_limit.starts_m, *track.gradient.starts_m) if from_m + 0.5 < x < to_m - 0.5]
+    nodes = np.unique(np.concatenate((grid, cuts)))
+    # drop grid nodes closer than a tenth of an interval to a cut (no sliver intervals)
+    gap = 0.1 * (to_m - from_m) / intervals
+    near = np.zeros(nodes.size, dtype=bool)
+    for x in cuts:
+        near |= (np.abs(nodes - x) < gap) & (np.abs(nodes - x) > 1e-9)
+    near[[0, -1]] = False
+    return nodes[~near]
+
+
+def plan_nonconvex(train: Train, track: Track, req: PlanRequest) -> PlannedSection:
+    """The NLP planner on ``req.intervals`` equal time steps, solved by IPOPT from a
+    trapezoid guess."""
+    build0 = time.perf_counter()
+    model = replace(train, traction_delay_s=0.0, braking_delay_s=0.0)
+    limit = req.running_time_s if req.running_time_s is not None else math.inf
+    if req.objective is Objective.MIN_TIME:
+        w_t, w_e = 1.0, 0.0
+    elif req.objective is Objective.MIN_ENERGY:
+        w_t, w_e = 1e-6, 1.0 / 3.6e6
+    else:
+        w_t, w_e = 1.0, req.energy_weight_s_per_kwh / 3.6e6
+    settings = NonconvexSettings(
+        w_t=w_t,
+        w_e=w_e,
+        arrival_max_s=limit if req.objective is not Objective.MIN_TIME else math.inf,
+        budget_s=120.0,
+        max_iter=3000,
+        energy_at="pantograph",
+        final_speed_mps=req.v_end_mps,
+    )
+    form = NonconvexFormulation(model, track, req.to_m, 1.0, 0, "traction", settings, origin_m=req.from_m)
+    form._solver_for(req.intervals)  # the build (CasADi graph, IPOPT instance)
+    form.set_initial_guess(*_envelope_guess(model, track, req, limit))
+    build_s = time.perf_counter() - build0
+    res = form.solve(0.0, req.from_m, req.v_start_mps, req.intervals, np.zeros(0), 0.0)
+    if not res.ok or res.plan is None:
+        raise PlanError(f"the nonconvex planner failed on {req.from_m:g}-{req.to_m:g} m: {res.status.value}")
+    p = res.plan
+    force = p.traction_n - p.braking_n
+    # energies by the trapezoid rule in time over the force knots, speed interpolated
+    v_k = np.interp(p.knots_t, p.t_nodes, p.v_mps)
+    dt = np.diff(p.knots_t)
+    trk_p = np.maximum(force, 0.0) * v_k
+    brk = np.maximum(-force, 0.0)
+    reg_p = (model.regenerated(brk, v_k) if model.regen_max_force_n else np.zeros_like(brk)) * v_k
+    trk = float(np.sum(0.5 * (trk_p[:-1] + trk_p[1:]) * dt))
+    regen = float(np.sum(0.5 * (reg_p[:-1] + reg_p[1:]) * dt))
+    late = max(0.0, p.arrival_s - limit) if math.isfinite(limit) else 0.0
+    f_nodes = np.interp(p.t_nodes, p.knots_t, force)
+    return PlannedSection(
+        req, "nonconvex", res.status, p.s_m, p.t_nodes, p.v_mps, f_nodes, trk, regen,
+        pantograph_kwh(model, trk, regen), build_s, res.solve_time_s, math.nan, late,
+    )  # fmt: skip
+
+
+def _envelope_guess(
+    train: Train, track: Track, req: PlanRequest, limit: float
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """(t, s, v) of the max-effort envelope capped at the one cruising speed that meets the
+    running time (found by bisection): the NLP's first guess, made without the convex
+    planner. (The closed loop's trapezoid guess led IPOPT to plans 170 s late on a 48.5 km
+    run; the envelope slowed down uniformly, to a local optimum 4 % above the convex one on
+    a long climb.)"""
+    env = max_effort(train, track, req.from_m, req.to_m, req.v_start_mps, req.v_end_mps, (req.to_m - req.from_m) / 2000)
+    ds = np.diff(env.s_m)
+
+    def times(v: FloatArray) -> FloatArray:
+        return np.concatenate(([0.0], np.cumsum(2.0 * ds / np.maximum(v[:-1] + v[1:], 1e-6))))
+
+    v = env.v_mps
+    if math.isfinite(limit) and limit > env.running_time_s:
+        lo, hi = 0.05, float(env.v_mps.max())
+        for _ in range(60):
+            cap = 0.5 * (lo + hi)
+            if times(np.minimum(env.v_mps, cap))[-1] > limit:
+                lo = cap
+            else:
+                hi = cap
+        v = np.minimum(env.v_mps, hi)
+    return times(v), env.s_m, v
+
+
+def plan(train: Train, track: Track, req: PlanRequest, formulation: str = "convex") -> PlannedSection:
+    """Plan one section with the ``formulation`` ("convex" or "nonconvex")."""
+    if req.to_m <= req.from_m:
+        raise PlanError(f"a section must run forwards ({req.from_m:g} -> {req.to_m:g} m)")
+    if req.objective is Objective.MIN_ENERGY and req.running_time_s is None:
+        raise PlanError("minimum energy needs a running time (the energy falls as the running time grows)")
+    if formulation == "convex":
+        return plan_convex(train, track, req)
+    if formulation == "nonconvex":
+        return plan_nonconvex(train, track, req)
+    raise PlanError(f"unknown formulation {formulation!r} (convex or nonconvex)")

@@ -1,0 +1,237 @@
+"""The open-loop planner's convex program: an SOCP in the position domain on v^2, solved by
+Clarabel. It is not the thesis's Eq. (5.2.1), which plans the traction *impulse* gamma =
+F / (m v): the work F ds is not convex in that form. Here the force is the variable and the
+work is linear in it, as in the convex eco-driving formulations of the literature.
+
+Per interval k of length ds (nodes k, k + 1), per kilogram of inertia::
+
+    (b_{k+1} - b_k) / (2 ds) = f_k - u_k - a0 - a1 w_k - a2 (b_k + b_{k+1}) / 2 + g_k     b = v^2
+    sigma_k <= sqrt(b_k)          (cone: sigma^2 <= b)
+    rho_k (sigma_k + sigma_{k+1}) >= 2                     (cone; the time of the interval is ds rho)
+    0 <= f_k <= F_max,   f_k <= P rho_k                    (traction: force and power)
+    0 <= r_k <= u_k <= B_max,  u_k - r_k <= F_pn,  r_k <= F_reg,  r_k <= P_reg rho_k   (brakes)
+    b_k <= v_max(s_k)^2
+
+``f`` is traction, ``u`` braking, ``r`` its electric share. The energy at the pantograph is
+``m sum ds (f_k / eta_trk - eta_reg r_k)``: exact for a constant force over the interval.
+``2 / (v_k + v_{k+1})`` is the exact inverse mean speed of a constant acceleration; the
+cones hold it as an inequality, tight wherever time has a price (the gap is reported).
+The Davis term ``a1 v`` (small beside ``a2 v^2``) is linear in b only by its tangent
+``w_k = sqrt(E) / 2 + E / (2 sqrt(E))`` at the mean ``E`` of a previous plan's (b_k + b_{k+1}) / 2
+(the max-effort envelope's first); the program is solved again from its own plan until the
+speeds settle (two or three solves).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import clarabel
+import numpy as np
+import scipy.sparse as sp
+from numpy.typing import NDArray
+
+from railmpc.track import Track
+from railmpc.train import EnvelopeKind, Train
+
+FloatArray = NDArray[np.float64]
+
+MAX_SOLVES = 8
+
+
+@dataclass(frozen=True)
+class SocpResult:
+    ok: bool
+    status: str
+    s_m: FloatArray
+    v_mps: FloatArray
+    t_s: FloatArray
+    force_n: FloatArray  # signed, per interval
+    electric_braking_n: FloatArray  # per interval
+    solve_s: float  # Clarabel's time, all solves
+    solves: int
+    relaxation_gap: float  # max |rho_k (v_k + v_{k+1}) / 2 - 1|
+    late_s: float
+
+
+def plan_socp(
+    train: Train,
+    track: Track,
+    nodes: FloatArray,
+    v_start: float,
+    v_end: float,
+    w_time: float,
+    w_energy: float,
+    running_time_s: float,
+    e_hat: FloatArray,
+) -> SocpResult:
+    """Minimise ``w_time * T + w_energy * E_pantograph [J]`` from ``v_start`` to ``v_end``
+    [m/s] over ``nodes`` [m], arriving within ``running_time_s`` (inf: no limit; soft, the
+    lateness priced far above either term). ``e_hat``: a first guess of the mean v^2 of each
+    interval (the Davis a1 v tangent)."""
+    env = train.traction
+    if env.kind not in (EnvelopeKind.CONSTANT, EnvelopeKind.CONSTANT_POWER):
+        raise ValueError(
+            f"the convex planner takes constant or constant-power traction (got {env.kind.value}); "
+            "use --formulation nonconvex"
+        )
+    n = nodes.size - 1
+    m = train.inertial_mass_kg
+    ds = np.diff(nodes)
+    a0, a1, a2 = train.davis_a_n / m, train.davis_b_n_per_mps / m, train.davis_c_n_per_mps2 / m
+    grade = track.mean_grade_force(nodes[:-1], nodes[1:], 1.0) * train.gravity_share
+    lo = np.concatenate(([nodes[0]], nodes[:-1]))
+    hi = np.concatenate((nodes[1:], [nodes[-1]]))
+    vmax = track.speed_limit.minimum(lo, hi)
+    if v_start > vmax[0] + 1e-9 or v_end > vmax[-1] + 1e-9:
+        raise ValueError("the start or end speed is above the speed limit there")
+    f_cap = env.max_force_n / m
+    power = None if env.kind is EnvelopeKind.CONSTANT or env.power_w is None else env.power_w / m
+    b_cap = train.max_braking_force_n / m
+    regen = train.regen_max_force_n is not None and train.regen_efficiency > 0.0
+    pn = train.pneumatic_max_force_n / m
+    # columns
+    ib, isg = 0, n + 1
+    i_f, i_u, i_r, i_rho = 2 * (n + 1), 2 * (n + 1) + n, 2 * (n + 1) + 2 * n, 2 * (n + 1) + 3 * n
+    i_late = 2 * (n + 1) + 4 * n
+    nx = i_late + 1
+    k = np.arange(n)
+    # cost: seconds and joules as weighted, then scaled so that the largest entry is 1
+    q = np.zeros(nx)
+    q[i_rho + k] = (w_time + 1e-9) * ds
+    if w_energy > 0:
+        q[i_f + k] = w_energy * m * ds / train.traction_efficiency
+        if regen:
+            q[i_r + k] = -w_energy * m * ds * train.regen_efficiency
+    q /= float(np.max(np.abs(q)))
+    q[i_late] = 1e3 * float(np.sum(np.abs(q)))  # a late plan only when no plan is on time
+    P = sp.csc_matrix((nx, nx))
+    # rows that do not change between solves
+    rows_in: list[tuple[NDArray[np.int64], NDArray[np.int64], FloatArray, FloatArray]] = []
+
+    def ineq(
+        cols: list[NDArray[np.int64]], vals: list[FloatArray | float], rhs: FloatArray | float, count: int
+    ) -> None:
+        r = np.arange(count)
+        rr = np.concatenate([r] * len(cols))
+        cc = np.concatenate(cols)
+        vv = np.concatenate([np.broadcast_to(np.asarray(v, dtype=float), (count,)) for v in vals])
+        rows_in.append((rr, cc, vv, np.broadcast_to(np.asarray(rhs, dtype=float), (count,)).copy()))
+
+    ineq([i_f + k], [-1.0], 0.0, n)  # f >= 0
+    ineq([i_f + k], [1.0], f_cap, n)
+    if power is not None:
+        ineq([i_f + k, i_rho + k], [1.0, -power], 0.0, n)  # f <= P rho
+    ineq([i_u + k], [1.0], b_cap, n)
+    ineq([i_r + k], [-1.0], 0.0, n)  # r >= 0
+    ineq([i_r + k, i_u + k], [1.0, -1.0], 0.0, n)  # r <= u
+    if regen:
+        assert train.regen_max_force_n is not None
+        ineq([i_u + k, i_r + k], [1.0, -1.0], pn, n)  # the pneumatic share
+        ineq([i_r + k], [1.0], train.regen_max_force_n / m, n)
+        if train.regen_power_w is not None:
+            ineq([i_r + k, i_rho + k], [1.0, -train.regen_power_w / m], 0.0, n)
+    else:
+        ineq([i_r + k], [1.0], 0.0, n)  # no electric brake: r = 0
+    node = np.arange(n + 1)
+    ineq([ib + node], [1.0], vmax**2, n + 1)
+    ineq([ib + node], [-1.0], 0.0, n + 1)
+    ineq([isg + node], [-1.0], 0.0, n + 1)
+    ineq([i_late + np.zeros(1, dtype=np.int64)], [-1.0], 0.0, 1)
+    limit = running_time_s if math.isfinite(running_time_s) else 1e6
+    rows_in.append(
+        (
+            np.zeros(n + 1, dtype=np.int64),
+            np.concatenate((i_rho + k, [i_late])),
+            np.concatenate((ds, [-1.0])),
+            np.array([limit]),
+        )
+    )
+    # cones: sigma_k^2 <= b_k  ->  (b_k + 1, 2 sigma_k, b_k - 1) in SOC
+    cr, cc, cv, cb = [], [], [], []
+    for j in range(n + 1):
+        base = 3 * j
+        cr += [base, base + 1, base + 2]
+        cc += [ib + j, isg + j, ib + j]
+        cv += [-1.0, -2.0, -1.0]
+        cb += [1.0, 0.0, -1.0]
+    # rho_k (sigma_k + sigma_{k+1}) >= 2  ->  (rho + sig, 2 sqrt 2, rho - sig) in SOC
+    off = 3 * (n + 1)
+    for j in range(n):
+        base = off + 3 * j
+        cr += [base, base, base, base + 2, base + 2, base + 2]
+        cc += [i_rho + j, isg + j, isg + j + 1, i_rho + j, isg + j, isg + j + 1]
+        cv += [-1.0, -1.0, -1.0, -1.0, 1.0, 1.0]
+        cb += [0.0, 2.0 * math.sqrt(2.0), 0.0]
+    n_cone = (n + 1) + n
+    cone_A = sp.csr_matrix((cv, (cr, cc)), shape=(3 * n_cone, nx))
+    cone_b = np.array(cb)
+    r_all, c_all, v_all, b_all = [], [], [], []
+    row = 0
+    for rr, ccol, vv, bb in rows_in:
+        r_all.append(rr + row)
+        c_all.append(ccol)
+        v_all.append(vv)
+        b_all.append(bb)
+        row += bb.size
+    in_A = sp.csr_matrix((np.concatenate(v_all), (np.concatenate(r_all), np.concatenate(c_all))), shape=(row, nx))
+    in_b = np.concatenate(b_all)
+    settings = clarabel.DefaultSettings()
+    settings.verbose = False
+    settings.tol_gap_abs = settings.tol_gap_rel = settings.tol_feas = 1e-8
+    e_lin = np.maximum(np.asarray(e_hat, dtype=float), 1.0)
+    solve_s, solves = 0.0, 0
+    x = np.zeros(nx)
+    status = ""
+    for _ in range(MAX_SOLVES):
+        # equalities: boundary speeds and the dynamics with a1 v at its tangent
+        root = np.sqrt(e_lin)
+        c1 = 0.5 / root  # d sqrt(E) / dE
+        c0 = 0.5 * root  # sqrt(E) - E c1
+        er = [0, 1, 2, 3]
+        ec = [ib, ib + n, isg, isg + n]
+        ev = [1.0, 1.0, 1.0, 1.0]
+        eb = [v_start**2, v_end**2, v_start, v_end]
+        rows = 4 + k
+        half = 0.5 * (a2 + a1 * c1)
+        er_k = np.concatenate([rows] * 4)
+        ec_k = np.concatenate((ib + k + 1, ib + k, i_f + k, i_u + k))
+        ev_k = np.concatenate((1.0 / (2 * ds) + half, -1.0 / (2 * ds) + half, -np.ones(n), np.ones(n)))
+        eb_k = -a0 - a1 * c0 + grade
+        eq_A = sp.csr_matrix(
+            (np.concatenate((ev, ev_k)), (np.concatenate((er, er_k)), np.concatenate((ec, ec_k)))), shape=(4 + n, nx)
+        )
+        eq_b = np.concatenate((eb, eb_k))
+        A = sp.vstack((eq_A, in_A, cone_A), format="csc")
+        b = np.concatenate((eq_b, in_b, cone_b))
+        cones = [
+            clarabel.ZeroConeT(eq_A.shape[0]),
+            clarabel.NonnegativeConeT(in_A.shape[0]),
+            *[clarabel.SecondOrderConeT(3)] * n_cone,
+        ]
+        t0 = time.perf_counter()
+        sol = clarabel.DefaultSolver(P, q, A, b, cones, settings).solve()
+        solve_s += time.perf_counter() - t0
+        solves += 1
+        status = str(sol.status)
+        if not status.endswith("Solved"):
+            break
+        x = np.asarray(sol.x)
+        bn = np.maximum(x[ib : ib + n + 1], 0.0)
+        e_new = np.maximum(0.5 * (bn[:-1] + bn[1:]), 1.0)
+        moved = float(np.max(np.abs(np.sqrt(e_new) - np.sqrt(e_lin))))
+        e_lin = e_new
+        if moved < 1e-4:
+            break
+    ok = status.endswith("Solved")
+    v = np.sqrt(np.maximum(x[ib : ib + n + 1], 0.0))
+    rho = x[i_rho : i_rho + n]
+    force = m * (x[i_f : i_f + n] - x[i_u : i_u + n])
+    t = np.concatenate(([0.0], np.cumsum(ds * rho)))
+    vbar = 0.5 * (v[:-1] + v[1:])
+    gap = float(np.max(np.abs(rho * vbar - 1.0))) if ok else math.nan
+    return SocpResult(
+        ok, status, nodes.copy(), v, t, force, m * x[i_r : i_r + n], solve_s, solves, gap, float(x[i_late])
+    )

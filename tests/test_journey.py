@@ -1,0 +1,104 @@
+"""Whole-line journeys: the sections of a TTOBench timetable, and a two-section journey of
+the Beijing subway train run in closed loop through the command line."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from railmpc.cli import app
+from railmpc.planning.sections import scenario_sections
+from railmpc.scenario import ScenarioError, load_scenario
+
+runner = CliRunner()
+
+
+def test_sections_of_the_beijing_timetable() -> None:
+    """CN_Songjiazhuang_Yizhuang_Journey_railmpc_01: 13 sections, 30 s dwells (the departure
+    point's earliest time less the arrival point's latest)."""
+    secs = scenario_sections(load_scenario("beijing-yizhuang-journey"))
+    assert len(secs) == 13
+    assert (secs[0].from_m, secs[0].to_m, secs[0].depart_s, secs[0].arrive_min_s, secs[0].arrive_max_s) == (
+        0.0,
+        2631.0,
+        0.0,
+        200.0,
+        230.0,
+    )
+    assert (secs[1].depart_s, secs[1].min_dwell_s, secs[1].allowance_s) == (260.0, 30.0, 122.0)
+    assert all(s.min_dwell_s == 30.0 for s in secs[1:])
+    assert secs[-1].to_m == 22728.0
+
+
+def _two_sections(tmp_path: Path, margin: float = 0.1) -> Path:
+    path = tmp_path / "two.toml"
+    path.write_text(
+        f"""name = "two-sections"
+[train]
+ttobench = "CN_Beijing_Subway"
+traction_delay_s = 0.7
+braking_delay_s = 1.5
+[track]
+ttobench = "CN_Songjiazhuang_Yizhuang"
+[schedule]
+timing_points = [
+  {{position_m = 8254.0, earliest_s = 0.0, latest_s = 0.0, min_speed_mps = 0.0, max_speed_mps = 0.0}},
+  {{position_m = 9274.0, earliest_s = 72.0, latest_s = 102.0, min_speed_mps = 0.0, max_speed_mps = 0.0}},
+  {{position_m = 9274.0, earliest_s = 132.0, latest_s = 137.0, min_speed_mps = 0.0, max_speed_mps = 0.0}},
+  {{position_m = 10785.0, earliest_s = 243.0, latest_s = 273.0, min_speed_mps = 0.0, max_speed_mps = 0.0}},
+]
+[controller]
+formulation = "nonconvex"
+mileposts = 41
+w_e = {60.0 / 3.6e6}
+energy_at = "pantograph"
+arrival_allowance_s = 5.0
+speed_margin_mps = {margin}
+[simulation]
+period_s = 0.1
+substeps = 2
+"""
+    )
+    return path
+
+
+def test_two_section_journey_in_closed_loop(tmp_path: Path) -> None:
+    """Unequal delays (0.7 s / 1.5 s), Algorithm 2: both stops within 0.3 m, both arrivals
+    in their windows, no speed limit broken; metrics.json lists the sections."""
+    out = tmp_path / "out"
+    res = runner.invoke(app, ["run", str(_two_sections(tmp_path)), "--json", "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    d = json.loads(res.stdout)
+    assert d["sections_run"] == 2 and d["status"] == "arrived"
+    for s in d["sections"]:
+        assert {"from_m", "to_m", "stop_error_m", "arrival_s", "window_s", "max_overspeed_mps", "energy_kwh"} <= set(s)
+        assert abs(s["stop_error_m"]) <= 0.3
+        assert s["window_s"][0] <= s["arrival_s"] <= s["window_s"][1]
+        assert s["max_overspeed_mps"] <= 0.0
+        assert s["energy_kwh"] > 0
+    second = d["sections"][1]
+    assert second["depart_s"] == 132.0  # the departure point's earliest time (the train was in at 97 s)
+    assert second["started_at_m"] == pytest.approx(9274.0, abs=0.3)  # where the first section stopped
+    assert json.loads((out / "metrics.json").read_text()) == d
+    header = (out / "trajectory.csv").read_text().splitlines()[0]
+    assert header.startswith("section,journey_t_s,t_s,s_m,v_mps")
+    for fig in ("journey.png", "solve_times.png"):
+        assert (out / fig).read_bytes()[:4] == b"\x89PNG"
+
+
+def test_bad_journeys_are_refused(tmp_path: Path) -> None:
+    text = _two_sections(tmp_path).read_text()
+    bad = tmp_path / "bad.toml"
+    bad.write_text(text.replace("latest_s = 102.0", "latest_s = 62.0"))
+    with pytest.raises(
+        ScenarioError, match=r"bad.toml: schedule.timing_points.1: latest_s = 62 is before earliest_s = 72"
+    ):
+        load_scenario(bad)
+    bad.write_text(text.replace("[schedule]", "[schedule]\ndestination_m = 9000.0"))
+    with pytest.raises(ScenarioError, match=r"destination_m = 9000\.0 disagrees with the timing points"):
+        load_scenario(bad)
+    res = runner.invoke(app, ["run", str(bad)])
+    assert res.exit_code == 2 and "Traceback" not in res.output
