@@ -102,3 +102,34 @@ def test_bad_journeys_are_refused(tmp_path: Path) -> None:
         load_scenario(bad)
     res = runner.invoke(app, ["run", str(bad)])
     assert res.exit_code == 2 and "Traceback" not in res.output
+
+
+def test_passing_points_in_closed_loop(tmp_path: Path) -> None:
+    """A passing point's time window cannot be kept by controllers that plan stop to stop:
+    refused with a message before anything runs; a speed bound alone becomes a restriction."""
+    from railmpc.journey import section_spec
+
+    text = _two_sections(tmp_path).read_text()
+    point = "  {position_m = 8800.0, earliest_s = 30.0, latest_s = 60.0},\n"
+    path = tmp_path / "passing.toml"
+    path.write_text(
+        text.replace(
+            "  {position_m = 9274.0, earliest_s = 72.0", point + "  {position_m = 9274.0, earliest_s = 72.0", 1
+        )
+    )
+    spec = load_scenario(path)
+    res = runner.invoke(app, ["run", str(path), "--out", str(tmp_path / "p")])
+    assert res.exit_code == 2 and "plan from stop to stop only" in res.output
+    assert not (tmp_path / "p" / "metrics.json").exists()
+    path.write_text(
+        text.replace(
+            "  {position_m = 9274.0, earliest_s = 72.0",
+            "  {position_m = 8800.0, max_speed_mps = 10.0},\n  {position_m = 9274.0, earliest_s = 72.0",
+            1,
+        )
+    )
+    spec = load_scenario(path)
+    sec = scenario_sections(spec)[0]
+    sub = section_spec(spec, 0, sec, 8254.0, 0.0)
+    limits = [(s.start_m, s.limit_mps) for s in sub.track.speed_limits]
+    assert (8799.5, 10.0) in limits and sum(1 for s, _ in limits if 8799.5 <= s <= 8800.5) == 2

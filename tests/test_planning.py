@@ -204,3 +204,23 @@ def test_plan_and_runtime_commands(tmp_path: Path) -> None:
     ):
         res = runner.invoke(app, args)
         assert res.exit_code == 2 and msg in res.output and "Traceback" not in res.output
+
+
+def test_passing_point_window_and_speed_bound_are_honoured() -> None:
+    """A passing point at 3300 m between the Beijing stops at 2631 and 3906 m: the free
+    min-energy plan passes at 51.9 s and 13.8 m/s; with a window [40, 45] s and at most
+    50 km/h there it passes at 45 s and 50 km/h, for more energy."""
+    from railmpc.planning.planner import PlanError
+    from railmpc.planning.socp import PassingPoint
+
+    spec = load_scenario("beijing-yizhuang-journey")
+    train, track = make_train(spec.train), make_track(spec)
+    free = plan(train, track, PlanRequest(2631.0, 3906.0, Objective.MIN_ENERGY, 110.0), "convex")
+    assert float(np.interp(3300.0, free.s_m, free.t_s)) > 46.0
+    pp = PassingPoint(3300.0, 40.0, 45.0, 5.0, 50 / 3.6)
+    held = plan(train, track, PlanRequest(2631.0, 3906.0, Objective.MIN_ENERGY, 110.0, passing=(pp,)), "convex")
+    assert 40.0 - 1e-6 <= float(np.interp(3300.0, held.s_m, held.t_s)) <= 45.0 + 1e-6
+    assert float(np.interp(3300.0, held.s_m, held.v_mps)) <= 50 / 3.6 + 1e-6
+    assert held.energy_kwh > free.energy_kwh and held.late_s == 0.0
+    with pytest.raises(PlanError, match="convex planner only"):
+        plan(train, track, PlanRequest(2631.0, 3906.0, Objective.MIN_ENERGY, 110.0, passing=(pp,)), "nonconvex")

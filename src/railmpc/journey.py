@@ -121,6 +121,10 @@ def section_spec(spec: ScenarioSpec, index: int, sec: Section, start_m: float, d
     allowance = data.get("controller", {}).get("arrival_allowance_s", 0.0)
     if latest - allowance <= earliest:
         data.setdefault("controller", {})["arrival_allowance_s"] = 0.0
+    check_passing(spec, sec)
+    for pp in sec.passing:
+        if pp.max_speed_mps is not None:  # a speed bound at a point: a 1 m restriction around it
+            data["track"]["speed_limits"] = _restrict(data["track"]["speed_limits"], pp.position_m, pp.max_speed_mps)
     data["schedule"] = {
         "origin_m": start_m,
         "destination_m": sec.to_m,
@@ -136,6 +140,35 @@ def section_spec(spec: ScenarioSpec, index: int, sec: Section, start_m: float, d
         raise ScenarioError(f"{spec.name}: section {index + 1} ({sec.from_m:g}-{sec.to_m:g} m): {e}") from None
 
 
+def check_passing(spec: ScenarioSpec, sec: Section) -> None:
+    """Refuse a passing point the closed loop cannot keep: a time window or a minimum speed."""
+    for pp in sec.passing:
+        if pp.earliest_s is not None or pp.latest_s is not None or (pp.min_speed_mps or 0.0) > 0.0:
+            raise ScenarioError(
+                f"{spec.name}: the passing point at {pp.position_m:g} m has a time window or a minimum speed: the "
+                "closed-loop controllers plan from stop to stop only (railmpc plan honours passing points)"
+            )
+
+
+def _restrict(limits: list[dict[str, float]], at_m: float, limit_mps: float) -> list[dict[str, float]]:
+    """``limits`` (speed-limit sections) with at most ``limit_mps`` on [at_m - 0.5, at_m + 0.5]."""
+    starts = [x["start_m"] for x in limits]
+    values = [x["limit_mps"] for x in limits]
+
+    def at(s: float) -> float:
+        i = max(i for i, x in enumerate(starts) if x <= s)
+        return values[i]
+
+    lo, hi = max(at_m - 0.5, 0.0), at_m + 0.5
+    cuts = sorted({*starts, lo, hi})
+    out: list[dict[str, float]] = []
+    for s in cuts:
+        v = min(at(s), limit_mps) if lo <= s < hi else at(s)
+        if not out or out[-1]["limit_mps"] != v:
+            out.append({"start_m": s, "limit_mps": v})
+    return out
+
+
 def run_journey(
     spec: ScenarioSpec,
     on_period: Callable[[int, Measurement], None] | None = None,
@@ -144,6 +177,8 @@ def run_journey(
     """Run every section of ``spec``'s journey in closed loop; a section that does not come
     to rest in time ends the journey (the sections run so far are kept)."""
     sections = scenario_sections(spec)
+    for sec in sections:  # before anything runs
+        check_passing(spec, sec)
     runs: list[SectionRun] = []
     start_m, arrived_s = sections[0].from_m, 0.0
     for i, sec in enumerate(sections):

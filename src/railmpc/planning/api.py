@@ -16,6 +16,7 @@ from railmpc.api import write_atomic
 from railmpc.planning.planner import Objective, PlannedSection, PlanRequest, plan
 from railmpc.planning.runtime import Envelope, max_effort
 from railmpc.planning.sections import Section, scenario_sections
+from railmpc.planning.socp import PassingPoint
 from railmpc.report.line import Profile, line_figure, save_line_figure
 from railmpc.scenario.build import make_track, make_train
 from railmpc.scenario.schema import ScenarioSpec
@@ -162,6 +163,16 @@ def plan_scenario(
     out = []
     for i, sec in enumerate(secs):
         limit = running_time_s if running_time_s is not None else _finite(sec.allowance_s)
+        passing = tuple(
+            PassingPoint(
+                p.position_m,
+                None if p.earliest_s is None else p.earliest_s - sec.depart_s,
+                None if p.latest_s is None else p.latest_s - sec.depart_s,
+                p.min_speed_mps,
+                p.max_speed_mps,
+            )
+            for p in sec.passing
+        )
         req = PlanRequest(
             sec.from_m,
             sec.to_m,
@@ -171,6 +182,7 @@ def plan_scenario(
             v_start_mps if i == 0 else 0.0,
             v_end_mps if i == len(secs) - 1 else 0.0,
             intervals,
+            passing,
         )
         out.append(plan(train, track, req, formulation))
     return PlanReport(spec, formulation, objective, out)

@@ -27,7 +27,7 @@ from railmpc.closed_loop import pantograph_kwh
 from railmpc.formulations.base import SolveStatus
 from railmpc.formulations.nonconvex import NonconvexFormulation, NonconvexSettings
 from railmpc.planning.runtime import max_effort
-from railmpc.planning.socp import plan_socp
+from railmpc.planning.socp import PassingPoint, plan_socp
 from railmpc.track import Track
 from railmpc.train import Train
 
@@ -50,6 +50,8 @@ class PlanRequest:
     energy_weight_s_per_kwh: mixed: seconds one kWh at the pantograph is worth.
     v_start_mps, v_end_mps: speeds at the two ends [m/s].
     intervals: N, the position intervals (convex) or time steps (nonconvex).
+    passing: passing points between the ends (convex planner only): time windows from the
+        departure and speed bounds.
     """
 
     from_m: float
@@ -60,6 +62,7 @@ class PlanRequest:
     v_start_mps: float = 0.0
     v_end_mps: float = 0.0
     intervals: int = 300
+    passing: tuple[PassingPoint, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -100,7 +103,7 @@ def plan_convex(train: Train, track: Track, req: PlanRequest) -> PlannedSection:
     in an open-loop plan)."""
     build0 = time.perf_counter()
     model = replace(train, traction_delay_s=0.0, braking_delay_s=0.0)
-    nodes = plan_nodes(track, req.from_m, req.to_m, req.intervals)
+    nodes = plan_nodes(track, req.from_m, req.to_m, req.intervals, [p.position_m for p in req.passing])
     if req.objective is Objective.MIN_TIME:
         w_t, w_e = 1.0, 1e-9 / 3.6e6  # (a tie-break: no traction and braking at once)
     elif req.objective is Objective.MIN_ENERGY:
@@ -116,7 +119,7 @@ def plan_convex(train: Train, track: Track, req: PlanRequest) -> PlannedSection:
     e_hat = np.interp(mid, env.s_m, env.v_mps) ** 2  # the first tangent point of the Davis a1 v term
     build_s = time.perf_counter() - build0
     try:
-        res = plan_socp(model, track, nodes, req.v_start_mps, req.v_end_mps, w_t, w_e, limit, e_hat)
+        res = plan_socp(model, track, nodes, req.v_start_mps, req.v_end_mps, w_t, w_e, limit, e_hat, req.passing)
     except ValueError as e:
         raise PlanError(str(e)) from None
     if not res.ok:
@@ -131,12 +134,16 @@ def plan_convex(train: Train, track: Track, req: PlanRequest) -> PlannedSection:
     )  # fmt: skip
 
 
-def plan_nodes(track: Track, from_m: float, to_m: float, intervals: int) -> FloatArray:
+def plan_nodes(
+    track: Track, from_m: float, to_m: float, intervals: int, extra_m: list[float] | None = None
+) -> FloatArray:
     """``intervals`` equal intervals over [from_m, to_m], each split where a speed limit or
     a gradient changes (so that every interval has one limit and one gradient: the limit
-    at a node is then the lower of its two intervals' only at a real change)."""
+    at a node is then the lower of its two intervals' only at a real change), and at the
+    ``extra_m`` positions (passing points)."""
     grid = np.linspace(from_m, to_m, intervals + 1)
-    cuts = [x for x in (*track.speed_limit.starts_m, *track.gradient.starts_m) if from_m + 0.5 < x < to_m - 0.5]
+    marks = (*track.speed_limit.starts_m, *track.gradient.starts_m, *(extra_m or []))
+    cuts = [x for x in marks if from_m + 0.5 < x < to_m - 0.5]
     nodes = np.unique(np.concatenate((grid, cuts)))
     # drop grid nodes closer than a tenth of an interval to a cut (no sliver intervals)
     gap = 0.1 * (to_m - from_m) / intervals
@@ -224,6 +231,8 @@ def plan(train: Train, track: Track, req: PlanRequest, formulation: str = "conve
     """Plan one section with the ``formulation`` ("convex" or "nonconvex")."""
     if req.to_m <= req.from_m:
         raise PlanError(f"a section must run forwards ({req.from_m:g} -> {req.to_m:g} m)")
+    if req.passing and formulation != "convex":
+        raise PlanError("passing points (time windows, speed bounds) are honoured by the convex planner only")
     if req.objective is Objective.MIN_ENERGY and req.running_time_s is None:
         raise PlanError("minimum energy needs a running time (the energy falls as the running time grows)")
     if formulation == "convex":

@@ -42,6 +42,18 @@ MAX_SOLVES = 8
 
 
 @dataclass(frozen=True)
+class PassingPoint:
+    """A timing point the train passes: a time window [s from the section's departure] and
+    speed bounds [m/s] at a position [m] (None: not set)."""
+
+    position_m: float
+    earliest_s: float | None = None
+    latest_s: float | None = None
+    min_speed_mps: float | None = None
+    max_speed_mps: float | None = None
+
+
+@dataclass(frozen=True)
 class SocpResult:
     ok: bool
     status: str
@@ -66,9 +78,11 @@ def plan_socp(
     w_energy: float,
     running_time_s: float,
     e_hat: FloatArray,
+    passing: tuple[PassingPoint, ...] = (),
 ) -> SocpResult:
     """Minimise ``w_time * T + w_energy * E_pantograph [J]`` from ``v_start`` to ``v_end``
-    [m/s] over ``nodes`` [m], arriving within ``running_time_s`` (inf: no limit; soft, the
+    [m/s] over ``nodes`` [m] (``passing`` points must be nodes: their time windows and speed
+    bounds are hard), arriving within ``running_time_s`` (inf: no limit; soft, the
     lateness priced far above either term). ``e_hat``: a first guess of the mean v^2 of each
     interval (the Davis a1 v tangent)."""
     env = train.traction
@@ -149,6 +163,19 @@ def plan_socp(
             np.array([limit]),
         )
     )
+    for pp in passing:  # time window and speed bounds at a passing point (a node)
+        j = int(np.argmin(np.abs(nodes - pp.position_m)))
+        if abs(nodes[j] - pp.position_m) > 1e-6 or not 0 < j < n:
+            raise ValueError(f"passing point at {pp.position_m:g} m is not inside the section")
+        before = np.arange(j)
+        if pp.latest_s is not None:  # sum_{k < j} ds_k rho_k <= latest
+            rows_in.append((np.zeros(j, dtype=np.int64), i_rho + before, ds[:j].copy(), np.array([pp.latest_s])))
+        if pp.earliest_s is not None:
+            rows_in.append((np.zeros(j, dtype=np.int64), i_rho + before, -ds[:j], np.array([-pp.earliest_s])))
+        if pp.max_speed_mps is not None:
+            ineq([ib + np.array([j])], [1.0], pp.max_speed_mps**2, 1)
+        if pp.min_speed_mps is not None and pp.min_speed_mps > 0:
+            ineq([ib + np.array([j])], [-1.0], -(pp.min_speed_mps**2), 1)
     # cones: sigma_k^2 <= b_k  ->  (b_k + 1, 2 sigma_k, b_k - 1) in SOC
     cr, cc, cv, cb = [], [], [], []
     for j in range(n + 1):
