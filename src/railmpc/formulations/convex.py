@@ -80,6 +80,8 @@ class ConvexSettings:
     secant_widen: a traction piece counts as binding where the last plan's speed lies in
         its window widened by this factor (``ConvexFormulation._secant_rows``).
     secant_halfwidth: relative half-width of the speed window of the secant of 1/v.
+    speed_margin_mps: the plan's node speeds keep this far below the limits (between nodes,
+        and where the plant runs ahead of the plan, the train may be faster than at the nodes).
     node_smoothing: weight of sum (g_{k+1} - g_k)^2 over the node forces per unit mass of
         a rate-limited plan (``ConvexFormulation._node_smoothing``).
     braking_reserve: with a rate limit, braking beyond (1 - reserve) B_max costs a slack
@@ -103,6 +105,7 @@ class ConvexSettings:
     node_smoothing: float = 1e-4
     braking_reserve: float = 0.0
     secant_halfwidth: float = 0.05
+    speed_margin_mps: float = 0.0
 
 
 @dataclass
@@ -167,7 +170,7 @@ class ConvexFormulation:
         # speed limit at a node: the lowest limit on the intervals either side of it
         lo = np.concatenate(([nodes[0]], nodes[:-1]))
         hi = np.concatenate((nodes[1:], [nodes[-1]]))
-        self._vmax = track.speed_limit.minimum(lo, hi)
+        self._vmax = track.speed_limit.minimum(lo, hi) - settings.speed_margin_mps
         if envelope.fitted or self._bpieces:  # fitted pieces hold up to v_top only (beyond it they may grow)
             self._vmax = np.minimum(self._vmax, envelope.v_top_mps)
         # objective scale: keeps Clarabel's cost vector O(1)

@@ -42,6 +42,8 @@ FloatArray = NDArray[np.float64]
 
 STATIC_FRICTION_SPEED_MPS = 0.05
 BRAKE_FADE_SPEED_MPS = 0.005  # braking fades out below about this speed (cannot reverse a train)
+MANY_CHANGES = 12  # more gradient changes in a section than this: a table look-up, not tanh steps
+MANY_LIMIT_CHANGES = 60  # (the limit's kinks made IPOPT fail 24 of 216 re-solves on Fribourg-Bern)
 SIZE_TIERS = (3, 6, 10, 15, 25, 35, 50, 75, 100, 150, 200, 300, 400, 600, 800, 1200, 1600)
 
 
@@ -185,6 +187,8 @@ class NonconvexFormulation:
     # scaled by 1 / _m and _m
     _tr: Train = field(init=False)
     _m: float = field(init=False)
+    _grade_table: ca.Function | None = field(init=False, default=None)
+    _limit_table: ca.Function | None = field(init=False, default=None)
 
     def __post_init__(self) -> None:
         self._tr = self.model.per_unit_mass()
@@ -225,9 +229,28 @@ class NonconvexFormulation:
         ]
         return values[first], changes
 
+    def _ramps(self, name: str, start_value: float, ramps: list[tuple[float, float, float]]) -> ca.Function:
+        """A linear interpolant of ``start_value`` plus linear ramps (centre, width, rise): on a
+        line with many changes one table look-up per node replaces a sum of tanh steps
+        (116 gradients: the NLP's graph and its build grow with the changes times the nodes)."""
+        pts = {self.origin_m - 1e4, self.destination_m + 1e4}
+        for c, w, _ in ramps:
+            pts |= {c + k * w for k in (-1.5, -1.0, -0.5, -0.25, 0.0, 0.25, 0.5, 1.0, 1.5)}
+        grid = np.array(sorted(pts))
+        grid = grid[np.concatenate(([True], np.diff(grid) > 1e-6))]
+        vals = np.full(grid.size, start_value)
+        for c, w, rise in ramps:  # smoothstep ramps, sampled densely enough for a cubic B-spline
+            x = np.clip((grid - (c - 0.5 * w)) / w, 0.0, 1.0)
+            vals += rise * x * x * (3.0 - 2.0 * x)
+        return ca.interpolant(name, "linear", [grid.tolist()], vals.tolist())
+
     def _grade(self, s: ca.SX) -> ca.SX:
         g = self.track.gradient
         start_value, changes = self._steps(g.starts_m, [-self._tr.mass_kg * GRAVITY_MPS2 * x for x in g.values])
+        if len(changes) > MANY_CHANGES:
+            if self._grade_table is None:
+                self._grade_table = self._ramps("grade", start_value, [(x, 4.0, b - a) for x, a, b in changes])
+            return self._grade_table(s)
         out: Any = start_value
         for start, a, b in changes:
             out = out + (b - a) * 0.5 * (1 + ca.tanh((s - start) / 2.0))
@@ -242,6 +265,11 @@ class NonconvexFormulation:
         """Smooth speed limit, shifted so that a lower limit holds from its start."""
         lim = self.track.speed_limit
         start_value, changes = self._steps(lim.starts_m, list(lim.values))
+        if len(changes) > MANY_LIMIT_CHANGES:  # the same steps as ramps 6 m wide, centred as below
+            if self._limit_table is None:
+                ramps = [(x + (-6.0 if b < a else 6.0), 6.0, b - a) for x, a, b in changes]
+                self._limit_table = self._ramps("limit", start_value, ramps)
+            return self._limit_table(s)
         out: Any = start_value
         for start, a, b in changes:
             shift = -6.0 if b < a else 6.0  # reach the lower value before the change

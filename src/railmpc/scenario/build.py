@@ -188,6 +188,7 @@ def build(spec: ScenarioSpec) -> Built:
         tol=ctl.solver_tol,
         rate_limit_n_per_s=model.command_rate_limit_n_per_s,
         braking_reserve=ctl.braking_reserve,
+        speed_margin_mps=ctl.speed_margin_mps,
     )
     formulation = ConvexFormulation(ctl_model, track, nodes, envelope, settings)
     predictor = Predictor(ctl_model, track, sim.period_s, sim.substeps)

@@ -364,9 +364,7 @@ class ControllerSpec(_Strict):
         " its rest position) creeps on"
         " to it (an overshoot cannot be undone, a short stop can)",
     )
-    speed_margin_mps: float = Field(
-        0.0, ge=0.0, le=5.0, description="nonconvex: the plans keep this far below every speed limit"
-    )
+    speed_margin_mps: float = Field(0.0, ge=0.0, le=5.0, description="the plans keep this far below every speed limit")
     arrival_allowance_s: NonNegative = Field(
         0.0,
         description="the plans arrive this long before schedule.arrival_max_s, keeping time in hand for a creep",
