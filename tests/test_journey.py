@@ -133,3 +133,15 @@ def test_passing_points_in_closed_loop(tmp_path: Path) -> None:
     sub = section_spec(spec, 0, sec, 8254.0, 0.0)
     limits = [(s.start_m, s.limit_mps) for s in sub.track.speed_limits]
     assert (8799.5, 10.0) in limits and sum(1 for s, _ in limits if 8799.5 <= s <= 8800.5) == 2
+
+
+@pytest.mark.slow
+def test_beijing_journey_meets_the_issue_figures(tmp_path: Path) -> None:
+    """Issue 6's figures on the built-in (about 90 s, so it runs with ``-m slow``): every
+    stop within 0.3 m, every arrival in its window, no speed-limit breach."""
+    res = runner.invoke(app, ["run", "beijing-yizhuang-journey", "--json", "--out", str(tmp_path / "bj")])
+    assert res.exit_code == 0, res.output
+    d = json.loads(res.stdout)
+    assert d["sections_run"] == 13 and d["status"] == "arrived"
+    assert d["stops_within_0_3_m"] == 13 and d["arrivals_on_time"] == 13
+    assert d["max_overspeed_mps"] <= 0.0
