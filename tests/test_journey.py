@@ -102,6 +102,12 @@ def test_bad_journeys_are_refused(tmp_path: Path) -> None:
         load_scenario(bad)
     res = runner.invoke(app, ["run", str(bad)])
     assert res.exit_code == 2 and "Traceback" not in res.output
+    res = runner.invoke(app, ["montecarlo", "beijing-yizhuang-journey", "--seeds", "2"])
+    assert res.exit_code == 2 and "journey of several sections" in res.output
+    from railmpc.api import run
+
+    with pytest.raises(ScenarioError, match="journey of several sections"):
+        run(load_scenario("beijing-yizhuang-journey"))
 
 
 def test_passing_points_in_closed_loop(tmp_path: Path) -> None:

@@ -22,7 +22,7 @@ import numpy as np
 from railmpc.closed_loop import TripLog, simulate
 from railmpc.metrics import Metrics, compute_metrics
 from railmpc.plant import Measurement
-from railmpc.scenario import ScenarioSpec, build, scenario_to_toml
+from railmpc.scenario import ScenarioError, ScenarioSpec, build, scenario_to_toml
 
 
 @dataclass(frozen=True)
@@ -33,7 +33,13 @@ class RunResult:
 
 
 def run(spec: ScenarioSpec, on_period: Callable[[Measurement], None] | None = None) -> RunResult:
-    """Run one closed-loop trip of ``spec``; ``on_period`` sees every measurement."""
+    """Run one closed-loop trip of ``spec``; ``on_period`` sees every measurement. A journey
+    of several sections runs with :func:`railmpc.journey.run_journey`."""
+    if spec.schedule.is_journey:
+        raise ScenarioError(
+            f"{spec.name}: the schedule is a journey of several sections; run it with railmpc run "
+            "(railmpc.journey.run_journey), not as one trip"
+        )
     built = build(spec)
     log = simulate(built.plant, built.controller, built.timeout_s, on_period)
     sch = spec.schedule

@@ -185,6 +185,8 @@ def montecarlo_cmd(
         spec = load_scenario(scenario)
     except ScenarioError as e:
         raise _fail(str(e)) from None
+    if spec.schedule.is_journey:
+        raise _fail(f"{scenario}: montecarlo runs single trips; this schedule is a journey of several sections")
     target = out_dir if out_dir is not None else Path("railmpc-out") / "montecarlo" / spec.name
     with _counting_progress() as bar:
         task = bar.add_task(spec.name, total=seeds, info="")
