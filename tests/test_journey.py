@@ -151,3 +151,31 @@ def test_beijing_journey_meets_the_issue_figures(tmp_path: Path) -> None:
     assert d["sections_run"] == 13 and d["status"] == "arrived"
     assert d["stops_within_0_3_m"] == 13 and d["arrivals_on_time"] == 13
     assert d["max_overspeed_mps"] <= 0.0
+
+
+def test_convex_min_time_refuses_an_earliest_arrival(tmp_path: Path) -> None:
+    """The convex controller at minimum time cannot wait for an earliest arrival: refused
+    with the reason. In a journey its sections drop the earliest arrival instead."""
+    from railmpc.journey import section_spec
+
+    text = (
+        _two_sections(tmp_path)
+        .read_text()
+        .replace('formulation = "nonconvex"', 'formulation = "convex"\ndelay_mode = "equalize"')
+    )
+    text = "\n".join(line for line in text.splitlines() if not line.startswith(("w_e =", "energy_at ="))) + "\n"
+    head, tail = text.split("[schedule]")
+    single = tmp_path / "single.toml"
+    single.write_text(
+        head
+        + "[schedule]\norigin_m = 8254.0\ndestination_m = 9274.0\narrival_min_s = 72.0\narrival_max_s = 102.0\n"
+        + "[controller]"
+        + tail.split("[controller]")[1]
+    )
+    with pytest.raises(ScenarioError, match="cannot hold back to an earliest arrival"):
+        load_scenario(single)
+    journey = tmp_path / "convex-journey.toml"
+    journey.write_text(text)
+    spec = load_scenario(journey)
+    sub = section_spec(spec, 0, scenario_sections(spec)[0], 8254.0, 0.0)
+    assert sub.schedule.arrival_min_s == 0.0 and sub.schedule.arrival_max_s == 102.0

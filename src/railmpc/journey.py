@@ -118,6 +118,9 @@ def section_spec(spec: ScenarioSpec, index: int, sec: Section, start_m: float, d
     earliest = max(sec.arrive_min_s - depart_s, 0.0)
     if latest <= earliest:  # departed too late to be on time: the window is lost, arrive soonest
         earliest, latest = 0.0, max(latest, 1.0)
+    ctl = data.get("controller", {})
+    if ctl.get("formulation", "convex") == "convex" and ctl.get("w_e", 0.0) == 0.0:
+        earliest = 0.0  # (the convex controller at minimum time cannot hold back: ScenarioSpec)
     allowance = data.get("controller", {}).get("arrival_allowance_s", 0.0)
     if latest - allowance <= earliest:
         data.setdefault("controller", {})["arrival_allowance_s"] = 0.0

@@ -197,7 +197,14 @@ class ConvexFormulation:
         self._stop_cone = True  # the energy cones (off only to compare with the bare form)
         self._stop_hat: tuple[float, float] | None = None  # last plan's (v, f) into the stop
         w = settings.secant_widen
-        self._secants = [(p.a / m, p.b / m, p.c / m, p.lo / w, p.hi * w) for p in envelope.pieces if p.a > 0.0]
+        # (a, b, c, lo, hi, sign): sign +1 a traction piece, -1 a braking piece (-gamma <= ...)
+        self._secants = [(p.a / m, p.b / m, p.c / m, p.lo / w, p.hi * w, 1.0) for p in envelope.pieces if p.a > 0.0]
+        if self._bpieces and self.braking_fit is not None:
+            self._secants += [
+                (a, b, c, p.lo / w, p.hi * w, -1.0)
+                for (a, b, c), p in zip(self._bpieces, self.braking_fit.pieces, strict=True)
+                if a > 0.0
+            ]
         self._sequential = settings.rate_limit_n_per_s is not None or bool(self._secants)
 
     def set_mass(self, mass_kg: float) -> None:
@@ -547,7 +554,7 @@ class ConvexFormulation:
         p1 = -1.0 / (vh**2 * (1.0 - eps**2))
         rows, cols, vals, rhs = [], [], [], []
         r = 0
-        for a, b, c, lo, hi in self._secants:
+        for a, b, c, lo, hi, sign in self._secants:
             idx = np.flatnonzero((vbar_hat >= lo) & (vbar_hat <= hi))
             if idx.size == 0:
                 continue
@@ -555,7 +562,7 @@ class ConvexFormulation:
             rr = r + np.arange(idx.size)
             rows += [rr, rr, rr]
             cols += [4 + npr * idx, 2 + npr * idx, 2 + npr * (idx + 1)]
-            vals += [np.ones(idx.size), k_v, k_v]
+            vals += [sign * np.ones(idx.size), k_v, k_v]
             rhs.append(a * p0[idx] + b)
             r += idx.size
         if r == 0:

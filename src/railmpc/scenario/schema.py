@@ -451,6 +451,12 @@ class ScenarioSpec(_Strict):
                 raise ValueError(
                     f"simulation.delay_error_s = {sim.delay_error_s:g} s makes the true train.{name} negative"
                 )
+        if ctl.formulation == "convex" and ctl.w_e == 0.0 and sch.arrival_min_s > 0.0 and not sch.timing_points:
+            raise ValueError(
+                f"schedule.arrival_min_s = {sch.arrival_min_s:g} s: the convex controller at minimum time cannot "
+                "hold back to an earliest arrival (its relaxation rho v >= 1 loosens and the train overshot a "
+                'Beijing stop by 4-6 m); set controller.w_e > 0 or formulation = "nonconvex"'
+            )
         if ctl.delay_mode == "equalize" and ctl.formulation != "convex":
             raise ValueError('controller.delay_mode: "equalize" pads the shorter delay for the convex controller')
         if ctl.delay_mode in ("equalize", "compensate") and unequal:
