@@ -528,6 +528,54 @@ def plan_cmd(
         )
 
 
+@app.command("sweep")
+def sweep_cmd(
+    sweep_file: Annotated[Path, typer.Argument(help="A sweep file (TOML): base scenario, grid, seeds.")],
+    out_dir: Annotated[
+        Path | None, typer.Option("--out", help="Output folder [default: railmpc-out/sweep/NAME].")
+    ] = None,
+    jobs: Annotated[int | None, typer.Option("--jobs", min=1, help="Worker processes [default: the cores].")] = None,
+) -> None:
+    """Run a parameter sweep: every combination of the grid, every seed; one row per run in
+    results.parquet, written as runs finish. Running it again skips the runs already done."""
+    from railmpc.sweep import expand, load_sweep, run_sweep
+
+    if not sweep_file.is_file():
+        raise _fail(f"{sweep_file}: no such file")
+    try:
+        sweep, base = load_sweep(sweep_file)
+        runs = expand(sweep, base, str(sweep_file))
+    except ScenarioError as e:
+        raise _fail(str(e)) from None
+    target = out_dir if out_dir is not None else Path("railmpc-out") / "sweep" / sweep_file.stem
+    with _counting_progress() as bar:
+        task = bar.add_task(sweep_file.stem, total=len(runs), info="")
+        errors = 0
+
+        def done(row: dict[str, object]) -> None:
+            nonlocal errors
+            errors += row.get("status") == "error"
+            bar.update(task, advance=1, info=f"{errors} errors" if errors else "")
+
+        def start(skipped: int) -> None:
+            bar.update(task, completed=skipped, info=f"{skipped} already done" if skipped else "")
+
+        result = run_sweep(runs, target, jobs, on_done=done, on_start=start)
+        bar.update(task, completed=len(runs))
+    from railmpc.report.sweep import write_summary
+
+    paths = [target / "results.parquet", *write_summary(result.rows, sweep.grid, sweep_file.stem, target)]
+    out.print(
+        f"{len(runs)} runs ({result.ran} run now, {result.skipped} already done); "
+        f"wrote {', '.join(str(p) for p in paths)}",
+        highlight=False,
+    )
+    failed = [r for r in result.rows if r.get("status") == "error"]
+    if failed:
+        err.print(f"[bold yellow]warning:[/] {len(failed)} runs raised; their errors are in results.parquet")
+        raise typer.Exit(code=1)
+
+
 @app.command("scenarios")
 def scenarios_cmd(
     show: Annotated[str | None, typer.Option("--show", help="Print a built-in as a complete TOML file.")] = None,

@@ -1,0 +1,121 @@
+"""A sweep's summary: a markdown table per combination and figures over the swept axes
+(a heat map of a p95 for each pair of axes, a line with the p5-p95 band for one axis)."""
+
+from __future__ import annotations
+
+import itertools
+import math
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")  # headless: figures are files
+import matplotlib.pyplot as plt
+import numpy as np
+
+from railmpc.api import write_atomic
+from railmpc.report.line import save_line_figure
+
+# (column, label, transform) of the figures
+FIGURE_METRICS = (
+    ("stop_error_m", "|stop error| [m]", abs),
+    ("lateness_s", "lateness [s]", lambda x: x),
+    ("energy_j", "energy at the wheel [J]", lambda x: x),
+)
+
+
+def axes_of(grid: dict[str, list[Any]]) -> list[tuple[str, str]]:
+    """(label, column) per swept axis: a zipped key's first path is its coordinate."""
+    return [(key, key.split(",")[0].strip()) for key in grid]
+
+
+def _values(rows: list[dict[str, Any]], col: str, f: Any) -> np.ndarray:
+    vals = [r.get(col) for r in rows if r.get("status") != "error"]
+    return np.array([f(float(v)) for v in vals if isinstance(v, int | float) and math.isfinite(float(v))])
+
+
+def _coords(rows: list[dict[str, Any]], col: str) -> list[float]:
+    """The sorted distinct numeric values of ``col``."""
+    return sorted({float(v) for r in rows if isinstance(v := r.get(col), int | float)})
+
+
+def _pct(x: np.ndarray, q: float) -> float:
+    return float(np.percentile(x, q)) if x.size else math.nan
+
+
+def summary_markdown(rows: list[dict[str, Any]], grid: dict[str, list[Any]], title: str) -> str:
+    axes = axes_of(grid)
+    groups: dict[tuple[Any, ...], list[dict[str, Any]]] = {}
+    for r in rows:
+        groups.setdefault(tuple(r.get(c) for _, c in axes), []).append(r)
+    head = [lab for lab, _ in axes] + [
+        "runs", "errors", "within ±0.3 m", "stop error p50 (abs) [m]", "stop error p95 (abs) [m]", "late p95 [s]",
+        "energy mean [J]",
+    ]  # fmt: skip
+    lines = [f"# Sweep {title}", "", f"{len(rows)} runs.", "", "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for key, grp in groups.items():
+        stop = _values(grp, "stop_error_m", abs)
+        late = _values(grp, "lateness_s", lambda x: x)
+        energy = _values(grp, "energy_j", lambda x: x)
+        errors = sum(r.get("status") == "error" for r in grp)
+        within = f"{100 * float(np.mean(stop <= 0.3)):.0f} %" if stop.size else "-"
+        cells = [f"{k:g}" if isinstance(k, float) else str(k) for k in key] + [
+            str(len(grp)), str(errors), within, f"{_pct(stop, 50):.3f}", f"{_pct(stop, 95):.3f}",
+            f"{_pct(late, 95):.2f}", f"{float(np.mean(energy)) if energy.size else math.nan:.4g}",
+        ]  # fmt: skip
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def sweep_figures(rows: list[dict[str, Any]], grid: dict[str, list[Any]], out_dir: Path) -> list[Path]:
+    """Heat maps of the p95 per pair of axes, or lines with the p5-p95 band for one axis."""
+    axes = axes_of(grid)
+    paths: list[Path] = []
+    if len(axes) == 1:
+        lab, col = axes[0]
+        xs = _coords(rows, col)
+        fig, ax = plt.subplots(1, len(FIGURE_METRICS), figsize=(5 * len(FIGURE_METRICS), 3.6), constrained_layout=True)
+        for a, (m, mlab, f) in zip(np.atleast_1d(ax), FIGURE_METRICS, strict=True):
+            stats = [_values([r for r in rows if r.get(col) == x], m, f) for x in xs]
+            a.plot(xs, [_pct(s, 50) for s in stats], "o-", color="C0", label="median")
+            a.fill_between(xs, [_pct(s, 5) for s in stats], [_pct(s, 95) for s in stats], alpha=0.25, label="p5-p95")
+            a.set_xlabel(lab)
+            a.set_ylabel(mlab)
+            a.legend(fontsize=8)
+            a.grid(True, alpha=0.3)
+        path = out_dir / "sweep.png"
+        save_line_figure(fig, path)
+        paths.append(path)
+        return paths
+    for (la, ca), (lb, cb) in itertools.combinations(axes, 2):
+        xa, xb = _coords(rows, ca), _coords(rows, cb)
+        fig, ax = plt.subplots(1, len(FIGURE_METRICS), figsize=(5 * len(FIGURE_METRICS), 4), constrained_layout=True)
+        for a, (m, mlab, f) in zip(np.atleast_1d(ax), FIGURE_METRICS, strict=True):
+            grid_v = np.full((len(xb), len(xa)), np.nan)
+            for i, b in enumerate(xb):
+                for j, v in enumerate(xa):
+                    grid_v[i, j] = _pct(_values([r for r in rows if r.get(ca) == v and r.get(cb) == b], m, f), 95)
+            im = a.imshow(grid_v, origin="lower", aspect="auto", cmap="viridis")
+            a.set_xticks(range(len(xa)), [f"{v:g}" for v in xa])
+            a.set_yticks(range(len(xb)), [f"{v:g}" for v in xb])
+            a.set_xlabel(la)
+            a.set_ylabel(lb)
+            a.set_title(f"p95 of {mlab}", fontsize=9)
+            for i in range(len(xb)):
+                for j in range(len(xa)):
+                    if np.isfinite(grid_v[i, j]):
+                        a.text(j, i, f"{grid_v[i, j]:.3g}", ha="center", va="center", color="w", fontsize=8)
+            fig.colorbar(im, ax=a)
+        safe = "-".join(c.replace(".", "_") for c in (ca, cb))
+        path = out_dir / f"heatmap-{safe}.png"
+        save_line_figure(fig, path)
+        paths.append(path)
+    return paths
+
+
+def write_summary(rows: list[dict[str, Any]], grid: dict[str, list[Any]], title: str, out_dir: Path) -> list[Path]:
+    """summary.md and the figures."""
+    path = out_dir / "summary.md"
+    write_atomic(path, summary_markdown(rows, grid, title))
+    return [path, *sweep_figures(rows, grid, out_dir)] if grid else [path]

@@ -1,0 +1,96 @@
+"""Sweeps: the grid expanded and validated before anything runs, one row per run in
+results.parquet, and an interrupted sweep completed by running it again."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+from typer.testing import CliRunner
+
+from railmpc.cli import app
+from railmpc.scenario import ScenarioError
+from railmpc.sweep import SweepRun, execute_run, expand, load_sweep, read_results, run_sweep
+
+runner = CliRunner()
+EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "sweep-tp1-delays.toml"
+
+
+def _short_base(tmp_path: Path) -> Path:
+    """The thesis TP1 scenario shortened to 2 km (as in test_cli), so a run takes a second."""
+    res = runner.invoke(app, ["scenarios", "--show", "thesis-tp1-min-time-2.8"])
+    text = res.stdout.replace("length_m = 10000.0", "length_m = 2000.0")
+    text = text.replace("destination_m = 10000.0", "destination_m = 2000.0").replace("nodes = 401", "nodes = 81")
+    path = tmp_path / "short.toml"
+    path.write_text(text)
+    return path
+
+
+def _sweep(tmp_path: Path, grid: str, seeds: int = 2) -> Path:
+    _short_base(tmp_path)
+    path = tmp_path / "sweep.toml"
+    path.write_text(f'base = "short.toml"\nseeds = {seeds}\n[grid]\n{grid}\n')
+    return path
+
+
+def test_example_expands_to_twelve_valid_runs() -> None:
+    sweep, base = load_sweep(EXAMPLE)
+    runs = expand(sweep, base, str(EXAMPLE))
+    assert len(runs) == 12 and len({r.run_id for r in runs}) == 12
+    assert {(r.overrides["train.braking_delay_s"], r.overrides["simulation.mass_error"]) for r in runs} == {
+        (d, e) for d in (0.0, 1.4, 2.8) for e in (-0.05, 0.05)
+    }
+    assert all(r.data["train"]["traction_delay_s"] == r.overrides["train.traction_delay_s"] for r in runs)
+
+
+def test_a_bad_value_stops_the_sweep_before_it_starts(tmp_path: Path) -> None:
+    path = _sweep(tmp_path, '"simulation.mass_error" = [0.0, -0.95]')
+    sweep, base = load_sweep(path)
+    with pytest.raises(ScenarioError, match=r"simulation.mass_error = -0.95.*simulation.mass_error"):
+        expand(sweep, base, str(path))
+    res = runner.invoke(app, ["sweep", str(path), "--out", str(tmp_path / "out")])
+    assert res.exit_code == 2 and "-0.95" in res.output and "Traceback" not in res.output
+    assert not (tmp_path / "out").exists()
+    path.write_text('base = "short.toml"\n[grid]\n"train.no_such_key" = [1.0]\n')
+    res = runner.invoke(app, ["sweep", str(path)])
+    assert res.exit_code == 2 and "no_such_key" in res.output
+    path.write_text('base = "short.toml"\nseed = 3\n')
+    res = runner.invoke(app, ["sweep", str(path)])
+    assert res.exit_code == 2 and "seed: unknown key" in res.output
+
+
+def test_interrupted_sweep_resumes_with_one_row_per_run(tmp_path: Path) -> None:
+    """Stopped after two of four runs (as a kill would), the file holds those two; the
+    same sweep again runs the other two only, and every run has exactly one row."""
+    path = _sweep(tmp_path, '"train.traction_delay_s,train.braking_delay_s" = [[0.0, 0.0], [1.4, 1.4]]')
+    sweep, base = load_sweep(path)
+    runs = expand(sweep, base, str(path))
+    out = tmp_path / "out"
+
+    class Killed(Exception):
+        pass
+
+    def two_then_die(items: list[SweepRun]) -> Iterator[dict[str, Any]]:
+        for i, run in enumerate(items):
+            if i == 2:
+                raise Killed
+            yield execute_run(run)
+
+    with pytest.raises(Killed):
+        run_sweep(runs, out, rows_of=two_then_die)
+    assert len(read_results(out / "results.parquet")) == 2
+    res = runner.invoke(app, ["sweep", str(path), "--out", str(out), "--jobs", "2"])
+    assert res.exit_code == 0, res.output
+    assert "2 run now, 2 already done" in res.stdout
+    rows = read_results(out / "results.parquet")
+    assert sorted(r["run_id"] for r in rows) == sorted(r.run_id for r in runs)
+    for r in rows:
+        assert r["status"] == "arrived" and abs(r["stop_error_m"]) < 0.3
+        assert r["train.braking_delay_s"] in (0.0, 1.4) and r["seed"] in (0, 1) and r["worker"]
+    again = runner.invoke(app, ["sweep", str(path), "--out", str(out)])
+    assert again.exit_code == 0 and "0 run now, 4 already done" in again.stdout
+    summary = (out / "summary.md").read_text()
+    assert "| 1.4 | 2 | 0 | 100 % |" in summary  # the 1.4 s row: 2 runs, no errors, both within 0.3 m
+    assert (out / "sweep.png").read_bytes()[:4] == b"\x89PNG"
