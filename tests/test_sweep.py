@@ -94,3 +94,53 @@ def test_interrupted_sweep_resumes_with_one_row_per_run(tmp_path: Path) -> None:
     summary = (out / "summary.md").read_text()
     assert "| 1.4 | 2 | 0 | 100 % |" in summary  # the 1.4 s row: 2 runs, no errors, both within 0.3 m
     assert (out / "sweep.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_dask_local_cluster_gives_the_same_rows_as_the_local_pool(tmp_path: Path) -> None:
+    """The same four runs on the process pool and on a 2-worker Dask LocalCluster: the same
+    metrics for the same seeds, bit for bit (every run is deterministic given its seed)."""
+    path = _sweep(tmp_path, '"simulation.mass_error" = [0.0, 0.02]')
+    local = runner.invoke(app, ["sweep", str(path), "--out", str(tmp_path / "local"), "--jobs", "2"])
+    assert local.exit_code == 0, local.output
+    dask = runner.invoke(app, ["sweep", str(path), "--out", str(tmp_path / "dask"), "--scheduler", "local:2"])
+    assert dask.exit_code == 0, dask.output
+    a = {r["run_id"]: r for r in read_results(tmp_path / "local" / "results.parquet")}
+    b = {r["run_id"]: r for r in read_results(tmp_path / "dask" / "results.parquet")}
+    assert a.keys() == b.keys() and len(a) == 4
+    for k in a:
+        for col in ("stop_error_m", "trip_time_s", "energy_j", "solves"):
+            assert a[k][col] == b[k][col], (k, col)
+    bad = runner.invoke(app, ["sweep", str(path), "--scheduler", "local:zero"])
+    assert bad.exit_code == 2 and "local:N" in bad.output
+
+
+def test_a_worker_killed_mid_sweep_loses_no_run(tmp_path: Path) -> None:
+    """A 2-worker LocalCluster; when the first run is in, one worker process is killed
+    (SIGKILL) while the other runs are executing. The scheduler runs its tasks again on the
+    restarted or the other worker: every run has its row."""
+    import os
+    import signal
+
+    from dask.distributed import Client, LocalCluster
+
+    from railmpc.sweep import dask_rows
+
+    path = _sweep(tmp_path, '"simulation.mass_error" = [0.0, 0.01, 0.02]')
+    sweep, base = load_sweep(path)
+    runs = expand(sweep, base, str(path))
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+        with Client(cluster) as killer:
+            victims: list[str] = []
+
+            def kill_one(row: dict[str, Any]) -> None:
+                if not victims:
+                    pids = killer.run(os.getpid)  # worker address -> its process id
+                    worker = sorted(pids)[0]
+                    victims.append(worker)
+                    os.kill(pids[worker], signal.SIGKILL)
+
+            result = run_sweep(runs, tmp_path / "out", rows_of=dask_rows(cluster.scheduler_address), on_done=kill_one)
+    assert victims
+    rows = read_results(tmp_path / "out" / "results.parquet")
+    assert sorted(r["run_id"] for r in rows) == sorted(r.run_id for r in runs) and result.ran == 6
+    assert all(r["status"] == "arrived" for r in rows)

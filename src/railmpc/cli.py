@@ -535,16 +535,22 @@ def sweep_cmd(
         Path | None, typer.Option("--out", help="Output folder [default: railmpc-out/sweep/NAME].")
     ] = None,
     jobs: Annotated[int | None, typer.Option("--jobs", min=1, help="Worker processes [default: the cores].")] = None,
+    scheduler: Annotated[
+        str | None,
+        typer.Option("--scheduler", help="A Dask scheduler address (tcp://host:8786), or local:N for a LocalCluster."),
+    ] = None,
 ) -> None:
     """Run a parameter sweep: every combination of the grid, every seed; one row per run in
-    results.parquet, written as runs finish. Running it again skips the runs already done."""
-    from railmpc.sweep import expand, load_sweep, run_sweep
+    results.parquet, written as runs finish. Running it again skips the runs already done.
+    By default on a local process pool; with --scheduler on a Dask distributed cluster."""
+    from railmpc.sweep import check_scheduler, dask_rows, expand, load_sweep, run_sweep
 
     if not sweep_file.is_file():
         raise _fail(f"{sweep_file}: no such file")
     try:
         sweep, base = load_sweep(sweep_file)
         runs = expand(sweep, base, str(sweep_file))
+        engine = None if scheduler is None else dask_rows(check_scheduler(scheduler))
     except ScenarioError as e:
         raise _fail(str(e)) from None
     target = out_dir if out_dir is not None else Path("railmpc-out") / "sweep" / sweep_file.stem
@@ -560,7 +566,7 @@ def sweep_cmd(
         def start(skipped: int) -> None:
             bar.update(task, completed=skipped, info=f"{skipped} already done" if skipped else "")
 
-        result = run_sweep(runs, target, jobs, on_done=done, on_start=start)
+        result = run_sweep(runs, target, jobs, on_done=done, rows_of=engine, on_start=start)
         bar.update(task, completed=len(runs))
     from railmpc.report.sweep import write_summary
 

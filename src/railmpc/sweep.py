@@ -248,3 +248,54 @@ def run_sweep(
     rows.sort(key=lambda r: order.get(r.get("run_id", ""), 0))
     write_results(path, rows, columns)
     return SweepResult(rows, len(todo), len(runs) - len(todo), out_dir)
+
+
+def dask_rows(scheduler: str) -> Callable[[list[SweepRun]], Iterator[dict[str, Any]]]:
+    """Runs on a Dask distributed cluster: ``scheduler`` is a scheduler address
+    (``tcp://host:8786``) or ``local:N`` for a LocalCluster of N single-threaded worker
+    processes started here. A worker that dies mid-run has its task run again elsewhere by
+    the scheduler (Dask's ``distributed.scheduler.allowed-failures``); a run that still
+    cannot complete is a row with its error."""
+
+    def rows(items: list[SweepRun]) -> Iterator[dict[str, Any]]:
+        if not items:
+            return
+        from dask.distributed import Client, LocalCluster, as_completed
+
+        cluster = None
+        if scheduler.startswith("local:"):
+            n = int(scheduler.removeprefix("local:"))
+            cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None)
+            client = Client(cluster)
+        else:
+            client = Client(scheduler, timeout=30)
+        try:
+            futures = client.map(execute_run, items, key=[f"railmpc-run-{r.run_id}" for r in items], pure=False)
+            by_key = {f.key: r for f, r in zip(futures, items, strict=True)}
+            for fut in as_completed(futures):
+                try:
+                    yield fut.result()
+                except Exception as exc:  # the run could not complete on any worker
+                    r = by_key[fut.key]
+                    yield {
+                        "run_id": r.run_id, "seed": r.seed, **r.overrides, "status": "error",
+                        "error": f"{type(exc).__name__}: {exc}"[:500], "wall_s": math.nan,
+                    }  # fmt: skip
+        finally:
+            client.close()
+            if cluster is not None:
+                cluster.close()
+
+    return rows
+
+
+def check_scheduler(scheduler: str) -> str:
+    """``scheduler`` if it is ``local:N`` (N >= 1) or looks like an address; else raise."""
+    if scheduler.startswith("local:"):
+        n = scheduler.removeprefix("local:")
+        if not n.isdigit() or int(n) < 1:
+            raise ScenarioError(f"--scheduler {scheduler!r}: local:N needs a number of workers N >= 1")
+        return scheduler
+    if "://" not in scheduler and ":" not in scheduler:
+        raise ScenarioError(f"--scheduler {scheduler!r}: expected a scheduler address (tcp://host:8786) or local:N")
+    return scheduler
