@@ -123,7 +123,7 @@ def main() -> None:
     conv = convex_times(sizes, repeat)
     warm, cold = nonconvex_times(sizes, 1 if args.quick else 3)
     direct, naive = cvxpy_ratio(repeat)
-    pool, dask = throughput(16 if args.quick else 40, 2)
+    pool, dask = throughput(16 if args.quick else 100, 2)
     lines = [
         "| N nodes | convex re-solve [ms] | nonconvex warm [ms] | nonconvex cold [ms] | cold / warm |",
         "|---|---|---|---|---|",
