@@ -10,10 +10,12 @@ sweep runs in worker processes); it prints a markdown table and writes it to
 from __future__ import annotations
 
 import argparse
+import math
 import statistics
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -88,8 +90,36 @@ def cvxpy_ratio(repeat: int) -> tuple[float, float]:
     return direct, naive
 
 
-def throughput(runs_n: int, workers: int) -> tuple[float, float]:
-    """Runs per minute of a short convex sweep on the process pool and on a LocalCluster."""
+def _eta_recorder(total: int) -> tuple[Any, dict[str, float]]:
+    """An ``on_done`` that drives a rich progress bar (as ``railmpc sweep`` does, into a
+    string) and records its time remaining when the first tenth of the runs is done."""
+    import io
+
+    from rich.console import Console
+    from rich.progress import Progress
+
+    bar = Progress(console=Console(file=io.StringIO(), force_terminal=True))
+    task = bar.add_task("sweep", total=total)
+    bar.start()
+    rec: dict[str, float] = {"t0": time.perf_counter()}
+    count = {"n": 0}
+
+    def done(row: dict[str, Any]) -> None:
+        count["n"] += 1
+        bar.update(task, advance=1)
+        if count["n"] == max(total // 10, 1):
+            rec["at"] = time.perf_counter()
+            rec["eta"] = float(bar.tasks[0].time_remaining or math.nan)
+        if count["n"] == total:
+            rec["end"] = time.perf_counter()
+            bar.stop()
+
+    return done, rec
+
+
+def throughput(runs_n: int, workers: int) -> tuple[float, float, float]:
+    """Runs per minute of a short convex sweep on the process pool and on a LocalCluster,
+    and the progress bar's time remaining after the first tenth over the true rest."""
     with tempfile.TemporaryDirectory() as tmp:
         base = load_scenario("thesis-tp1-min-time-2.8").model_dump(mode="json", exclude_none=True)
         base["track"]["length_m"] = base["schedule"]["destination_m"] = 2000.0
@@ -102,12 +132,14 @@ def throughput(runs_n: int, workers: int) -> tuple[float, float]:
         sweep, data = load_sweep(sweep_path)
         runs = expand(sweep, data, "benchmark")
         t0 = time.perf_counter()
-        run_sweep(runs, Path(tmp) / "pool", jobs=workers)
+        on_done, rec = _eta_recorder(len(runs))
+        run_sweep(runs, Path(tmp) / "pool", jobs=workers, on_done=on_done)
         pool = len(runs) / (time.perf_counter() - t0) * 60.0
+        eta_ratio = rec["eta"] / (rec["end"] - rec["at"])
         t0 = time.perf_counter()
         run_sweep(runs, Path(tmp) / "dask", rows_of=dask_rows(f"local:{workers}"))
         dask = len(runs) / (time.perf_counter() - t0) * 60.0
-    return pool, dask
+    return pool, dask, eta_ratio
 
 
 def _exponent(sizes: tuple[int, ...], times: list[float]) -> float:
@@ -123,7 +155,8 @@ def main() -> None:
     conv = convex_times(sizes, repeat)
     warm, cold = nonconvex_times(sizes, 1 if args.quick else 3)
     direct, naive = cvxpy_ratio(repeat)
-    pool, dask = throughput(16 if args.quick else 100, 2)
+    n_runs = 16 if args.quick else 100
+    pool, dask, eta = throughput(n_runs, 2)
     lines = [
         "| N nodes | convex re-solve [ms] | nonconvex warm [ms] | nonconvex cold [ms] | cold / warm |",
         "|---|---|---|---|---|",
@@ -140,6 +173,9 @@ def main() -> None:
         "",
         f"Sweep throughput, 2 km Test Problem 1 runs on 2 workers: process pool {pool:.0f} runs/min, "
         f"Dask LocalCluster {dask:.0f} runs/min (Dask's overhead {100 * (pool / dask - 1):+.0f} %, target <= 10 %).",
+        "",
+        f"The progress bar's time remaining after the first tenth of the {n_runs} pool runs was "
+        f"{100 * (eta - 1):+.0f} % off the true rest (target within 20 %).",
     ]
     text = "\n".join(lines) + "\n"
     print(text)

@@ -564,10 +564,12 @@ def sweep_cmd(
             bar.update(task, advance=1, info=f"{errors} errors" if errors else "")
 
         def start(skipped: int) -> None:
-            bar.update(task, completed=skipped, info=f"{skipped} already done" if skipped else "")
+            # the bar counts this call's runs only: runs already done would make the rate, and
+            # so the time remaining, look far better than it is
+            bar.update(task, total=len(runs) - skipped, info=f"{skipped} already done" if skipped else "")
 
         result = run_sweep(runs, target, jobs, on_done=done, rows_of=engine, on_start=start)
-        bar.update(task, completed=len(runs))
+        bar.update(task, completed=result.ran)
     from railmpc.report.sweep import write_summary
 
     paths = [target / "results.parquet", *write_summary(result.rows, sweep.grid, sweep_file.stem, target)]
