@@ -144,3 +144,21 @@ def test_a_worker_killed_mid_sweep_loses_no_run(tmp_path: Path) -> None:
     rows = read_results(tmp_path / "out" / "results.parquet")
     assert sorted(r["run_id"] for r in rows) == sorted(r.run_id for r in runs) and result.ran == 6
     assert all(r["status"] == "arrived" for r in rows)
+
+
+def test_cases_cross_the_grid(tmp_path: Path) -> None:
+    """Two override sets (cases) times a 2-value grid times 2 seeds: 8 distinct runs."""
+    path = _sweep(tmp_path, '"simulation.mass_error" = [0.0, 0.01]')
+    path.write_text(
+        path.read_text()
+        + '[[cases]]\n"controller.w_e" = 0.0\n[[cases]]\n"controller.w_e" = 10000.0\n"schedule.arrival_max_s" = 300.0\n'
+    )
+    sweep, base = load_sweep(path)
+    runs = expand(sweep, base, str(path))
+    assert len(runs) == 8 and len({r.run_id for r in runs}) == 8
+    assert {r.overrides["controller.w_e"] for r in runs} == {0.0, 10000.0}
+    assert all(r.data["schedule"]["arrival_max_s"] == 300.0 for r in runs if r.overrides["controller.w_e"] > 0)
+    path.write_text(path.read_text() + '[[cases]]\n"simulation.mass_error" = 0.5\n')
+    sweep, base = load_sweep(path)
+    with pytest.raises(ScenarioError, match=r"cases\[2\]: simulation.mass_error is also swept by the grid"):
+        expand(sweep, base, str(path))

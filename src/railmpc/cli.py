@@ -558,10 +558,16 @@ def sweep_cmd(
         task = bar.add_task(sweep_file.stem, total=len(runs), info="")
         errors = 0
 
+        import time
+
+        t_start, finished = time.perf_counter(), 0
+
         def done(row: dict[str, object]) -> None:
-            nonlocal errors
+            nonlocal errors, finished
             errors += row.get("status") == "error"
-            bar.update(task, advance=1, info=f"{errors} errors" if errors else "")
+            finished += 1
+            rate = 60.0 * finished / max(time.perf_counter() - t_start, 1e-9)
+            bar.update(task, advance=1, info=f"{rate:.1f} runs/min" + (f", {errors} errors" if errors else ""))
 
         def start(skipped: int) -> None:
             # the bar counts this call's runs only: runs already done would make the rate, and

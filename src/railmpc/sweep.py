@@ -9,6 +9,10 @@ A sweep file (TOML)::
     "simulation.mass_error" = [-0.05, 0.05]
     # paths joined by commas move together (zipped): one value list per combination
     "train.traction_delay_s,train.braking_delay_s" = [[0.0, 0.0], [1.4, 1.4], [2.8, 2.8]]
+    [[cases]]                               # optional: override sets, each crossed with the grid
+    "controller.formulation" = "convex"
+    [[cases]]
+    "controller.formulation" = "nonconvex"
 
 Every combination is validated before anything runs: one bad value stops the sweep with a
 message naming it. A run is identified by its overrides and seed (``run_id``); running the
@@ -49,6 +53,9 @@ class SweepFile(BaseModel):
     seeds: int = Field(1, ge=1, le=100000)
     seed0: int = Field(0, ge=0)
     grid: dict[str, list[Any]] = Field(default_factory=dict)
+    cases: list[dict[str, Any]] = Field(
+        default_factory=list, description="a list of override sets (dotted path -> value), each crossed with the grid"
+    )
 
 
 @dataclass(frozen=True)
@@ -114,8 +121,14 @@ def expand(sweep: SweepFile, base: dict[str, Any], source: str) -> list[SweepRun
         else:
             axes.append((paths, [[v] for v in values]))
     runs: list[SweepRun] = []
-    for combo in itertools.product(*(vals for _, vals in axes)):
-        overrides: dict[str, Any] = {}
+    for i, case in enumerate(sweep.cases or [{}]):
+        if not isinstance(case, dict):
+            raise ScenarioError(f"{source}: cases[{i}]: expected a table of dotted paths and values")
+        clash = set(case) & {p for paths, _ in axes for p in paths}
+        if clash:
+            raise ScenarioError(f"{source}: cases[{i}]: {', '.join(sorted(clash))} is also swept by the grid")
+    for case, combo in itertools.product(sweep.cases or [{}], itertools.product(*(vals for _, vals in axes))):
+        overrides: dict[str, Any] = dict(case)
         for (paths, _), values in zip(axes, combo, strict=True):
             overrides.update(dict(zip(paths, values, strict=True)))
         data = copy.deepcopy(base)
