@@ -171,3 +171,27 @@ def test_a_run_that_raises_is_a_row_not_a_lost_campaign(tmp_path: Path, monkeypa
     assert "solver exploded" in campaign.rows[1]["error"]
     assert campaign.summary["errors"] == [{"seed": 1, "error": "RuntimeError: solver exploded"}]
     assert len((tmp_path / "mc" / "runs.csv").read_text().splitlines()) == 4
+
+
+def test_a_run_interrupted_while_writing_leaves_the_previous_results_whole(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The figures fail (as a kill while drawing would): the folder keeps the last complete
+    run's files, byte for byte, and no staging folder is left beside it."""
+    import railmpc.report.figures as figures
+    from railmpc import load_scenario, run, write_outputs
+
+    scen = _short_scenario(tmp_path)
+    out = tmp_path / "out"
+    first = run(load_scenario(str(scen)))
+    write_outputs(first, out)
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+
+    def broken(*args: object, **kwargs: object) -> list[Path]:
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(figures, "save_figures", broken)
+    with pytest.raises(KeyboardInterrupt):
+        write_outputs(first, out)
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+    assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".out.partial")] == []

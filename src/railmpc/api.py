@@ -12,8 +12,10 @@ import csv
 import io
 import json
 import os
+import shutil
 import tempfile
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -93,19 +95,37 @@ def current_umask() -> int:
     return mask
 
 
-def write_outputs(result: RunResult, out_dir: str | Path, figures: bool = True) -> list[Path]:
-    """Write metrics.json, trajectory.csv, scenario.toml and the figures into ``out_dir``.
-
-    Each file is written under a temporary name and renamed when complete.
-    """
+@contextmanager
+def staged(out_dir: str | Path) -> Iterator[tuple[Path, list[Path]]]:
+    """A private folder beside ``out_dir`` to write a result into, and the list to name the
+    files in: when the block ends, every file is moved into ``out_dir`` in one quick pass
+    (each by an atomic rename, ``metrics.json`` last), so the slow work (figures) never
+    leaves a half-replaced result behind; if the block raises, nothing is moved. Other
+    files already in ``out_dir`` are left alone."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    paths = [out / "metrics.json", out / "trajectory.csv", out / "scenario.toml"]
-    write_atomic(paths[0], json.dumps(result.metrics.to_dict(), indent=2) + "\n")
-    write_atomic(paths[1], trajectory_csv(result.log))
-    write_atomic(paths[2], scenario_to_toml(result.spec))
-    if figures:
-        from railmpc.report.figures import save_figures
+    work = Path(tempfile.mkdtemp(prefix=f".{out.name}.partial-", dir=out.parent))
+    names: list[Path] = []
+    try:
+        yield work, names
+        for path in sorted(names, key=lambda p: p.name == "metrics.json"):
+            os.chmod(path, 0o666 & ~current_umask())
+            os.replace(path, out / path.name)
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
 
-        paths += save_figures(result.log, result.metrics, result.spec.name, out)
-    return paths
+
+def write_outputs(result: RunResult, out_dir: str | Path, figures: bool = True) -> list[Path]:
+    """Write metrics.json, trajectory.csv, scenario.toml and the figures into ``out_dir``
+    (:func:`staged`: all or none of them)."""
+    out = Path(out_dir)
+    with staged(out) as (work, names):
+        names += [work / "metrics.json", work / "trajectory.csv", work / "scenario.toml"]
+        write_atomic(names[0], json.dumps(result.metrics.to_dict(), indent=2) + "\n")
+        write_atomic(names[1], trajectory_csv(result.log))
+        write_atomic(names[2], scenario_to_toml(result.spec))
+        if figures:
+            from railmpc.report.figures import save_figures
+
+            names += save_figures(result.log, result.metrics, result.spec.name, work)
+    return [out / p.name for p in names]

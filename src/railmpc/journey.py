@@ -240,19 +240,19 @@ def write_journey_outputs(result: JourneyResult, out_dir: Any, figures: bool = T
     import json
     from pathlib import Path
 
-    from railmpc.api import write_atomic
+    from railmpc.api import staged, write_atomic
     from railmpc.scenario import scenario_to_toml
 
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    paths = [out / "metrics.json", out / "trajectory.csv", out / "scenario.toml"]
-    d = result.to_dict()
-    clean = json.loads(json.dumps(d, default=float).replace("NaN", "null").replace("Infinity", "null"))
-    write_atomic(paths[0], json.dumps(clean, indent=2) + "\n")
-    write_atomic(paths[1], journey_csv(result))
-    write_atomic(paths[2], scenario_to_toml(result.spec))
-    if figures and result.sections:
-        from railmpc.report.line import journey_figures
+    with staged(out) as (work, names):
+        names += [work / "metrics.json", work / "trajectory.csv", work / "scenario.toml"]
+        d = result.to_dict()
+        clean = json.loads(json.dumps(d, default=float).replace("NaN", "null").replace("Infinity", "null"))
+        write_atomic(names[0], json.dumps(clean, indent=2) + "\n")
+        write_atomic(names[1], journey_csv(result))
+        write_atomic(names[2], scenario_to_toml(result.spec))
+        if figures and result.sections:
+            from railmpc.report.line import journey_figures
 
-        paths += journey_figures(result, out)
-    return paths
+            names += journey_figures(result, work)
+    return [out / p.name for p in names]

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from railmpc.api import write_atomic
+from railmpc.api import staged, write_atomic
 from railmpc.planning.planner import Objective, PlannedSection, PlanRequest, plan
 from railmpc.planning.runtime import Envelope, max_effort
 from railmpc.planning.sections import Section, scenario_sections
@@ -71,31 +71,31 @@ def _profile_csv(rows: list[tuple[int, object, object, object, object]], header:
 
 
 def write_runtime(report: RuntimeReport, out_dir: Path, figures: bool = True) -> list[Path]:
-    """runtime.json, runtime.csv (section, s, v, t of each envelope) and runtime.png."""
-    out_dir.mkdir(parents=True, exist_ok=True)
-    paths = [out_dir / "runtime.json", out_dir / "runtime.csv"]
-    write_atomic(paths[0], json.dumps(report.to_dict(), indent=2) + "\n")
-    rows = [
-        (i, s, v, t)
-        for i, (_, env) in enumerate(report.sections)
-        for s, v, t in zip(env.s_m[::10], env.v_mps[::10], env.t_s[::10], strict=True)
-    ]
-    write_atomic(paths[1], _profile_csv(rows, ["section", "s_m", "v_mps", "t_s"]))  # type: ignore[arg-type]
-    if figures:
-        spec = report.spec
-        track = make_track(spec)
-        profiles = [
-            Profile("max-effort envelope" if i == 0 else "_", env.s_m, env.v_mps)
+    """runtime.json, runtime.csv (section, s, v, t of each envelope) and runtime.png, all or
+    none (:func:`railmpc.api.staged`)."""
+    with staged(out_dir) as (work, names):
+        names += [work / "runtime.json", work / "runtime.csv"]
+        write_atomic(names[0], json.dumps(report.to_dict(), indent=2) + "\n")
+        rows = [
+            (i, s, v, t)
             for i, (_, env) in enumerate(report.sections)
+            for s, v, t in zip(env.s_m[::10], env.v_mps[::10], env.t_s[::10], strict=True)
         ]
-        fig = line_figure(
-            track,
-            profiles,
-            f"{spec.name}: minimum running time {report.total_s:.1f} s (max-effort envelope)",
-            stops_m=[s.from_m for s, _ in report.sections] + [report.sections[-1][0].to_m],
-        )
-        paths.append(save_line_figure(fig, out_dir / "runtime.png"))
-    return paths
+        write_atomic(names[1], _profile_csv(rows, ["section", "s_m", "v_mps", "t_s"]))  # type: ignore[arg-type]
+        if figures:
+            spec = report.spec
+            profiles = [
+                Profile("max-effort envelope" if i == 0 else "_", env.s_m, env.v_mps)
+                for i, (_, env) in enumerate(report.sections)
+            ]
+            fig = line_figure(
+                make_track(spec),
+                profiles,
+                f"{spec.name}: minimum running time {report.total_s:.1f} s (max-effort envelope)",
+                stops_m=[s.from_m for s, _ in report.sections] + [report.sections[-1][0].to_m],
+            )
+            names.append(save_line_figure(fig, work / "runtime.png"))
+    return [out_dir / p.name for p in names]
 
 
 @dataclass(frozen=True)
@@ -189,27 +189,28 @@ def plan_scenario(
 
 
 def write_plan(report: PlanReport, out_dir: Path, figures: bool = True) -> list[Path]:
-    """plan.json, plan.csv (section, s, t, v, force at the nodes) and plan.png."""
-    out_dir.mkdir(parents=True, exist_ok=True)
-    paths = [out_dir / "plan.json", out_dir / "plan.csv"]
-    write_atomic(paths[0], json.dumps(report.to_dict(), indent=2) + "\n")
-    rows = []
-    for i, p in enumerate(report.sections):
-        # the convex plan's force holds from its node to the next (the last node has none)
-        f = p.force_n if p.force_n.size == p.s_m.size else np.append(p.force_n, np.nan)
-        rows += [(i, s, t, v, x) for s, t, v, x in zip(p.s_m, p.t_s, p.v_mps, f, strict=True)]
-    write_atomic(paths[1], _profile_csv(rows, ["section", "s_m", "t_s", "v_mps", "force_n"]))
-    if figures:
-        spec = report.spec
-        profiles = [
-            Profile(f"{report.formulation} {report.objective.value}" if i == 0 else "_", p.s_m, p.v_mps, p.force_n)
-            for i, p in enumerate(report.sections)
-        ]
-        title = (
-            f"{spec.name}: {report.formulation} plan, {report.objective.value}: {report.trip_time_s:.1f} s, "
-            f"{report.energy_kwh:.2f} kWh at the pantograph"
-        )
-        stops = [p.request.from_m for p in report.sections] + [report.sections[-1].request.to_m]
-        fig = line_figure(make_track(spec), profiles, title, stops)
-        paths.append(save_line_figure(fig, out_dir / "plan.png"))
-    return paths
+    """plan.json, plan.csv (section, s, t, v, force at the nodes) and plan.png, all or none
+    (:func:`railmpc.api.staged`)."""
+    with staged(out_dir) as (work, names):
+        names += [work / "plan.json", work / "plan.csv"]
+        write_atomic(names[0], json.dumps(report.to_dict(), indent=2) + "\n")
+        rows = []
+        for i, p in enumerate(report.sections):
+            # the convex plan's force holds from its node to the next (the last node has none)
+            f = p.force_n if p.force_n.size == p.s_m.size else np.append(p.force_n, np.nan)
+            rows += [(i, s, t, v, x) for s, t, v, x in zip(p.s_m, p.t_s, p.v_mps, f, strict=True)]
+        write_atomic(names[1], _profile_csv(rows, ["section", "s_m", "t_s", "v_mps", "force_n"]))
+        if figures:
+            spec = report.spec
+            profiles = [
+                Profile(f"{report.formulation} {report.objective.value}" if i == 0 else "_", p.s_m, p.v_mps, p.force_n)
+                for i, p in enumerate(report.sections)
+            ]
+            title = (
+                f"{spec.name}: {report.formulation} plan, {report.objective.value}: {report.trip_time_s:.1f} s, "
+                f"{report.energy_kwh:.2f} kWh at the pantograph"
+            )
+            stops = [p.request.from_m for p in report.sections] + [report.sections[-1].request.to_m]
+            fig = line_figure(make_track(spec), profiles, title, stops)
+            names.append(save_line_figure(fig, work / "plan.png"))
+    return [out_dir / p.name for p in names]
