@@ -362,7 +362,7 @@ def _run_journey(spec: ScenarioSpec, target: Path, as_json: bool, no_figures: bo
     paths = write_journey_outputs(result, target, figures=not no_figures)
     d = result.to_dict()
     if as_json:
-        out.print_json(json.dumps(json.loads((target / "metrics.json").read_text())))
+        out.print_json(json.dumps(result.to_json()))
     else:
         table = Table(title=f"{spec.name}: {d['sections_run']} sections")
         cols = ("section", "from [m]", "to [m]", "stop error [m]", "arrival [s]", "window [s]", "overspeed [m/s]",

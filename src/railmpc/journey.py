@@ -86,6 +86,12 @@ class JourneyResult:
             scenario_sections(self.spec)
         )
 
+    def to_json(self) -> dict[str, Any]:
+        """:meth:`to_dict` with every non-finite number as None (JSON has no NaN); the
+        contents of metrics.json."""
+        clean: dict[str, Any] = _finite(self.to_dict())
+        return clean
+
     def to_dict(self) -> dict[str, Any]:
         secs = [s.to_dict() for s in self.sections]
         errors = [abs(s["stop_error_m"]) for s in secs]
@@ -107,6 +113,17 @@ class JourneyResult:
             "wall_s": sum(s["wall_s"] for s in secs),
             "sections": secs,
         }
+
+
+def _finite(x: Any) -> Any:
+    """``x`` with every non-finite float, at any depth of dicts and lists, as None."""
+    if isinstance(x, float):
+        return x if math.isfinite(x) else None
+    if isinstance(x, dict):
+        return {k: _finite(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [_finite(v) for v in x]
+    return x
 
 
 def section_spec(spec: ScenarioSpec, index: int, sec: Section, start_m: float, depart_s: float) -> ScenarioSpec:
@@ -246,9 +263,7 @@ def write_journey_outputs(result: JourneyResult, out_dir: Any, figures: bool = T
     out = Path(out_dir)
     with staged(out) as (work, names):
         names += [work / "metrics.json", work / "trajectory.csv", work / "scenario.toml"]
-        d = result.to_dict()
-        clean = json.loads(json.dumps(d, default=float).replace("NaN", "null").replace("Infinity", "null"))
-        write_atomic(names[0], json.dumps(clean, indent=2) + "\n")
+        write_atomic(names[0], json.dumps(result.to_json(), indent=2) + "\n")
         write_atomic(names[1], journey_csv(result))
         write_atomic(names[2], scenario_to_toml(result.spec))
         if figures and result.sections:

@@ -29,7 +29,6 @@ import math
 import os
 import socket
 import time
-import tomllib
 import traceback
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
@@ -41,7 +40,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 from railmpc.montecarlo import FIELDS, pool_rows
 from railmpc.scenario.builtins import BUILTINS
 from railmpc.scenario.errors import ScenarioError
-from railmpc.scenario.loader import load_scenario, scenario_from_dict
+from railmpc.scenario.loader import load_scenario, read_toml, scenario_from_dict
 
 METRIC_FIELDS = tuple(f for f in FIELDS if f not in ("seed", "status", "error", "wall_s"))
 
@@ -86,12 +85,7 @@ def run_id(overrides: dict[str, Any], seed: int) -> str:
 
 def load_sweep(path: Path) -> tuple[SweepFile, dict[str, Any]]:
     """The sweep file and its base scenario's data (complete, validated)."""
-    try:
-        raw = tomllib.loads(path.read_text(encoding="utf-8"))
-    except tomllib.TOMLDecodeError as err:
-        raise ScenarioError(f"{path}: not valid TOML: {err}") from None
-    except (OSError, UnicodeDecodeError) as err:
-        raise ScenarioError(f"{path}: cannot read: {err}") from None
+    raw = read_toml(path)
     try:
         sweep = SweepFile.model_validate(raw)
     except ValidationError as err:

@@ -71,17 +71,21 @@ def scenario_from_dict(data: dict[str, Any], source: str, base: Path | None = No
         raise ScenarioError(_format_validation(source, err)) from None
 
 
+def read_toml(path: Path) -> dict[str, Any]:
+    """The TOML file at ``path``; a file that cannot be read or parsed is a ScenarioError."""
+    try:
+        return tomllib.loads(path.read_text(encoding="utf-8"))
+    except tomllib.TOMLDecodeError as err:
+        raise ScenarioError(f"{path}: not valid TOML: {err}") from None
+    except (OSError, UnicodeDecodeError) as err:
+        raise ScenarioError(f"{path}: cannot read: {err}") from None
+
+
 def load_scenario(ref: str | Path) -> ScenarioSpec:
     """A scenario from a TOML file path or a built-in name (see :func:`builtin_names`)."""
     path = Path(ref)
     if path.is_file():
-        try:
-            data = tomllib.loads(path.read_text(encoding="utf-8"))
-        except tomllib.TOMLDecodeError as err:
-            raise ScenarioError(f"{path}: not valid TOML: {err}") from None
-        except (OSError, UnicodeDecodeError) as err:
-            raise ScenarioError(f"{path}: cannot read: {err}") from None
-        return scenario_from_dict(data, str(path), path.parent)
+        return scenario_from_dict(read_toml(path), str(path), path.parent)
     name = str(ref)
     if name in BUILTINS:
         return scenario_from_dict(BUILTINS[name](), f"built-in {name}")
