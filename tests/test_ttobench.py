@@ -279,3 +279,15 @@ def test_gravity_uses_static_mass() -> None:
     s = 300.0  # -16.9 permille there (CH_Fribourg_Bern.json)
     expected = -train.mass_kg * GRAVITY_MPS2 * math.sin(math.atan(-16.9e-3))
     assert model.grade(s) == pytest.approx(expected)
+
+
+def test_unmodelled_tunnel_resistance_is_said(tmp_path: Path) -> None:
+    path = tmp_path / "tunnels.toml"
+    path.write_text(
+        'name = "tunnels"\n[train]\nttobench = "CH_Stadler_FLIRT_TPF"\n'
+        '[track]\nttobench = "00_reference_with_tunnels"\n'
+        "[schedule]\norigin_m = 0.0\ndestination_m = 8500.0\narrival_max_s = 1000.0\n"
+    )
+    res = runner.invoke(app, ["runtime", str(path), "--no-figures", "--out", str(tmp_path / "rt")])
+    assert res.exit_code == 0, res.output
+    assert "2 tunnels" in res.output and "not modelled" in res.output

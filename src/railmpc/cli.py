@@ -118,6 +118,7 @@ def run_cmd(
         spec = load_scenario(scenario)
     except ScenarioError as e:
         raise _fail(str(e)) from None
+    _model_notes(spec)
     target = out_dir if out_dir is not None else Path("railmpc-out") / spec.name
     if spec.schedule.is_journey:
         _run_journey(spec, target, as_json, no_figures)
@@ -396,9 +397,21 @@ def _run_journey(spec: ScenarioSpec, target: Path, as_json: bool, no_figures: bo
 
 def _load(scenario: str):  # type: ignore[no-untyped-def]
     try:
-        return load_scenario(scenario)
+        spec = load_scenario(scenario)
     except ScenarioError as e:
         raise _fail(str(e)) from None
+    _model_notes(spec)
+    return spec
+
+
+def _model_notes(spec: ScenarioSpec) -> None:
+    """Say what the scenario describes that the model leaves out."""
+    if spec.track.tunnels and spec.train.tunnel_resistance:
+        err.print(
+            f"[yellow]note:[/] the track has {len(spec.track.tunnels)} tunnels; their extra resistance "
+            "(the train's tunnel resistance) is not modelled",
+            highlight=False,
+        )
 
 
 @app.command("runtime")
