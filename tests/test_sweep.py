@@ -143,7 +143,7 @@ def test_a_worker_killed_mid_sweep_loses_no_run(tmp_path: Path) -> None:
     assert victims
     rows = read_results(tmp_path / "out" / "results.parquet")
     assert sorted(r["run_id"] for r in rows) == sorted(r.run_id for r in runs) and result.ran == 6
-    assert all(r["status"] == "arrived" for r in rows)
+    assert all(r["status"] == "arrived" for r in rows), [(r["status"], r["error"]) for r in rows]
 
 
 def test_cases_cross_the_grid(tmp_path: Path) -> None:

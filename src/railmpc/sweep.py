@@ -257,12 +257,16 @@ def run_sweep(
     return SweepResult(rows, len(todo), len(runs) - len(todo), out_dir)
 
 
+DASK_RETRIES = 3  # resubmissions of a run whose result the cluster lost
+
+
 def dask_rows(scheduler: str) -> Callable[[list[SweepRun]], Iterator[dict[str, Any]]]:
     """Runs on a Dask distributed cluster: ``scheduler`` is a scheduler address
     (``tcp://host:8786``) or ``local:N`` for a LocalCluster of N single-threaded worker
     processes started here. A worker that dies mid-run has its task run again elsewhere by
-    the scheduler (Dask's ``distributed.scheduler.allowed-failures``); a run that still
-    cannot complete is a row with its error."""
+    the scheduler (Dask's ``distributed.scheduler.allowed-failures``); a result the client
+    cannot collect is submitted again (``DASK_RETRIES`` times); a run that still cannot
+    complete is a row with its error."""
 
     def rows(items: list[SweepRun]) -> Iterator[dict[str, Any]]:
         if not items:
@@ -278,12 +282,21 @@ def dask_rows(scheduler: str) -> Callable[[list[SweepRun]], Iterator[dict[str, A
             client = Client(scheduler, timeout=30)
         try:
             futures = client.map(execute_run, items, key=[f"railmpc-run-{r.run_id}" for r in items], pure=False)
-            by_key = {f.key: r for f, r in zip(futures, items, strict=True)}
-            for fut in as_completed(futures):
+            by_key = {f.key: (r, 0) for f, r in zip(futures, items, strict=True)}
+            pending = as_completed(futures)
+            for fut in pending:
                 try:
                     yield fut.result()
-                except Exception as exc:  # the run could not complete on any worker
-                    r = by_key[fut.key]
+                except Exception as exc:
+                    # execute_run never raises, so this is the cluster's failure (a lost worker,
+                    # a result that could not be gathered): submit the run again, a few times.
+                    r, tries = by_key.pop(fut.key)
+                    if tries < DASK_RETRIES:
+                        key = f"railmpc-run-{r.run_id}-retry{tries + 1}"
+                        again = client.submit(execute_run, r, key=key, pure=False)
+                        by_key[again.key] = (r, tries + 1)
+                        pending.add(again)
+                        continue
                     yield {
                         "run_id": r.run_id, "seed": r.seed, **r.overrides, "status": "error",
                         "error": f"{type(exc).__name__}: {exc}"[:500], "wall_s": math.nan,
