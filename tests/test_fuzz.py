@@ -58,6 +58,21 @@ def _paths(d: Any, prefix: tuple[Any, ...] = ()) -> list[tuple[Any, ...]]:
 @given(st.data())
 def test_mutated_scenarios_fail_cleanly(data: st.DataObject) -> None:
     base = copy.deepcopy(data.draw(st.sampled_from(BASES)))
+    _mutate(base, data)
+    try:
+        spec = scenario_from_dict(base, "fuzz.toml")
+    except ScenarioError as e:
+        msg = str(e)
+        assert msg.startswith("fuzz.toml") or "ttobench" in msg.lower() or ".json" in msg, msg
+        assert "\n" not in msg, msg
+        return
+    from railmpc.scenario import build
+
+    build(spec)  # an accepted scenario builds (no error left to the run)
+
+
+def _mutate(base: dict[str, Any], data: st.DataObject) -> None:
+    """One to three random mutations of ``base``, in place."""
     paths = _paths(base)
     for _ in range(data.draw(st.integers(1, 3))):
         path = data.draw(st.sampled_from(paths))
@@ -74,13 +89,46 @@ def test_mutated_scenarios_fail_cleanly(data: st.DataObject) -> None:
                 node["unknown_" + str(path[-1])] = 1
         except (KeyError, IndexError, TypeError):
             continue
-    try:
-        spec = scenario_from_dict(base, "fuzz.toml")
-    except ScenarioError as e:
-        msg = str(e)
-        assert msg.startswith("fuzz.toml") or "ttobench" in msg.lower() or ".json" in msg, msg
-        assert "\n" not in msg, msg
-        return
-    from railmpc.scenario import build
 
-    build(spec)  # an accepted scenario builds (no error left to the run)
+
+CLI_BASES = [
+    load_scenario(n).model_dump(mode="json", exclude_none=True) for n in ("thesis-tp1-min-time-2.8", "short-2km-convex")
+]
+
+
+def _drop_none(x: Any) -> Any:
+    """TOML has no null: a None deletes its key (or list item)."""
+    if isinstance(x, dict):
+        return {k: _drop_none(v) for k, v in x.items() if v is not None}
+    if isinstance(x, list):
+        return [_drop_none(v) for v in x if v is not None]
+    return x
+
+
+@settings(
+    max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture]
+)
+@given(st.data())
+def test_mutated_scenario_files_through_the_cli(tmp_path_factory: Any, data: st.DataObject) -> None:
+    """The same mutations, written as a TOML file and given to ``railmpc run FILE --out DIR
+    --check``: a refused file exits 2 with one line on stderr that names it, no traceback;
+    an accepted one exits 0; neither leaves DIR behind."""
+    import tomli_w
+    from typer.testing import CliRunner
+
+    from railmpc.cli import app
+
+    base = copy.deepcopy(data.draw(st.sampled_from(CLI_BASES)))
+    _mutate(base, data)
+    folder = tmp_path_factory.mktemp("fuzz")
+    path = folder / "fuzz.toml"
+    path.write_text(tomli_w.dumps(_drop_none(base)), encoding="utf-8")
+    out = folder / "out"
+    res = CliRunner().invoke(app, ["run", str(path), "--out", str(out), "--check"])
+    assert not out.exists()
+    assert "Traceback" not in res.output, res.output
+    if res.exit_code == 2:
+        lines = res.stderr.strip().splitlines()
+        assert len(lines) == 1 and str(path) in lines[0], res.stderr
+    else:
+        assert res.exit_code == 0, (res.exit_code, res.output, repr(res.exception))

@@ -92,7 +92,8 @@ def test_interrupted_sweep_resumes_with_one_row_per_run(tmp_path: Path) -> None:
     again = runner.invoke(app, ["sweep", str(path), "--out", str(out)])
     assert again.exit_code == 0 and "0 run now, 4 already done" in again.stdout
     summary = (out / "summary.md").read_text()
-    assert "| 1.4 | 2 | 0 | 100 % |" in summary  # the 1.4 s row: 2 runs, no errors, both within 0.3 m
+    # the 1.4 s row: 2 runs, no errors, none left moving, no speed breach, both within 0.3 m
+    assert "| 1.4 | 2 | 0 | 0 | 0 | 100.0 % |" in summary
     assert (out / "sweep.png").read_bytes()[:4] == b"\x89PNG"
 
 

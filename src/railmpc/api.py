@@ -43,7 +43,7 @@ def run(spec: ScenarioSpec, on_period: Callable[[Measurement], None] | None = No
             "(railmpc.journey.run_journey), not as one trip"
         )
     built = build(spec)
-    log = simulate(built.plant, built.controller, built.timeout_s, on_period)
+    log = simulate(built.plant, built.controller, built.timeout_s, on_period, built.guard)
     sch = spec.schedule
     window = (sch.arrival_min_s, sch.arrival_max_s)
     metrics = compute_metrics(

@@ -108,6 +108,9 @@ def run_cmd(
     out_dir: Annotated[Path | None, typer.Option("--out", help="Output folder [default: railmpc-out/NAME].")] = None,
     as_json: Annotated[bool, typer.Option("--json", help="Print the metrics as JSON on stdout.")] = False,
     no_figures: Annotated[bool, typer.Option("--no-figures", help="Skip the PNG figures.")] = False,
+    check: Annotated[
+        bool, typer.Option("--check", help="Validate the scenario and build its controller; run and write nothing.")
+    ] = False,
 ) -> None:
     """Run one closed-loop trip; print its KPIs, write metrics, trajectory and figures.
 
@@ -118,6 +121,19 @@ def run_cmd(
         spec = load_scenario(scenario)
     except ScenarioError as e:
         raise _fail(str(e)) from None
+    if check:
+        from railmpc.journey import section_spec
+        from railmpc.planning.sections import scenario_sections
+        from railmpc.scenario import build
+
+        sections = scenario_sections(spec)
+        if spec.schedule.is_journey:
+            for i, sec in enumerate(sections):
+                build(section_spec(spec, i, sec, sec.from_m, sec.depart_s))
+        else:
+            build(spec)
+        typer.echo(f"{scenario}: valid ({spec.name}, {len(sections)} section(s))")
+        return
     _model_notes(spec)
     target = out_dir if out_dir is not None else Path("railmpc-out") / spec.name
     if spec.schedule.is_journey:

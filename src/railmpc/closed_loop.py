@@ -11,6 +11,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from railmpc.controllers.algorithm1 import SolveRecord
+from railmpc.guard import OverspeedGuard
 from railmpc.plant import Command, Measurement, Plant
 from railmpc.train import Train
 
@@ -36,7 +37,18 @@ class Controller(Protocol):
     @property
     def creep_failed(self) -> bool: ...  # left short of the stop with no creep to take it there
 
+    @property
+    def fallback_events(self) -> int: ...  # times the safe stop took over from failed re-solves
+
+    @property
+    def in_fallback(self) -> bool: ...  # the safe stop drove the last step
+
+    @property
+    def measurements_lost(self) -> int: ...  # NaN or missing readings bridged by the model
+
     def step(self, y: Measurement) -> Command: ...
+
+    def applied(self, cmd: Command) -> None: ...  # what went out instead of the last command
 
 
 class RunStatus(StrEnum):
@@ -71,6 +83,11 @@ class TripLog:
     creep_failed: bool = False  # left short of the stop with no creep to take it there
     regenerated_j: float = 0.0  # the electric brake's share of the braking work [J]
     energy_kwh: float = 0.0  # at the pantograph: traction / eta_trk - eta_reg * regenerated
+    fallback: NDArray[np.bool_] | None = None  # per period: the safe stop drove (failed re-solves)
+    fallback_events: int = 0
+    measurements_lost: int = 0
+    guard: NDArray[np.bool_] | None = None  # per period: the overspeed guard overrode the command
+    guard_interventions: int = 0
 
 
 def simulate(
@@ -78,14 +95,17 @@ def simulate(
     controller: Controller,
     timeout_s: float,
     on_period: Callable[[Measurement], None] | None = None,
+    guard: OverspeedGuard | None = None,
 ) -> TripLog:
     """Run the loop until the train rests after departing with the controller finished (a
     train that stops short, or is stopped by process noise at departure, goes on), or
     until ``timeout_s`` passes.
 
     ``on_period`` (optional) sees every measurement, e.g. to drive a progress bar.
+    ``guard`` (optional) sits between controller and plant (:mod:`railmpc.guard`).
     """
     rows: list[tuple[float, ...]] = []
+    fallback: list[bool] = []
     while True:
         y = plant.measure()
         if (plant.at_rest_after_departure and controller.finished) or y.t >= timeout_s - 1e-9:
@@ -93,6 +113,12 @@ def simulate(
         if on_period is not None:
             on_period(y)
         cmd = controller.step(y)
+        if guard is not None:
+            guarded = guard.supervise(y, cmd)
+            if guarded != cmd:  # the controller is told what went out, as over a train bus
+                controller.applied(guarded)
+            cmd = guarded
+        fallback.append(controller.in_fallback)
         rec = plant.advance(cmd)
         rows.append(
             (
@@ -133,6 +159,11 @@ def simulate(
         creep_failed=controller.creep_failed,
         regenerated_j=mon.regenerated_j,
         energy_kwh=pantograph_kwh(plant.train, mon.energy_j, mon.regenerated_j),
+        fallback=np.asarray(fallback, dtype=bool),
+        guard=np.asarray(guard.active if guard is not None else [], dtype=bool),
+        guard_interventions=guard.interventions if guard is not None else 0,
+        fallback_events=controller.fallback_events,
+        measurements_lost=controller.measurements_lost,
     )
 
 

@@ -74,6 +74,65 @@ class Channel:
     def copy(self) -> Channel:
         return Channel(self.delay_s, self.rate_limit, self.target, self.applied, deque(self.queue))
 
+    def delay_for(self, value: float, other: Channel | None = None) -> float:
+        """The delay a command of ``value`` issued now would have."""
+        return self.delay_s
+
+
+@dataclass
+class ModeChannel(Channel):
+    """A braking channel whose delay depends on the mode it switches from (metro interface
+    standards: the brake builds up within ``delay_s`` from coasting, within
+    ``from_traction_s`` in total when traction must be cut off first).
+
+    A braking episode starts with a non-zero command after a zero one; it takes the
+    long delay if traction is then applied, commanded or still on its way to the
+    actuator (``other``, the traction channel, as :meth:`issue_after` is told), and keeps
+    that delay until the command returns to zero (its release included). Arrivals never
+    overtake each other (a command issued later arrives no earlier).
+    """
+
+    from_traction_s: float = 0.0
+    episode_delay_s: float = 0.0  # the delay of the episode under way
+    last_issued: float = 0.0
+
+    def delay_for(self, value: float, other: Channel | None = None) -> float:
+        if self.last_issued > 0.0:
+            return self.episode_delay_s
+        if value <= 0.0:
+            return self.delay_s
+        traction_on = other is not None and (
+            other.applied > 0.0 or other.target > 0.0 or any(v > 0.0 for _, v in other.queue)
+        )
+        return self.from_traction_s if traction_on else self.delay_s
+
+    def issue_after(self, t: float, value: float, other: Channel) -> None:
+        """Issue ``value`` at ``t``; ``other`` is the traction channel as it is before this
+        period's traction command (a traction command issued with this one is cut, not on)."""
+        delay = self.delay_for(value, other)
+        if value > 0.0 and self.last_issued <= 0.0:
+            self.episode_delay_s = delay
+        arrival = t + delay
+        if self.queue:
+            arrival = max(arrival, self.queue[-1][0])
+        self.queue.append((arrival, value))
+        self.last_issued = value
+
+    def issue(self, t: float, value: float) -> None:
+        self.issue_after(t, value, Channel(0.0))
+
+    def copy(self) -> ModeChannel:
+        return ModeChannel(
+            self.delay_s,
+            self.rate_limit,
+            self.target,
+            self.applied,
+            deque(self.queue),
+            self.from_traction_s,
+            self.episode_delay_s,
+            self.last_issued,
+        )
+
 
 @dataclass
 class Actuators:
@@ -84,14 +143,21 @@ class Actuators:
 
     @classmethod
     def for_train(cls, train: Train) -> Actuators:
-        return cls(
-            Channel(train.traction_delay_s, train.traction_rate_limit_n_per_s),
-            Channel(train.braking_delay_s, train.braking_rate_limit_n_per_s),
-        )
+        braking: Channel = Channel(train.braking_delay_s, train.braking_rate_limit_n_per_s)
+        if train.braking_delay_from_traction_s is not None:
+            braking = ModeChannel(
+                train.braking_delay_s,
+                train.braking_rate_limit_n_per_s,
+                from_traction_s=train.braking_delay_from_traction_s,
+            )
+        return cls(Channel(train.traction_delay_s, train.traction_rate_limit_n_per_s), braking)
 
     def issue(self, t: float, traction_n: float, braking_n: float) -> None:
+        if isinstance(self.braking, ModeChannel):
+            self.braking.issue_after(t, braking_n, self.traction)  # the traction before this command
+        else:
+            self.braking.issue(t, braking_n)
         self.traction.issue(t, traction_n)
-        self.braking.issue(t, braking_n)
 
     def copy(self) -> Actuators:
         return Actuators(self.traction.copy(), self.braking.copy())
@@ -203,6 +269,22 @@ class _FastModel:
         i = bisect.bisect_right(self.l_starts, s) - 1
         return self.l_values[max(i, 0)]
 
+    def overspeed(self, s0: float, v0: float, s1: float, v1: float) -> float:
+        """The most the speed exceeds the limit over a step from (s0, v0) to (s1, v1), the
+        speed taken linear in position: at both ends and at every change of limit between,
+        against the lower limit on either side of it. (Comparing the step's higher speed with
+        its lowest limit overstated a train that slows through the start of a restriction by
+        up to a step's change of speed, 0.03-0.05 m/s.)"""
+        over = max(v0 - self.limit(s0), v1 - self.limit(s1))
+        starts, values = self.l_starts, self.l_values
+        i = bisect.bisect_right(starts, s0)
+        while i < len(starts) and starts[i] <= s1:
+            x = starts[i]
+            vx = v0 + (v1 - v0) * (x - s0) / (s1 - s0) if s1 > s0 else max(v0, v1)
+            over = max(over, vx - min(values[i], values[i - 1] if i > 0 else math.inf))
+            i += 1
+        return over
+
     def accel(self, s: float, v: float, f_trk: float, f_brk: float) -> tuple[float, float]:
         """(acceleration [m/s^2], applied traction [N]) of a moving train."""
         trk = min(f_trk, self.max_traction(v)) if f_trk > 0 else 0.0
@@ -267,8 +349,7 @@ def integrate(
             monitor.braking_impulse += min(f_brk, model.max_braking(v)) * h
             if f_trk > 1e-9 and f_brk > 1e-9:
                 monitor.both_applied_s += h
-            over = max(v, v_new) - min(model.limit(s), model.limit(s_new))
-            monitor.max_overspeed_mps = max(monitor.max_overspeed_mps, over)
+            monitor.max_overspeed_mps = max(monitor.max_overspeed_mps, model.overspeed(s, v, s_new, v_new))
         state.s, state.v, state.t = s_new, v_new, t_start + h
 
 

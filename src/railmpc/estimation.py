@@ -13,6 +13,7 @@ integrates the acceleration, makes the mass observable within the first accelera
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -113,8 +114,14 @@ class KalmanEstimator:
         return self.mass_kg + margin
 
     def update(self, y: Measurement) -> Measurement:
-        """Correct with measurement ``y``; the estimate at ``y.t``."""
+        """Correct with measurement ``y``; the estimate at ``y.t`` (a NaN or lost reading:
+        the prediction alone, its covariance uncorrected)."""
         st = self.settings
+        if not (math.isfinite(y.s) and math.isfinite(y.v)):
+            s, v = float(self.x[0]), float(self.x[1])
+            self._state = KinematicState(y.t, s, v, v > 0, self._state.departed or v > 0)
+            self.log.append((y.t, s, v, self.mass_kg))
+            return Measurement(y.t, s, v)
         H = np.zeros((2, self.x.size))
         H[0, 0] = H[1, 1] = 1.0
         R = np.diag([st.position_var_m2, st.speed_var_m2ps2])

@@ -8,9 +8,9 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from railmpc.closed_loop import TripLog
-from railmpc.formulations.base import SolveStatus
+from railmpc.formulations.base import NO_PLAN, SolveStatus
 
-FAILED = (SolveStatus.INFEASIBLE, SolveStatus.FAILED)
+FAILED = NO_PLAN
 
 
 @dataclass(frozen=True)
@@ -46,6 +46,12 @@ class Metrics:
     first_stop_error_m: float = math.nan  # where the train first came to rest, past half the trip, - target
     energy_kwh: float = math.nan  # at the pantograph: traction / eta_trk - eta_reg * regenerated
     regenerated_j: float = 0.0  # braking work taken by the electric brake, at the wheel
+    injected_faults: int = 0  # re-solves made to fail or time out (simulation.solver_fault_rate)
+    fallback_events: int = 0  # times the safe stop took over (no valid plan left)
+    fallback_s: float = 0.0  # how long it drove [s]
+    measurements_lost: int = 0  # NaN or lost readings, bridged by the model
+    guard_interventions: int = 0  # times the overspeed guard cut traction and braked
+    guard_s: float = 0.0  # how long it overrode the controller [s]
 
     def to_dict(self) -> dict[str, object]:
         d = asdict(self)
@@ -87,7 +93,8 @@ def compute_metrics(
 ) -> Metrics:
     """KPIs of ``log`` for a stop at ``target_m`` [m] in the arrival ``window_s`` [s]."""
     planned = [r for r in log.solves if r.status is not SolveStatus.NOTHING_TO_PLAN]
-    times = np.array([r.solve_time_s for r in planned]) if planned else np.array([np.nan])
+    real = [r for r in planned if not r.injected]  # an injected fault computed nothing
+    times = np.array([r.solve_time_s for r in real]) if real else np.array([np.nan])
     gaps = [r.relaxation_gap for r in planned if r.status not in FAILED and math.isfinite(r.relaxation_gap)]
     trip = log.final_t_s
     period = float(np.median(np.diff(log.t_s))) if log.t_s.size > 1 else 1.0
@@ -112,7 +119,7 @@ def compute_metrics(
         solve_time_p95_s=float(np.percentile(times, 95)),
         solve_time_max_s=float(np.max(times)),
         solve_time_first_s=float(times[0]),
-        nodes_first=planned[0].nodes if planned else 0,
+        nodes_first=real[0].nodes if real else 0,
         relaxation_gap_max=max(gaps) if gaps else math.nan,
         budget_exceeded=budget_exceeded,
         max_traction_cmd_rate_n_per_s=max_rate(log.traction_cmd_n),
@@ -125,4 +132,10 @@ def compute_metrics(
         first_stop_error_m=_first_stop(log, target_m),
         energy_kwh=log.energy_kwh,
         regenerated_j=log.regenerated_j,
+        injected_faults=sum(r.injected for r in planned),
+        fallback_events=log.fallback_events,
+        fallback_s=float(np.count_nonzero(log.fallback)) * period if log.fallback is not None else 0.0,
+        measurements_lost=log.measurements_lost,
+        guard_interventions=log.guard_interventions,
+        guard_s=float(np.count_nonzero(log.guard)) * period if log.guard is not None else 0.0,
     )

@@ -52,6 +52,12 @@ FIELDS = (
     "mass_estimate_kg",
     "mass_estimate_at_braking_kg",
     "true_mass_kg",
+    "injected_faults",
+    "fallback_events",
+    "fallback_s",
+    "guard_interventions",
+    "guard_s",
+    "measurements_lost",
 )
 SUMMARY_METRICS = (
     "stop_error_m",
@@ -67,6 +73,11 @@ SUMMARY_METRICS = (
     "solve_time_max_s",
     "mass_estimate_kg",
     "mass_estimate_at_braking_kg",
+    "injected_faults",
+    "fallback_events",
+    "fallback_s",
+    "guard_interventions",
+    "guard_s",
 )
 
 

@@ -11,6 +11,8 @@ from railmpc.dynamics import Actuators, KinematicState, StepMonitor, fast_model,
 from railmpc.track import Track
 from railmpc.train import Train
 
+LOSS_STREAM = 4  # spawn key of the lost-reading draws in the seed (0, 1: sensor, process; 3: faults)
+
 
 @dataclass(frozen=True)
 class Command:
@@ -74,10 +76,11 @@ class Disturbance:
     speed_var_m2ps2: float = 0.0
     accel_bound_mps2: float = 0.0
     seed: int = 0
+    loss_rate: float = 0.0  # share of readings lost: the sensor reports NaN
 
     @property
     def any(self) -> bool:
-        return self.position_var_m2 > 0 or self.speed_var_m2ps2 > 0 or self.accel_bound_mps2 > 0
+        return self.position_var_m2 > 0 or self.speed_var_m2ps2 > 0 or self.accel_bound_mps2 > 0 or self.loss_rate > 0
 
 
 class Plant:
@@ -111,6 +114,8 @@ class Plant:
         sensor, process = np.random.SeedSequence(0 if disturbance is None else disturbance.seed).spawn(2)
         self._sensor_rng = np.random.default_rng(sensor)
         self._process_rng = np.random.default_rng(process)
+        seed = 0 if disturbance is None else disturbance.seed
+        self._loss_rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(LOSS_STREAM,)))
         self.train = train
         self.track = track
         self.period_s = period_s
@@ -126,6 +131,8 @@ class Plant:
         d = self.disturbance
         if d is None:
             return Measurement(st.t, st.s, st.v)
+        if d.loss_rate > 0 and self._loss_rng.random() < d.loss_rate:
+            return Measurement(st.t, math.nan, math.nan)
         ns, nv = self._sensor_rng.standard_normal(2)
         return Measurement(st.t, st.s + math.sqrt(d.position_var_m2) * ns, st.v + math.sqrt(d.speed_var_m2ps2) * nv)
 

@@ -99,6 +99,9 @@ class Train:
         traction_efficiency: eta_trk in (0, 1], wheel over pantograph while motoring.
         regen_efficiency: eta_reg in [0, 1], pantograph over wheel while regenerating.
         length_m: the train's length [m] (a speed limit holds until the tail has left it).
+        braking_delay_from_traction_s: the braking delay when the brake is applied while
+            traction is on (cut-off plus build-up); ``braking_delay_s`` is then the delay
+            from coasting. None: one braking delay (:class:`railmpc.dynamics.ModeChannel`).
 
     ``max_braking_force_n`` is the overall cap (comfort included); with a regenerative
     brake the limit at speed v is ``min(cap, min(F_reg, P_reg / v) + F_pn)``.
@@ -121,6 +124,7 @@ class Train:
     traction_efficiency: float = 1.0
     regen_efficiency: float = 1.0
     length_m: float = 0.0
+    braking_delay_from_traction_s: float | None = None
 
     @property
     def inertial_mass_kg(self) -> float:
@@ -229,6 +233,9 @@ class Train:
             davis_c_n_per_mps2=self.davis_c_n_per_mps2 * davis_factor,
             traction_delay_s=self.traction_delay_s + delay_offset_s,
             braking_delay_s=self.braking_delay_s + delay_offset_s,
+            braking_delay_from_traction_s=None
+            if self.braking_delay_from_traction_s is None
+            else self.braking_delay_from_traction_s + delay_offset_s,
         )
 
     def balancing_speed(self, grade_force_n: float = 0.0, v_cap: float = 200.0) -> float:

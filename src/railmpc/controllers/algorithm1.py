@@ -60,6 +60,7 @@ class SolveRecord:
     iterations: int
     relaxation_gap: float
     nodes: int  # nodes in the re-solved problem (0 if none)
+    injected: bool = False  # made to fail by fault injection (controllers.fallback)
 
     @classmethod
     def of(cls, y: Measurement, pred: KinematicState, res: _Result, nodes: int) -> SolveRecord:
@@ -113,6 +114,7 @@ class Algorithm1Controller(ReplanningController):
         self.predictor = predictor
         self.delay_s = delay_s
         self.nodes = np.asarray(nodes_m, dtype=float)
+        self.origin_m = float(self.nodes[0])
         self.period_s = period_s
         self.mode = mode
         self.final_approach = FinalApproach(
@@ -165,6 +167,9 @@ class Algorithm1Controller(ReplanningController):
         else:
             force = self.plan.mean_force(tau, tau + self.period_s, after_end_n=-self.hold_brake_n)
         cmd = Command(max(force, 0.0), max(-force, 0.0))
+        fallback = self._fallback_command(y)
+        if fallback is not None:  # no valid plan left: the safe stop drives
+            cmd = fallback
         if self.rate_limit is not None:
             cmd = cmd.slewed(self._last, self.rate_limit * self.period_s, exclusive=True)
         creep = self._creep_command(y.t)
@@ -174,9 +179,20 @@ class Algorithm1Controller(ReplanningController):
         self._issued(y.t, cmd)
         return cmd
 
+    def _passed(self, y: Measurement, pred: KinematicState) -> None:
+        """A re-plan was made (or tried) at ``y`` from ``pred``: the next node, and the final
+        approach once the plan (from the predicted state) is the last interval alone, not
+        when the train itself gets there a delay later."""
+        ahead = self.nodes[self.nodes > y.s]
+        self._next_trigger = float(ahead[0]) if ahead.size else np.inf
+        self.final_approach.replanned(y.t, int(np.count_nonzero(self.nodes > pred.s)))
+
     def _replan(self, y: Measurement) -> None:
         self._use_estimated_mass()
         pred = self.predictor.predict(y, self.horizon_s)
+        if self._injected_fault(y, pred):
+            self._passed(y, pred)
+            return
         if self.mode is DelayMode.COMPENSATE:  # the force the actuators will apply at pred.t
             acts = self.predictor.predicted_actuators
             trk, brk = acts.traction.applied, acts.braking.applied
@@ -186,12 +202,9 @@ class Algorithm1Controller(ReplanningController):
         trk = min(trk, float(self.predictor.model.traction.max_force(np.array([pred.v]))[0]))
         applied = trk - brk
         res = self.formulation.solve(pred.t, pred.s, pred.v, start_force_n=applied)
-        ahead = self.nodes[self.nodes > y.s]
-        self._next_trigger = float(ahead[0]) if ahead.size else np.inf
-        # the final approach starts once the plan (from the predicted state) is the last
-        # interval alone, not when the train itself gets there a delay later
-        self.final_approach.replanned(y.t, int(np.count_nonzero(self.nodes > pred.s)))
+        self._passed(y, pred)
         self.solves.append(SolveRecord.of(y, pred, res, 0 if res.plan is None else int(res.plan.s_m.size)))
+        self._solved(res.ok or res.status is SolveStatus.NOTHING_TO_PLAN)
         if res.status is SolveStatus.NOTHING_TO_PLAN:
             self.plan_over = True
         elif res.ok:

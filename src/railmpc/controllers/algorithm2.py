@@ -64,6 +64,7 @@ class Algorithm2Controller(ReplanningController):
     ) -> None:
         self.estimator = estimator
         self.formulation = formulation
+        self._from_coasting = formulation
         self.min_tau_intervals = min_tau_intervals
         self.predictor = predictor
         self.mode = mode
@@ -75,9 +76,13 @@ class Algorithm2Controller(ReplanningController):
         )
         blind = mode is DelayMode.IGNORE
         self.d_trk = 0.0 if blind else traction_delay_s
-        self.d_brk = 0.0 if blind else braking_delay_s
-        self.d_min = min(self.d_trk, self.d_brk)
+        self._d_brk = 0.0 if blind else braking_delay_s
+        self.d_min = min(self.d_trk, self._d_brk)
+        # with mode-dependent delays (the model's braking channel a ModeChannel): the problem
+        # for braking from traction (its longer time region), chosen at each re-solve
+        self.from_traction: NonconvexFormulation | None = None
         self.mileposts = np.asarray(mileposts_m, dtype=float)
+        self.origin_m = float(self.mileposts[0])
         self.period_s = period_s
         self.hold_brake_n = hold_brake_n
         self.plan: TimePlan | None = None
@@ -89,6 +94,15 @@ class Algorithm2Controller(ReplanningController):
         self.rate_limit = formulation.model.command_rate_limit_n_per_s
 
     @property
+    def d_brk(self) -> float:
+        """The braking delay of a braking command issued now: with mode-dependent delays,
+        that of the mode it switches from (the predictor's mirror of the delay lines knows)."""
+        if self.mode is DelayMode.IGNORE:
+            return 0.0
+        acts = self.predictor.actuators
+        return acts.braking.delay_for(1.0, acts.traction)
+
+    @property
     def _prediction_horizon_s(self) -> float:
         return self.d_min
 
@@ -96,6 +110,18 @@ class Algorithm2Controller(ReplanningController):
     def _reach_s(self) -> float:
         # braking, the channel that stops the train, acts only after its own delay
         return max(self.d_trk, self.d_brk)
+
+    def _choose_formulation(self) -> None:
+        """Before a re-solve: the problem whose time region is the braking delay of the
+        mode the train is in (braking from traction takes longer)."""
+        if self.from_traction is None:
+            return
+        long = self.d_brk > self._d_brk + 1e-9
+        self.formulation = self.from_traction if long else self._from_coasting
+
+    @property
+    def _channel_horizons(self) -> tuple[float, float]:
+        return self.d_trk, self.d_brk
 
     def _plan_end_s(self) -> float | None:
         return None if self.plan is None else float(self.plan.knots_t[-1])
@@ -136,6 +162,9 @@ class Algorithm2Controller(ReplanningController):
             if y.t + self.d_brk + lead >= self.plan.knots_t[-1]:
                 brk = self.hold_brake_n  # past the plan: hold the train
             cmd = Command(max(trk, 0.0), max(brk, 0.0))
+        fallback = self._fallback_command(y)
+        if fallback is not None:  # no valid plan left: the safe stop drives
+            cmd = fallback
         if self.rate_limit is not None:  # a safety net: the plans respect the limits already
             cmd = cmd.slewed(self._last, self.rate_limit * self.period_s, exclusive=False)
         creep = self._creep_command(y.t)
@@ -196,6 +225,7 @@ class Algorithm2Controller(ReplanningController):
         return out
 
     def _replan(self, y: Measurement) -> None:
+        self._choose_formulation()
         self._use_estimated_mass()
         pred = self.predictor.predict(y, self.d_min)
         ahead = self.mileposts[self.mileposts > y.s]
@@ -203,6 +233,8 @@ class Algorithm2Controller(ReplanningController):
         # the final approach starts once the plan (from the predicted state) is the last
         # interval alone, not when the train itself gets there a delay later
         self.final_approach.replanned(y.t, int(np.count_nonzero(self.mileposts > pred.s)))
+        if self._injected_fault(y, pred):
+            return
         # the thesis uses one tau interval per remaining milepost; near the stop that leaves
         # a handful of first-order-hold pieces for the whole braking manoeuvre, too coarse
         # to represent ramp-off / ramp-on / hold, so the count has a floor
@@ -216,6 +248,7 @@ class Algorithm2Controller(ReplanningController):
         if res.budget_exceeded:
             self.budget_exceeded += 1
         self.solves.append(SolveRecord.of(y, pred, res, 0 if res.plan is None else int(res.plan.t_nodes.size)))
+        self._solved(res.ok or res.status is SolveStatus.NOTHING_TO_PLAN)
         if res.status is SolveStatus.NOTHING_TO_PLAN:
             self.plan_over = True
         elif res.ok:

@@ -28,8 +28,16 @@ from railmpc.controllers.creep import (
     CreepPlan,
     plan_creep,
 )
+from railmpc.controllers.fallback import (
+    PLAN_POSITION_TOL_M,
+    PLAN_SPEED_TOL_MPS,
+    RETRY_S,
+    FaultInjector,
+    SafeStop,
+)
 from railmpc.controllers.final_approach import FinalApproach, left_plan
-from railmpc.formulations.base import SolveStatus
+from railmpc.dynamics import KinematicState
+from railmpc.formulations.base import NO_PLAN, SolveStatus
 from railmpc.plant import Command, Measurement
 
 if TYPE_CHECKING:
@@ -72,6 +80,18 @@ class ReplanningController:
     _moved: bool = False  # the train has been seen running (faster than 1 m/s)
     _y_last: Measurement | None = None
     solves: list[SolveRecord]
+    # --- failing re-solves (controllers.fallback); set by the builder
+    faults: FaultInjector | None = None
+    safe_stop: SafeStop | None = None
+    _fails_in_row: int = 0  # re-solves that gave no plan since the last that did
+    _in_fallback: bool = False
+    _next_retry: float = -np.inf
+    fallback_events: int = 0  # times the safe stop took over
+    fallback_periods: int = 0  # control periods it drove
+    measurements_lost: int = 0  # NaN or missing readings, bridged by the model
+    _y_used: Measurement | None = None  # the state the controller worked from last period
+    origin_m: float = 0.0  # where the trip starts
+    _pending: tuple[float, Command] | None = None  # the command issued last, not yet followed
 
     # --- supplied by the controller
     def _plan_end_s(self) -> float | None:
@@ -95,7 +115,17 @@ class ReplanningController:
     def _replan(self, y: Measurement) -> None:
         raise NotImplementedError
 
+    @property
+    def _channel_horizons(self) -> tuple[float, float]:
+        """How long a traction and a braking command issued now take to act."""
+        return self._prediction_horizon_s, self._prediction_horizon_s
+
     # --- shared
+    @property
+    def in_fallback(self) -> bool:
+        """The safe stop drove the last step."""
+        return self._in_fallback
+
     @property
     def estimates(self) -> list[tuple[float, float, float, float]]:
         """The estimator's (t, s, v, mass) at each step (empty without one)."""
@@ -193,7 +223,7 @@ class ReplanningController:
         if not self._may_creep() or self._creeping(y.t) or self._rest_since == np.inf or not self._short_at_rest():
             return
         rested = y.t - self._rest_since
-        failed = bool(self.solves) and self.solves[-1].status in (SolveStatus.INFEASIBLE, SolveStatus.FAILED)
+        failed = bool(self.solves) and self.solves[-1].status in NO_PLAN
         stuck = self._plan_done(y.t) or failed
         if not ((stuck and rested >= SETTLE_S - 1e-9) or rested >= STUCK_S - 1e-9):
             return
@@ -239,10 +269,17 @@ class ReplanningController:
     def _observe(self, y: Measurement) -> Measurement:
         """Take measurement ``y`` (through the estimator), re-plan if due; the state the
         controller works from."""
+        self._flush()
         self._t_last = y.t
+        if not (math.isfinite(y.s) and math.isfinite(y.v)):
+            # a lost or NaN reading: the estimator predicts without a correction; without one,
+            # the last state is rolled over the last period with the commands issued
+            self.measurements_lost += 1
+            if self.estimator is None:
+                y = self._dead_reckoned(y.t)
         if self.estimator is not None:
             y = self.estimator.update(y)
-        self._y_last = y
+        self._y_last = self._y_used = y
         fa = self.final_approach
         if fa.done(y):
             self.plan_over = True
@@ -252,12 +289,96 @@ class ReplanningController:
             return y
         has_plan = self._plan_end_s() is not None
         due = y.s >= self._next_trigger or fa.due(y, self._off_plan_in_reach) or fa.retry(y, has_plan)
-        if due and not self.plan_over:
+        retry = self._in_fallback and y.t >= self._next_retry - 1e-9
+        if (due or retry) and not self.plan_over:
+            if retry:
+                self._next_retry = y.t + RETRY_S
             self._replan(y)
         return y
 
+    def _dead_reckoned(self, t: float) -> Measurement:
+        """The state at ``t`` rolled on from the last one used (the origin at rest before any)."""
+        prev = self._y_used
+        if prev is None:  # no reading yet: the train waits at the origin
+            return Measurement(t, self.origin_m, 0.0)
+        st = self.predictor.roll_last_period(prev)
+        return Measurement(t, st.s, st.v)
+
+    # --- failing re-solves
+    def _injected_fault(self, y: Measurement, pred: KinematicState) -> bool:
+        """Whether fault injection makes this re-solve fail (recorded as it would be)."""
+        kind = None if self.faults is None else self.faults.draw()
+        if kind is None:
+            return False
+        from railmpc.controllers.algorithm1 import SolveRecord
+
+        status = SolveStatus.TIMEOUT if kind == "timeout" else SolveStatus.FAILED
+        assert self.faults is not None
+        spent = self.faults.budget_s if kind == "timeout" else 0.0
+        self.solves.append(SolveRecord(y.t, y.s, pred.t, pred.s, pred.v, status, spent, 0, math.nan, 0, True))
+        self._solved(False)
+        return True
+
+    def _solved(self, ok: bool) -> None:
+        """A re-solve gave a plan (``ok``) or none."""
+        self._fails_in_row = 0 if ok else self._fails_in_row + 1
+
+    def _plan_valid(self, y: Measurement) -> bool:
+        """A plan still covers the rest of the trip: the commands issued now act before it
+        ends, and the state predicted for then is near it."""
+        nodes, end = self._plan_nodes(), self._plan_end_s()
+        if nodes is None or end is None or y.t + self._reach_s >= end:
+            return False
+        pred = self.predictor.predict(y, self._prediction_horizon_s)
+        t, s, v = nodes
+        return (
+            abs(pred.s - float(np.interp(pred.t, t, s))) <= PLAN_POSITION_TOL_M
+            and abs(pred.v - float(np.interp(pred.t, t, v))) <= PLAN_SPEED_TOL_MPS
+        )
+
+    def _fallback_command(self, y: Measurement) -> Command | None:
+        """The safe stop's command when the re-solves have failed and no valid plan is left
+        (None: the plan drives)."""
+        if self.safe_stop is None or self.plan_over or self._fails_in_row == 0 or self._creeping(y.t):
+            self._in_fallback = False
+            return None
+        if self._plan_valid(y):
+            self._in_fallback = False
+            return None
+        h_trk, h_brk = self._channel_horizons
+        at_trk = self.predictor.predict(y, h_trk)
+        pred = self.predictor.predict(y, h_brk)
+        if self.safe_stop.stop_m - pred.s < 0.3 and pred.v < 0.3:  # at the stop: hold, as a plan would
+            self._in_fallback = False
+            if y.v <= 0.05:  # and at rest there: nothing is left to plan
+                self.plan_over = True
+            return None
+        if not self._in_fallback:
+            self.fallback_events += 1
+            self._next_retry = y.t + RETRY_S
+        self._in_fallback = True
+        self.fallback_periods += 1
+        return self.safe_stop.command(at_trk, pred)
+
     def _issued(self, t: float, cmd: Command) -> None:
-        """``cmd`` was issued at ``t``: the predictor and the estimator follow it."""
+        """``cmd`` was issued at ``t``: the predictor and the estimator follow it at the next
+        step (or what :meth:`applied` says went out instead)."""
+        self._flush()
+        self._pending = (t, cmd)
+
+    def applied(self, cmd: Command) -> None:
+        """What went to the actuators instead of the last command (the overspeed guard
+        overrode it): the predictor, the estimator and the rate limits follow this one."""
+        if self._pending is not None:
+            self._pending = (self._pending[0], cmd)
+        self._last = cmd
+
+    def _flush(self) -> None:
+        """The predictor and the estimator follow the command last issued."""
+        if self._pending is None:
+            return
+        t, cmd = self._pending
+        self._pending = None
         self.predictor.record(t, cmd)
         if self.estimator is not None:
             self.estimator.record(t, cmd)

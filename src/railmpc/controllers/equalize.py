@@ -49,6 +49,23 @@ class EqualizingController:
     def finished(self) -> bool:
         return self.inner.finished
 
+    @property
+    def fallback_events(self) -> int:
+        return self.inner.fallback_events
+
+    @property
+    def in_fallback(self) -> bool:
+        return self.inner.in_fallback
+
+    @property
+    def measurements_lost(self) -> int:
+        return self.inner.measurements_lost
+
+    def applied(self, cmd: Command) -> None:
+        """The guard overrode the last command: the inner controller follows ``cmd`` as if it
+        had issued it (the padding makes that approximate for the padded channel)."""
+        self.inner.applied(cmd)
+
     def step(self, y: Measurement) -> Command:
         cmd = self.inner.step(y)
         if not self._line:

@@ -17,6 +17,7 @@ class SolveStatus(StrEnum):
     INACCURATE = "inaccurate"  # solved to reduced accuracy; the plan is used
     INFEASIBLE = "infeasible"
     FAILED = "failed"  # numerical failure, iteration or time limit
+    TIMEOUT = "timeout"  # no plan within the re-solve's budget (an injected fault)
     NOTHING_TO_PLAN = "nothing_to_plan"  # the predicted state is at or past the stop
 
 
@@ -64,6 +65,9 @@ class Plan:
             i = int(np.clip(np.searchsorted(self.t_s, t, side="right") - 1, 0, self.force_n.size - 1))
             return float(self.force_n[i])
         return float(np.interp(t, self.t_s, self.node_force_n))
+
+
+NO_PLAN = (SolveStatus.INFEASIBLE, SolveStatus.FAILED, SolveStatus.TIMEOUT)  # a re-solve that gave nothing
 
 
 @dataclass(frozen=True)

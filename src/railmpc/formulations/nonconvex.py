@@ -257,6 +257,19 @@ class NonconvexFormulation:
         return out
 
     @property
+    def _limits_bind(self) -> bool:
+        """True if a speed limit can bind: it changes within the section, or the train can
+        reach it (on a limit-free track the slacks only perturbed IPOPT: a thesis-style stop
+        moved 0.3 m)."""
+        if self._limit_changes:
+            return True
+        tr = self._tr
+        top = tr.balancing_speed(v_cap=float(self.track.max_limit_mps) + 1.0)
+        push = tr.traction.max_force_n / tr.inertial_mass_kg + GRAVITY_MPS2 * max(-min(self.track.gradient.values), 0.0)
+        top = min(top, math.sqrt(2.0 * push * max(self.destination_m - self.origin_m, 0.0)))  # from rest, at most
+        return float(min(self.track.speed_limit.values)) - self.settings.speed_margin_mps <= top
+
+    @property
     def _limit_changes(self) -> bool:
         """True if a speed limit changes within the section."""
         return bool(self._steps(self.track.speed_limit.starts_m, list(self.track.speed_limit.values))[1])
@@ -344,6 +357,7 @@ class NonconvexFormulation:
             "early": 1,
             "over": 1,
             "under": 1,
+            "vover": (n_cc + 2) if self._limits_bind else 0,
             "res": (n_tau + 1) if st.braking_reserve > 0 else 0,
             "rres": n_tau if st.braking_rate_reserve > 0 and self._mu is not None else 0,
         }
@@ -359,6 +373,13 @@ class NonconvexFormulation:
         late, early = x[layout["late"]][0], x[layout["early"]][0]
         over = x[layout["over"]][0]  # overshoot of the stop, when stopping on it is impossible
         under = x[layout["under"]][0]  # and stopping short, when the committed braking is too much
+        # how far the committed nodes (the time region and the first tau node) exceed their
+        # limits (less the margin): zero unless the train starts above them (noise, a model
+        # error, a stale plan); as hard limits they made every such re-solve infeasible, and
+        # the stale plan ran the train 0.14 m/s over a limit. The nodes beyond stay hard: with
+        # slacks there too, the plans bought their way through a restriction at 0.6 m/s over
+        slack = x[layout["vover"]] if self._limits_bind else ca.SX.zeros(n_cc + 2)
+        vover = ca.vertcat(slack, ca.SX.zeros(max(n_nodes - n_cc - 2, 0)))
         # parameters: t_pred, fixed other-channel commands (n_cc), last free command,
         # dtau (n_tau), t_min, t_max, actuator outputs at t_pred (traction, braking)
         p = ca.SX.sym("p", 1 + n_cc + 1 + n_tau + 2 + 2 + 1)
@@ -413,12 +434,14 @@ class NonconvexFormulation:
         margin = st.speed_margin_mps
         lim = [self._limit(s[j]) - margin for j in range(n_nodes)]
         for j in range(1, n_nodes):
-            ineq.append(v[j] - lim[j])
-            if j > n_cc + 1 and self._limit_changes:
+            ineq.append(v[j] - lim[j] - vover[j])
+            if self._limit_changes:
                 # the train crosses a change of limit somewhere inside an interval: both of
                 # its node speeds keep both nodes' limits (a lower limit ahead holds from the
-                # interval's start, a higher one only from its end)
-                ineq += [v[j - 1] - lim[j], v[j] - lim[j - 1]]
+                # interval's start, a higher one only from its end). The first tau interval
+                # was left out while the limits were hard (its start is committed); the plan
+                # then raised the speed 0.8 m/s across it before a limit ended
+                ineq += [v[j - 1] - lim[j] - vover[j], v[j] - lim[j - 1] - vover[j]]
         if use_e:
             for k in range(n_tau + 1):
                 ineq += self._energy_cons(F[k], v[n_cc + k], e[k])
@@ -468,6 +491,7 @@ class NonconvexFormulation:
             + st.w_dctrl * self._m * dctrl
             + w_late * (late + early)
             + w_over * (over + under)
+            + w_over * ca.sum1(slack)  # (10 w_over: IPOPT's gradient scaling lost a stop by 0.3 m)
         )
         if st.braking_reserve > 0:
             obj = obj + w_late * ca.sum1(res)
@@ -592,7 +616,14 @@ class NonconvexFormulation:
         lbx[L["F"]], ubx[L["F"]] = -tr.max_braking_force_n, cap
         lbx[L["e"]] = 0.0 if self.settings.energy_at != "pantograph" else -np.inf
         lbx[L["d"]] = 0.0
-        lbx[L["late"]] = lbx[L["early"]] = lbx[L["over"]] = lbx[L["under"]] = 0.0
+        lbx[L["late"]] = lbx[L["early"]] = lbx[L["over"]] = lbx[L["under"]] = lbx[L["vover"]] = 0.0
+        # the speed slacks are free only near a limit (within 0.5 m/s of the lowest one the
+        # train meets in the time region and 10 s after it); elsewhere they are fixed at 0 and
+        # IPOPT drops them: free everywhere they moved a planner's energy by 0.6 %
+        reach = s0 + v0 * (self.n_cc * self.period_s + 10.0)
+        low = float(self.track.speed_limit.minimum(np.array([s0]), np.array([reach]))[0])
+        if v0 < low - self.settings.speed_margin_mps - 0.5:
+            ubx[L["vover"]] = 0.0
         lbx[L["res"]] = 0.0
         lbx[L["rres"]] = 0.0
         # --- initial guess: the previous plan shifted in time, or a trapezoid profile

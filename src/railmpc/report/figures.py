@@ -17,7 +17,7 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from railmpc.closed_loop import TripLog
-from railmpc.formulations.base import SolveStatus
+from railmpc.formulations.base import NO_PLAN, SolveStatus
 from railmpc.metrics import Metrics
 
 
@@ -55,6 +55,10 @@ def response_figure(log: TripLog, metrics: Metrics, title: str) -> Figure:
     ax[3].legend(loc="upper right")
     ax[4].plot(t, log.braking_cmd_n, color="C1", lw=0.8, label="commanded")
     ax[4].plot(t, log.braking_applied_n, color="C2", lw=1.2, label="applied")
+    for a in (ax[1], ax[4]):
+        _shade(a, t, log.guard, "C4", f"overspeed guard ({metrics.guard_interventions}×)")
+        _shade(a, t, log.fallback, "C3", f"safe stop ({metrics.fallback_events}×)")
+    ax[1].legend(loc="upper right")
     ax[4].set_ylabel("braking [N]")
     ax[4].set_xlabel("time [s]")
     ax[4].legend(loc="upper left")
@@ -64,17 +68,43 @@ def response_figure(log: TripLog, metrics: Metrics, title: str) -> Figure:
     return fig
 
 
+def _shade(ax: plt.Axes, t: np.ndarray, on: np.ndarray | None, color: str, label: str) -> None:
+    """Shade the periods where ``on`` holds (one legend entry)."""
+    if on is None or not on.any() or t.size == 0:
+        return
+    n = min(on.size, t.size)
+    on = on[:n]
+    period = float(np.median(np.diff(t))) if t.size > 1 else 1.0
+    edges = np.flatnonzero(np.diff(np.concatenate(([0], on.astype(int), [0]))))
+    for k, (a, b) in enumerate(zip(edges[::2], edges[1::2], strict=True)):
+        ax.axvspan(t[a], t[b - 1] + period, color=color, alpha=0.18, lw=0, label=label if k == 0 else None)
+
+
 def solve_time_figure(log: TripLog, metrics: Metrics, title: str) -> Figure:
     """Wall time of every re-solve against the time it was made."""
     fig, ax = plt.subplots(figsize=(9, 4), constrained_layout=True)
     recs = [r for r in log.solves if r.status is not SolveStatus.NOTHING_TO_PLAN]
     t = np.array([r.t_s for r in recs])
     dt = np.array([r.solve_time_s for r in recs]) * 1e3
-    bad = np.array([r.status in (SolveStatus.INFEASIBLE, SolveStatus.FAILED) for r in recs], dtype=bool)
+    injected = np.array([r.injected for r in recs], dtype=bool)
+    bad = np.array([r.status in NO_PLAN for r in recs], dtype=bool) & ~injected
+    timeout = injected & np.array([r.status is SolveStatus.TIMEOUT for r in recs], dtype=bool)
     if t.size:
-        ax.plot(t[~bad], dt[~bad], ".", ms=3, color="C0", label="solved")
+        ok = ~bad & ~injected
+        ax.plot(t[ok], dt[ok], ".", ms=3, color="C0", label="solved")
         if bad.any():
             ax.plot(t[bad], dt[bad], "x", ms=6, color="C3", label=f"failed ({int(bad.sum())})")
+        # injected faults: failures along the bottom, time-outs along the top (their budget
+        # would squash the scale)
+        edge = ax.get_xaxis_transform()
+        if (injected & ~timeout).any():
+            n = int((injected & ~timeout).sum())
+            ax.plot(t[injected & ~timeout], np.full(n, 0.02), "v", ms=5, color="C1", transform=edge,
+                    label=f"injected failure ({n})")  # fmt: skip
+        if timeout.any():
+            n = int(timeout.sum())
+            ax.plot(t[timeout], np.full(n, 0.97), "^", ms=5, color="C4", transform=edge,
+                    label=f"injected time-out ({n})")  # fmt: skip
         ax.axhline(
             metrics.solve_time_median_s * 1e3,
             color="k",
@@ -82,6 +112,8 @@ def solve_time_figure(log: TripLog, metrics: Metrics, title: str) -> Figure:
             ls="--",
             label=f"median {metrics.solve_time_median_s * 1e3:.1f} ms",
         )
+    _shade(ax, log.t_s, log.fallback, "C3", f"safe stop drove ({metrics.fallback_events}×, {metrics.fallback_s:.1f} s)")
+    _shade(ax, log.t_s, log.guard, "C4", f"overspeed guard ({metrics.guard_interventions}×, {metrics.guard_s:.1f} s)")
     ax.set_xlabel("time [s]")
     ax.set_ylabel("solve time [ms]")
     ax.grid(True, alpha=0.3)

@@ -134,7 +134,7 @@ def journey_figures(result: object, out_dir: Path) -> list[Path]:
     """journey.png (speed against position with limits and gradient, force, time against the
     timetable's windows) and solve_times.png (every re-solve of the journey) of a
     :class:`railmpc.journey.JourneyResult`."""
-    from railmpc.formulations.base import SolveStatus
+    from railmpc.formulations.base import NO_PLAN, SolveStatus
     from railmpc.journey import JourneyResult
     from railmpc.scenario.build import make_track
 
@@ -173,7 +173,7 @@ def journey_figures(result: object, out_dir: Path) -> list[Path]:
         recs = [x for x in r.result.log.solves if x.status is not SolveStatus.NOTHING_TO_PLAN]
         t = np.array([x.t_s for x in recs]) + r.depart_s
         dt = np.array([x.solve_time_s for x in recs]) * 1e3
-        bad = np.array([x.status in (SolveStatus.INFEASIBLE, SolveStatus.FAILED) for x in recs], dtype=bool)
+        bad = np.array([x.status in NO_PLAN for x in recs], dtype=bool)
         ax.plot(t[~bad], dt[~bad], ".", ms=3, color="C0", label=once("solved"))
         if bad.any():
             ax.plot(t[bad], dt[bad], "x", ms=6, color="C3", label=once("failed"))

@@ -50,8 +50,9 @@ def summary_markdown(rows: list[dict[str, Any]], grid: dict[str, list[Any]], tit
     for r in rows:
         groups.setdefault(tuple(r.get(c) for _, c in axes), []).append(r)
     head = [lab for lab, _ in axes] + [
-        "runs", "errors", "within ±0.3 m", "stop error p50 (abs) [m]", "stop error p95 (abs) [m]", "late p95 [s]",
-        "energy mean [J]",
+        "runs", "errors", "not at rest", "speed breaches", "within ±0.3 m", "stop error p50 (abs) [m]",
+        "stop error p95 (abs) [m]", "stop error max (abs) [m]", "late p95 [s]", "energy mean [J]",
+        "faults injected", "safe stops", "guard interventions",
     ]  # fmt: skip
     lines = [f"# Sweep {title}", "", f"{len(rows)} runs.", "", "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for key, grp in groups.items():
@@ -59,19 +60,59 @@ def summary_markdown(rows: list[dict[str, Any]], grid: dict[str, list[Any]], tit
         late = _values(grp, "lateness_s", lambda x: x)
         energy = _values(grp, "energy_j", lambda x: x)
         errors = sum(r.get("status") == "error" for r in grp)
-        within = f"{100 * float(np.mean(stop <= 0.3)):.0f} %" if stop.size else "-"
+        resting = sum(r.get("status") not in ("arrived", "error") for r in grp)
+        breaches = int(np.count_nonzero(_values(grp, "max_overspeed_mps", lambda x: x) > 0.0))
+        within = f"{100 * float(np.mean(stop <= 0.3)):.1f} %" if stop.size else "-"
+
+        def total(col: str, grp: list[dict[str, Any]] = grp) -> str:
+            return f"{float(np.sum(_values(grp, col, lambda x: x))):g}"
+
         cells = [f"{k:g}" if isinstance(k, float) else str(k) for k in key] + [
-            str(len(grp)), str(errors), within, f"{_pct(stop, 50):.3f}", f"{_pct(stop, 95):.3f}",
-            f"{_pct(late, 95):.2f}", f"{float(np.mean(energy)) if energy.size else math.nan:.4g}",
+            str(len(grp)), str(errors), str(resting), str(breaches), within, f"{_pct(stop, 50):.3f}",
+            f"{_pct(stop, 95):.3f}", f"{float(np.max(stop)) if stop.size else math.nan:.3f}", f"{_pct(late, 95):.2f}",
+            f"{float(np.mean(energy)) if energy.size else math.nan:.4g}", total("injected_faults"),
+            total("fallback_events"), total("guard_interventions"),
         ]  # fmt: skip
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
 
+def _stop_histograms(rows: list[dict[str, Any]], axes: list[tuple[str, str]], out_dir: Path) -> list[Path]:
+    groups: dict[tuple[Any, ...], list[dict[str, Any]]] = {}
+    for r in rows:
+        groups.setdefault(tuple(r.get(c) for _, c in axes), []).append(r)
+    if not axes or len(groups) > 6:
+        return []
+    fig, ax = plt.subplots(figsize=(8, 4), constrained_layout=True)
+    every = _values(rows, "stop_error_m", lambda x: x)
+    if every.size == 0:
+        plt.close(fig)
+        return []
+    lo, hi = min(float(every.min()), -0.35), max(float(every.max()), 0.35)
+    bins = np.linspace(lo, hi, 61).tolist()
+    for i, (key, grp) in enumerate(sorted(groups.items(), key=lambda kv: str(kv[0]))):
+        err = _values(grp, "stop_error_m", lambda x: x)
+        label = ", ".join(
+            f"{lab} = {k:g}" if isinstance(k, float) else f"{lab} = {k}" for (lab, _), k in zip(axes, key, strict=True)
+        )
+        ax.hist(err, bins=bins, histtype="step", lw=1.5, color=f"C{i}", label=f"{label} ({err.size} runs)")
+    for x in (-0.3, 0.3):
+        ax.axvline(x, color="k", ls="--", lw=0.8)
+    ax.set_xlabel("stop error [m] (positive: past the stop); dashed: ±0.3 m")
+    ax.set_ylabel("runs")
+    ax.legend(fontsize=8)
+    ax.grid(True, alpha=0.3)
+    path = out_dir / "stop_errors.png"
+    save_line_figure(fig, path)
+    return [path]
+
+
 def sweep_figures(rows: list[dict[str, Any]], grid: dict[str, list[Any]], out_dir: Path) -> list[Path]:
-    """Heat maps of the p95 per pair of axes, or lines with the p5-p95 band for one axis."""
-    axes = axes_of(grid)
-    paths: list[Path] = []
+    """Heat maps of the p95 per pair of axes, or lines with the p5-p95 band for one axis (an
+    axis of one value is a constant, left out); with at most six combinations, the
+    histogram of the stop errors of each (``stop_errors.png``)."""
+    axes = [a for a in axes_of(grid) if len(_coords(rows, a[1])) > 1]
+    paths: list[Path] = _stop_histograms(rows, axes, out_dir)
     if len(axes) == 1:
         lab, col = axes[0]
         xs = _coords(rows, col)

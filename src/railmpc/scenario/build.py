@@ -3,16 +3,19 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
+from typing import Any
 
 import numpy as np
 
 from railmpc.controllers.algorithm1 import Algorithm1Controller, DelayMode
 from railmpc.controllers.algorithm2 import Algorithm2Controller
 from railmpc.controllers.equalize import EqualizingController
+from railmpc.controllers.fallback import FaultInjector, SafeStop
 from railmpc.estimation import KalmanEstimator, KalmanSettings
 from railmpc.formulations.convex import ConvexFormulation, ConvexSettings, EnergyTerm
 from railmpc.formulations.envelope_fit import EnvelopeFit, fit_envelope
 from railmpc.formulations.nonconvex import NonconvexFormulation, NonconvexSettings
+from railmpc.guard import GuardSettings, OverspeedGuard
 from railmpc.plant import Disturbance, Plant
 from railmpc.predictor import Predictor
 from railmpc.scenario.schema import ScenarioSpec, TractionSpec, TrainSpec
@@ -62,6 +65,7 @@ def make_train(spec: TrainSpec) -> Train:
         braking_rate_limit_n_per_s=spec.braking_rate_limit_n_per_s,
         traction_delay_s=spec.traction_delay_s,
         braking_delay_s=spec.braking_delay_s,
+        braking_delay_from_traction_s=spec.braking_delay_from_traction_s,
         rotating_mass_factor=spec.rotating_mass_factor,
         regen_max_force_n=spec.regen_max_force_n,
         regen_power_w=spec.regen_power_w,
@@ -155,21 +159,54 @@ class Built:
     plant: Plant
     controller: Algorithm1Controller | Algorithm2Controller | EqualizingController
     timeout_s: float
+    guard: OverspeedGuard | None = None
+
+
+MODEL_ERROR_STREAM = 2  # spawn key of the per-seed model-error draws (0, 1: sensor, process)
+
+
+def true_train_of(spec: ScenarioSpec, model: Train) -> Train:
+    """The plant's train: the model with ``simulation``'s errors, the spread ones drawn from
+    their own stream of the seed (uniform: the mass error in ``mass_error +- spread``, each
+    delay times ``1 + u`` with u in ``+- delay_error_spread``)."""
+    sim = spec.simulation
+    mass_error = sim.mass_error
+    true_train = model.perturbed(1.0, 1.0 + sim.davis_error, sim.delay_error_s)
+    if sim.mass_error_spread > 0 or sim.delay_error_spread > 0:
+        rng = np.random.default_rng(np.random.SeedSequence(sim.seed, spawn_key=(MODEL_ERROR_STREAM,)))
+        u_mass, u_trk, u_brk = rng.uniform(-1.0, 1.0, 3)
+        mass_error += sim.mass_error_spread * u_mass
+        long = true_train.braking_delay_from_traction_s
+        true_train = replace(
+            true_train,
+            traction_delay_s=true_train.traction_delay_s * (1.0 + sim.delay_error_spread * u_trk),
+            braking_delay_s=true_train.braking_delay_s * (1.0 + sim.delay_error_spread * u_brk),
+            braking_delay_from_traction_s=None if long is None else long * (1.0 + sim.delay_error_spread * u_brk),
+        )
+    return true_train.perturbed(1.0 + mass_error)
 
 
 def build(spec: ScenarioSpec) -> Built:
     """Build plant and controller for ``spec``."""
     model = make_train(spec.train)
-    sim = spec.simulation
-    true_train = model.perturbed(1.0 + sim.mass_error, 1.0 + sim.davis_error, sim.delay_error_s)
+    true_train = true_train_of(spec, model)
     track = make_track(spec)
     sch, ctl, sim = spec.schedule, spec.controller, spec.simulation
     mode = DelayMode(ctl.delay_mode)
-    noise = Disturbance(sim.sensor_position_var_m2, sim.sensor_speed_var_m2ps2, sim.process_accel_bound_mps2, sim.seed)
+    noise = Disturbance(
+        sim.sensor_position_var_m2,
+        sim.sensor_speed_var_m2ps2,
+        sim.process_accel_bound_mps2,
+        sim.seed,
+        sim.measurement_loss_rate,
+    )
     plant = Plant(true_train, track, sim.period_s, sim.substeps, start_m=sch.origin_m, disturbance=noise)
     timeout = sim.timeout_s if sim.timeout_s is not None else sch.arrival_max_s + 600.0
     if ctl.formulation == "nonconvex":
-        return _build_nonconvex(spec, model, true_train, track, plant, timeout)
+        built = _build_nonconvex(spec, model, true_train, track, plant, timeout)
+        _fail_safe(spec, model, track, built.controller)
+        built.guard = make_guard(spec, model, track)
+        return built
     d_long = max(model.traction_delay_s, model.braking_delay_s)
     pad = round(abs(model.traction_delay_s - model.braking_delay_s) / sim.period_s)
     ctl_model = model
@@ -204,11 +241,13 @@ def build(spec: ScenarioSpec) -> Built:
         estimator=make_estimator(spec, ctl_model, track),
         stop_m=sch.destination_m,
     )
+    _fail_safe(spec, model, track, inner)
     controller: Algorithm1Controller | EqualizingController = inner
     if mode is DelayMode.EQUALIZE and pad > 0:
         shorter = "traction" if model.traction_delay_s < model.braking_delay_s else "braking"
         controller = EqualizingController(inner, pad, shorter)
-    return Built(spec, model, true_train, track, nodes, envelope, plant, controller, timeout)
+    guard = make_guard(spec, model, track)
+    return Built(spec, model, true_train, track, nodes, envelope, plant, controller, timeout, guard)
 
 
 def _build_nonconvex(
@@ -217,6 +256,8 @@ def _build_nonconvex(
     sch, ctl, sim = spec.schedule, spec.controller, spec.simulation
     mode = DelayMode(ctl.delay_mode)
     blind = mode is DelayMode.IGNORE
+    if ctl.constant_delays or blind:  # the controller does not know that the delays depend on the mode
+        model = replace(model, braking_delay_from_traction_s=None)
     diff = model.braking_delay_s - model.traction_delay_s
     n_cc = 0 if blind else round(abs(diff) / sim.period_s)
     settings = NonconvexSettings(
@@ -248,7 +289,44 @@ def _build_nonconvex(
         estimator=make_estimator(spec, model, track),
         stop_m=sch.destination_m,
     )
+    long = model.braking_delay_from_traction_s
+    if long is not None and long > model.braking_delay_s:  # the problem for braking from traction
+        n_long = round((long - model.traction_delay_s) / sim.period_s)
+        controller.from_traction = NonconvexFormulation(
+            model, track, aim, sim.period_s, n_long, "traction", settings, origin_m=sch.origin_m
+        )
     return Built(spec, model, true_train, track, mileposts, None, plant, controller, timeout)
+
+
+def make_guard(spec: ScenarioSpec, model: Train, track: Track) -> OverspeedGuard | None:
+    """The overspeed guard ``spec.guard`` asks for (None: off)."""
+    g, sim = spec.guard, spec.simulation
+    if not g.enabled:
+        return None
+    settings = GuardSettings(
+        delay_margin=g.delay_margin,
+        mass_margin=g.mass_margin,
+        accel_bound_mps2=g.accel_bound_mps2,
+        sigmas=g.sigmas,
+        sensor_position_var_m2=sim.sensor_position_var_m2,
+        sensor_speed_var_m2ps2=sim.sensor_speed_var_m2ps2,
+        process_accel_bound_mps2=sim.process_accel_bound_mps2,
+    )
+    return OverspeedGuard(model, track, sim.period_s, sim.substeps, settings, spec.schedule.origin_m)
+
+
+def _fail_safe(
+    spec: ScenarioSpec, model: Train, track: Track, controller: Algorithm1Controller | Algorithm2Controller | Any
+) -> None:
+    """Give a delay-aware controller the safe stop for when its re-solves fail, and the
+    fault injector if the scenario asks for one."""
+    sim, ctl = spec.simulation, spec.controller
+    if not isinstance(controller, (Algorithm1Controller, Algorithm2Controller)):
+        return
+    if ctl.delay_mode != "ignore":  # the thesis's delay-blind baselines stay as they were
+        controller.safe_stop = SafeStop(model, track, spec.schedule.destination_m, ctl.speed_margin_mps)
+    if sim.solver_fault_rate > 0:
+        controller.faults = FaultInjector(sim.solver_fault_rate, sim.solver_fault_kind, sim.seed, ctl.solve_budget_s)
 
 
 def make_estimator(spec: ScenarioSpec, model: Train, track: Track) -> KalmanEstimator | None:

@@ -355,4 +355,82 @@ def _beijing_journey() -> Scenario:
 BUILTINS["flirt-fribourg-bern"] = _flirt_fribourg_bern
 BUILTINS["beijing-yizhuang-journey"] = _beijing_journey
 
+
+# The short robustness scenarios (issue 8): TTOBench's Beijing subway train (278 t, 310 kN,
+# 260 kN electric brake, 4.3 MW) over 2 km with a 50 km/h restriction on a 15 permille
+# climb and a 10 permille descent into the stop, thesis noise (Sec. 8.2.4), traction and
+# braking delays 0.7 / 1.5 s. railmpc runtime: 129.6 s at full effort; the schedule gives
+# 160 s (+23 %) and the plans aim to arrive 15 s early, so a creep stays within it.
+def _short_track() -> dict[str, Any]:
+    return {
+        "length_m": 2100.0,
+        "gradients": [
+            {"start_m": 0.0, "gradient_permille": 0.0},
+            {"start_m": 700.0, "gradient_permille": 15.0},
+            {"start_m": 1300.0, "gradient_permille": -10.0},
+        ],
+        "speed_limits": [
+            {"start_m": 0.0, "limit_mps": 22.2},
+            {"start_m": 800.0, "limit_mps": 13.9},
+            {"start_m": 1200.0, "limit_mps": 22.2},
+        ],
+    }
+
+
+def _short(formulation: str) -> Callable[[], Scenario]:
+    def make() -> Scenario:
+        convex = formulation == "convex"
+        controller: dict[str, Any] = {
+            "formulation": formulation,
+            "delay_mode": "equalize" if convex else "compensate",
+            **({"nodes": 101, "w_rho": 1000.0, "w_e": 100.0} if convex else {}),
+            **({} if convex else {"mileposts": 41, "w_t": 1.0, "w_e": 60.0 / 3.6e6, "w_dctrl": 1e-5}),
+            "speed_margin_mps": 0.3,
+            "estimator": "kalman",
+            "estimate_mass": True,
+            "planning_mass_sigmas": 2.0,
+            "braking_reserve": 0.1,
+            "aim_short_m": 0.2,
+            "arrival_allowance_s": 15.0,
+        }
+        what = (
+            "convex EMPC (Algorithm 1) with the traction delay padded to 1.5 s"
+            if convex
+            else "nonconvex EMPC (Algorithm 2), delays compensated"
+        )
+        return {
+            "name": f"short-2km-{formulation}",
+            "description": (
+                "TTOBench CN_Beijing_Subway over 2 km: a 50 km/h restriction on a 15 permille climb, a 10 permille "
+                f"descent into the stop; delays 0.7 / 1.5 s, {what}; thesis noise; Kalman filter with mass "
+                "estimation, a 10 % braking reserve, aiming 0.2 m short and creeping on (the robustness campaigns)."
+            ),
+            "train": {
+                "ttobench": "CN_Beijing_Subway",
+                "traction_delay_s": 0.7,
+                "braking_delay_s": 1.5,
+                # convex: a jerk limit of 0.75 m/s^3 (TTOBench gives none), so that its plans keep
+                # their braking reserve (the convex one has it only with ramps). The nonconvex
+                # plans keep it without; with the ramps their coarse tau grid failed 8-11 of 77
+                # nominal re-solves before the restriction and ran 0.12 m/s over it
+                **({"traction_rate_limit_n_per_s": 208e3, "braking_rate_limit_n_per_s": 208e3} if convex else {}),
+            },
+            "track": _short_track(),
+            "schedule": {"origin_m": 0.0, "destination_m": 2000.0, "arrival_max_s": 160.0},
+            "controller": controller,
+            "simulation": {
+                "period_s": 0.1,
+                "substeps": 2,
+                "sensor_position_var_m2": 0.1,
+                "sensor_speed_var_m2ps2": 0.1,
+                "process_accel_bound_mps2": 0.1,
+            },
+        }
+
+    return make
+
+
+BUILTINS["short-2km-convex"] = _short("convex")
+BUILTINS["short-2km-nonconvex"] = _short("nonconvex")
+
 DEFAULT_SCENARIO = "thesis-tp1-min-time-2.8"

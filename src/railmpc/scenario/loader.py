@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+import math
 import tomllib
 from pathlib import Path
 from typing import Any
@@ -66,9 +68,64 @@ def scenario_from_dict(data: dict[str, Any], source: str, base: Path | None = No
     ``source``, the field and the problem."""
     data = expand_ttobench(data, source, base)
     try:
-        return ScenarioSpec.model_validate(data)
+        spec = ScenarioSpec.model_validate(data)
     except ValidationError as err:
         raise ScenarioError(_format_validation(source, err)) from None
+    check_schedule(spec, source)
+    return spec
+
+
+def check_schedule(spec: ScenarioSpec, source: str) -> None:
+    """Refuse a schedule no train can keep: a delay as long as the time allowed, or a
+    latest arrival before the max-effort minimum running time (``railmpc runtime``) plus the
+    traction delay (the train cannot start before its first command acts)."""
+    from railmpc.planning.sections import scenario_sections
+
+    t = spec.train
+    sections = scenario_sections(spec)
+    for i, sec in enumerate(sections):
+        allowed = sec.arrive_max_s - sec.depart_s
+        where = (
+            "schedule.arrival_max_s"
+            if len(sections) == 1
+            else f"schedule: section {i + 1} ({sec.from_m:g} to {sec.to_m:g} m)"
+        )
+        for name, delay in (("traction_delay_s", t.traction_delay_s), ("braking_delay_s", t.braking_delay_s)):
+            if delay >= allowed:
+                raise ScenarioError(
+                    f"{source}: train.{name} = {delay:g} s is as long as the whole trip ({where} allows {allowed:g} s)"
+                )
+        if not math.isfinite(allowed):
+            continue
+        t_min = _min_running_time(spec, sec.from_m, sec.to_m)
+        if not math.isfinite(t_min):  # the train cannot get there at all: its run will show where
+            continue
+        if allowed < 0.999 * t_min + t.traction_delay_s:
+            raise ScenarioError(
+                f"{source}: {where}: {allowed:g} s cannot be met: the minimum running time is {t_min:.1f} s "
+                f"(railmpc runtime: full traction, full braking) and the train starts {t.traction_delay_s:g} s late "
+                "(train.traction_delay_s)"
+            )
+
+
+def _min_running_time(spec: ScenarioSpec, from_m: float, to_m: float) -> float:
+    """The max-effort running time of one section (cached: a sweep validates many variants
+    of one train and track)."""
+    key = json.dumps([spec.train.model_dump(mode="json"), spec.track.model_dump(mode="json"), from_m, to_m])
+    if key not in _RUNTIME_CACHE:
+        from railmpc.planning.runtime import max_effort
+        from railmpc.scenario.build import make_track, make_train
+
+        try:
+            env = max_effort(make_train(spec.train), make_track(spec), from_m, to_m, step_m=2.0)
+        except ValueError:  # full traction below the resistance somewhere: no running time
+            _RUNTIME_CACHE[key] = math.inf
+        else:
+            _RUNTIME_CACHE[key] = env.running_time_s
+    return _RUNTIME_CACHE[key]
+
+
+_RUNTIME_CACHE: dict[str, float] = {}
 
 
 def read_toml(path: Path) -> dict[str, Any]:

@@ -106,9 +106,20 @@ class TrainSpec(_Strict):
     braking_rate_limit_n_per_s: Positive | None = None
     traction_delay_s: NonNegative = 0.0
     braking_delay_s: NonNegative = 0.0
+    braking_delay_from_traction_s: NonNegative | None = Field(
+        None,
+        description="mode-dependent delays: the braking delay when braking follows traction (cut-off plus "
+        "build-up; metro interfaces: <= 3.5 s in total); braking_delay_s is then the delay from coasting",
+    )
 
     @model_validator(mode="after")
     def _check(self) -> TrainSpec:
+        long = self.braking_delay_from_traction_s
+        if long is not None and long < self.braking_delay_s:
+            raise ValueError(
+                f"braking_delay_from_traction_s = {long:g} s is shorter than braking_delay_s = "
+                f"{self.braking_delay_s:g} s (braking from traction cannot be quicker than from coasting)"
+            )
         if self.max_braking_force_n is None and self.regen_max_force_n is None:
             raise ValueError("give max_braking_force_n or regen_max_force_n (the train needs a brake)")
         if self.regen_power_w is not None and self.regen_max_force_n is None:
@@ -365,6 +376,11 @@ class ControllerSpec(_Strict):
         " to it (an overshoot cannot be undone, a short stop can)",
     )
     speed_margin_mps: float = Field(0.0, ge=0.0, le=5.0, description="the plans keep this far below every speed limit")
+    constant_delays: bool = Field(
+        False,
+        description="with mode-dependent delays: assume train.braking_delay_s in every mode (the baseline that "
+        "does not know the modes)",
+    )
     arrival_allowance_s: NonNegative = Field(
         0.0,
         description="the plans arrive this long before schedule.arrival_max_s, keeping time in hand for a creep",
@@ -400,6 +416,35 @@ class SimulationSpec(_Strict):
     process_accel_bound_mps2: NonNegative = Field(
         0.0, description="uniform random acceleration in +-bound, per period (thesis: 0.1)"
     )
+    mass_error_spread: float = Field(
+        0.0, ge=0.0, lt=0.9, description="per seed, the mass error is drawn uniformly in mass_error +- this"
+    )
+    delay_error_spread: float = Field(
+        0.0, ge=0.0, lt=1.0, description="per seed and channel, true delay = the model's * (1 + u), u in +- this"
+    )
+    solver_fault_rate: float = Field(
+        0.0, ge=0.0, lt=1.0, description="share of re-solves made to fail or time out (fault injection)"
+    )
+    solver_fault_kind: Literal["fail", "timeout", "mixed"] = Field(
+        "mixed", description="an injected fault: the solver fails, runs out of its budget, or either"
+    )
+    measurement_loss_rate: float = Field(
+        0.0, ge=0.0, lt=1.0, description="share of readings lost (the controller sees NaN)"
+    )
+
+
+class GuardSpec(_Strict):
+    """The overspeed guard (``railmpc.guard``): an ATP-like supervisor between controller and plant."""
+
+    enabled: bool = Field(True, description="cut traction and brake before any speed limit can be exceeded")
+    delay_margin: float = Field(0.0, ge=0.0, le=1.0, description="it assumes delays this share longer than the model's")
+    mass_margin: float = Field(0.0, ge=0.0, le=0.5, description="it counts on the braking of a train this much heavier")
+    accel_bound_mps2: NonNegative = Field(
+        0.0,
+        description="a sustained unmodelled push it allows for [m/s^2] (the process noise is zero-mean and averages "
+        "out: taken as a sustained push, its bound made the guard brake before every restriction)",
+    )
+    sigmas: NonNegative = Field(2.0, description="standard deviations of its speed estimate added to it")
 
 
 class ReferenceSpec(_Strict):
@@ -419,6 +464,7 @@ class ScenarioSpec(_Strict):
     schedule: ScheduleSpec
     controller: ControllerSpec = ControllerSpec()
     simulation: SimulationSpec = SimulationSpec()
+    guard: GuardSpec = GuardSpec()
     reference: ReferenceSpec | None = None
 
     @model_validator(mode="after")
@@ -457,6 +503,26 @@ class ScenarioSpec(_Strict):
                 "hold back to an earliest arrival (its relaxation rho v >= 1 loosens and the train overshot a "
                 'Beijing stop by 4-6 m); set controller.w_e > 0 or formulation = "nonconvex"'
             )
+        if abs(sim.mass_error) + sim.mass_error_spread >= 0.9:
+            raise ValueError(
+                f"simulation.mass_error_spread = {sim.mass_error_spread:g} with mass_error = {sim.mass_error:g} "
+                "can make the true mass vanish (|mass_error| + spread must be below 0.9)"
+            )
+        long = t.braking_delay_from_traction_s
+        if long is not None:
+            if ctl.formulation != "nonconvex":
+                raise ValueError(
+                    'train.braking_delay_from_traction_s: mode-dependent delays need formulation = "nonconvex" '
+                    "(Algorithm 2 chooses the time region of the mode it is in)"
+                )
+            steps = (long - t.traction_delay_s) / period
+            if long < t.traction_delay_s or abs(steps - round(steps)) > 1e-6:
+                raise ValueError(
+                    f"train.braking_delay_from_traction_s = {long:g} s must exceed traction_delay_s by a whole "
+                    f"number of control periods (simulation.period_s = {period:g} s)"
+                )
+            if long + sim.delay_error_s < 0:
+                raise ValueError(f"simulation.delay_error_s = {sim.delay_error_s:g} s makes the true delays negative")
         if ctl.delay_mode == "equalize" and ctl.formulation != "convex":
             raise ValueError('controller.delay_mode: "equalize" pads the shorter delay for the convex controller')
         if ctl.delay_mode in ("equalize", "compensate") and unequal:

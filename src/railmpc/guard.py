@@ -1,0 +1,227 @@
+"""An overspeed guard in the spirit of ATP, between the controller and the plant.
+
+Every control period it takes the controller's command and asks: if this command goes
+out now and full service braking follows from the next period on, does the train stay
+within every speed limit, the one it is under and every lower one ahead? If not, it cuts
+traction and applies the service brake instead. It answers from its own state estimate
+(its own Kalman filter on the raw readings when the sensors are noisy, two of its
+standard deviations added to the speed), its own mirror of the delay lines (fed the
+commands that actually reach the plant) and worst-case assumptions: the disturbance
+bound pushes the train on, and the delays and the mass may be longer and heavier than
+the model's by the margins it is given. It shares nothing with the controller, which is
+not told of an intervention and sees it in its next reading.
+
+The check is cheap where the train is far from any limit (a bound on the speed it could
+reach before the brake acts), and a short roll-out of its model otherwise.
+"""
+
+from __future__ import annotations
+
+import bisect
+import math
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from railmpc.dynamics import KinematicState, integrate
+from railmpc.estimation import KalmanEstimator, KalmanSettings
+from railmpc.plant import Command, Measurement
+from railmpc.predictor import Predictor
+from railmpc.track import GRAVITY_MPS2, Track
+from railmpc.train import Train
+
+RELEASE_MPS = 0.3  # an intervention ends once the command is safe with this much more speed
+
+
+@dataclass(frozen=True)
+class GuardSettings:
+    """Args:
+    delay_margin: the delays it assumes are the model's times ``1 + delay_margin``.
+    mass_margin: the braking it counts on is that of a train ``1 + mass_margin`` heavier.
+    accel_bound_mps2: an unmodelled acceleration that may push the train on [m/s^2].
+    sigmas: standard deviations of its speed estimate added to it (noisy sensors).
+    sensor_position_var_m2, sensor_speed_var_m2ps2: the sensors' variances (0: exact
+        readings, no filter).
+    process_accel_bound_mps2: the bound of the zero-mean acceleration noise (its filter's Q).
+    """
+
+    delay_margin: float = 0.0
+    mass_margin: float = 0.0
+    accel_bound_mps2: float = 0.0
+    sigmas: float = 2.0
+    sensor_position_var_m2: float = 0.0
+    sensor_speed_var_m2ps2: float = 0.0
+    process_accel_bound_mps2: float = 0.0  # the zero-mean noise its filter allows for
+
+
+class OverspeedGuard:
+    """Args:
+    model: the train as the guard knows it (the controller's model).
+    track: the track (the limits the head of the train sees).
+    period_s, substeps: the control period and the RK4 sub-steps.
+    settings: its margins.
+    origin_m: where the train starts.
+    """
+
+    def __init__(
+        self, model: Train, track: Track, period_s: float, substeps: int, settings: GuardSettings, origin_m: float
+    ) -> None:
+        self.settings = settings
+        slow = replace(
+            model,
+            traction_delay_s=model.traction_delay_s * (1.0 + settings.delay_margin),
+            braking_delay_s=model.braking_delay_s * (1.0 + settings.delay_margin),
+        )
+        # its roll-outs brake a heavier train (with the model's mass, a train 15 % heavier
+        # than it ran 0.2 m/s over a limit under an intervention that came too late)
+        heavy = slow.with_mass_factor(1.0 + settings.mass_margin)
+        self.model, self.track, self.period_s = slow, track, period_s
+        self.predictor = Predictor(heavy, track, period_s, substeps)
+        self.estimator: KalmanEstimator | None = None
+        if settings.sensor_position_var_m2 > 0 or settings.sensor_speed_var_m2ps2 > 0:
+            ks = KalmanSettings(
+                position_var_m2=max(settings.sensor_position_var_m2, 1e-6),
+                speed_var_m2ps2=max(settings.sensor_speed_var_m2ps2, 1e-6),
+                accel_var_m2ps4=max(settings.process_accel_bound_mps2**2 / 3.0, 1e-6),
+            )
+            self.estimator = KalmanEstimator(slow, track, period_s, substeps, ks, origin_m)
+        self.origin_m = origin_m
+        self._y_prev: Measurement | None = None
+        self.brake_n = model.max_braking_force_n
+        mu = model.braking_rate_limit_n_per_s
+        # from a brake command to full braking: the delay, the ramp, a period of hold
+        self._reach_s = slow.braking_delay_s + (self.brake_n / mu if mu else 0.0) + 2 * period_s
+        lim, grad = track.speed_limit, track.gradient
+        self._starts_l, self._limits_l = list(lim.starts_m), list(lim.values)
+        self._grad_starts, self._grad_values = list(grad.starts_m), list(grad.values)
+        self._v_grid = np.linspace(0.0, max(track.max_limit_mps, 1.0) + 10.0, 200)
+        self._b_grid = slow.max_braking(self._v_grid)
+        # the steepest descent's pull, and the weakest deceleration anywhere (for how far ahead to look)
+        self._downhill = GRAVITY_MPS2 * slow.gravity_share * max(-float(np.min(track.gradient.values)), 0.0)
+        v_top = max(track.max_limit_mps, 1.0)
+        b_top = float(np.min(slow.max_braking(np.linspace(0.0, v_top, 20)))) / slow.inertial_mass_kg
+        self._b_min = max(b_top / (1.0 + settings.mass_margin) - self._downhill - settings.accel_bound_mps2, 0.05)
+        self.interventions = 0  # distinct interventions
+        self.active: list[bool] = []  # per period: the guard overrode the command
+        self.checks = 0  # roll-outs made (the cheap bound did not clear the command)
+
+    # --- the state it works from
+    def _state(self, y: Measurement) -> tuple[float, float, float]:
+        """(t, s, v) to check from: the filter's estimate with its margin, the reading, or
+        the last state rolled on when the reading is lost."""
+        if self.estimator is not None:
+            est = self.estimator.update(y)
+            sd = math.sqrt(max(float(self.estimator.P[1, 1]), 0.0))
+            return est.t, est.s, est.v + self.settings.sigmas * sd
+        if math.isfinite(y.s) and math.isfinite(y.v):
+            self._y_prev = y
+            return y.t, y.s, y.v
+        if self._y_prev is None:
+            return y.t, self.origin_m, 0.0
+        st = self.predictor.roll_last_period(self._y_prev)
+        self._y_prev = Measurement(y.t, st.s, st.v)
+        return y.t, st.s, st.v
+
+    # --- what braking can do
+    def _lowest_limit(self, a: float, b: float) -> float:
+        """The lowest limit on [a, b]."""
+        i = max(bisect.bisect_right(self._starts_l, a) - 1, 0)
+        j = max(bisect.bisect_right(self._starts_l, b) - 1, 0)
+        return min(self._limits_l[i : j + 1])
+
+    def _within(self, s0: float, v0: float, s1: float, v1: float) -> bool:
+        """The speed, linear in position from (s0, v0) to (s1, v1), keeps every limit on the
+        way: checked at both ends and at every change of limit between (a check of the
+        higher end speed against the lowest limit on the way made the guard brake a
+        minimum-time plan's approach to a restriction early)."""
+        lim = self.track.limit
+        if v0 > float(lim(s0)) + 1e-9 or v1 > float(lim(s1)) + 1e-9:
+            return False
+        i = bisect.bisect_right(self._starts_l, s0)
+        while i < len(self._starts_l) and self._starts_l[i] <= s1:
+            x = self._starts_l[i]
+            vx = v0 + (v1 - v0) * (x - s0) / (s1 - s0) if s1 > s0 else v0
+            if vx > min(self._limits_l[i], self._limits_l[i - 1] if i > 0 else math.inf) + 1e-9:
+                return False
+            i += 1
+        return True
+
+    def _resist(self, v: float) -> float:
+        m = self.model
+        return m.davis_a_n + m.davis_b_n_per_mps * v + m.davis_c_n_per_mps2 * v * v if v > 0 else 0.0
+
+    def _braked(self, s: float, v: float) -> bool:
+        """From (s, v) with the brake fully on, every limit holds: the one here and every
+        lower one ahead. The braking is the train's limit at each speed for a train
+        ``mass_margin`` heavier, gravity and resistance are the model's and the disturbance
+        pushes on (leaving the resistance out, the guard braked 1.5 s before a minimum-time
+        plan did in a run without any error)."""
+        m, st = self.model, self.settings
+        inertia = m.inertial_mass_kg * (1.0 + st.mass_margin)
+        dt = 0.05
+        for _ in range(20000):
+            reach = v * v / (2.0 * self._b_min) + 1.0
+            if v <= self._lowest_limit(s, s + reach) + 1e-9:
+                return True  # below every limit it could still meet
+            b = (float(np.interp(v, self._v_grid, self._b_grid)) + self._resist(v)) / inertia
+            i = max(bisect.bisect_right(self._grad_starts, s) - 1, 0)
+            a = -b - GRAVITY_MPS2 * m.gravity_share * self._grad_values[i] + st.accel_bound_mps2
+            if a >= 0.0:
+                return False  # it cannot slow down here
+            v1 = max(v + a * dt, 0.0)
+            s1 = s + 0.5 * (v + v1) * dt
+            if not self._within(s, v, s1, v1):
+                return False
+            s, v = s1, v1
+        return False
+
+    def _safe(self, t: float, s: float, v: float, cmd: Command) -> bool:
+        """``cmd`` now and full braking from the next period keep the train within the limits."""
+        m, st = self.model, self.settings
+        H = self._reach_s + self.period_s
+        # the most traction that can act before the brake does: applied, queued or asked for
+        trk = self.predictor.actuators.traction
+        f_up = max([trk.applied, trk.target, cmd.traction_n, *(f for _, f in trk.queue)])
+        f_up = min(f_up, float(m.max_traction(np.array([max(v, 0.0)]))[0]))
+        a_up = f_up / m.inertial_mass_kg + self._downhill + st.accel_bound_mps2
+        v_up = v + a_up * H
+        s_up = s + v_up * H
+        if v_up <= self._lowest_limit(s, s_up + v_up * v_up / (2.0 * self._b_min) + 1.0):
+            return True  # far from every limit: no roll-out needed
+        if self._lowest_limit(s, s_up) >= v_up and self._braked(s_up, v_up):
+            return True
+        self.checks += 1
+        acts = self.predictor.actuators.copy()
+        fm = self.predictor.fast
+        fm.extra_force_n = m.inertial_mass_kg * st.accel_bound_mps2  # the disturbance pushes on
+        state = KinematicState(t, s, max(v, 0.0), moving=v > 0, departed=v > 0)
+        acts.issue(t, cmd.traction_n, cmd.braking_n)
+        tk = t
+        try:
+            while tk < t + H - 1e-9:
+                s0, v0 = state.s, state.v
+                integrate(fm, state, acts, self.period_s, self.predictor.h_max)
+                tk += self.period_s
+                if not self._within(s0, v0, state.s, state.v):
+                    return False
+                acts.issue(tk, 0.0, self.brake_n)
+        finally:
+            fm.extra_force_n = 0.0
+        return self._braked(state.s, state.v)
+
+    def supervise(self, y: Measurement, cmd: Command) -> Command:
+        """The command that goes to the plant: ``cmd``, or traction off and full service
+        braking when ``cmd`` could let the train exceed a limit."""
+        t, s, v = self._state(y)
+        # once it has intervened it lets go only with some speed in hand (passing every
+        # command that is just safe, it let weaker braking through between interventions)
+        held = bool(self.active and self.active[-1])
+        ok = self._safe(t, s, v + (RELEASE_MPS if held else 0.0), cmd)
+        out = cmd if ok else Command(0.0, self.brake_n)
+        if not ok and not (self.active and self.active[-1]):
+            self.interventions += 1
+        self.active.append(not ok)
+        self.predictor.record(t, out)
+        if self.estimator is not None:
+            self.estimator.record(t, out)
+        return out
