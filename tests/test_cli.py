@@ -81,6 +81,24 @@ def test_scenarios_lists_the_builtins() -> None:
         ({"braking_delay_s = 2.8": "braking_delay_s = 1.4"}, "equal traction and braking delays"),
         ({"arrival_max_s = 1000.0": "arrival_max_s = 0.0"}, "schedule.arrival_max_s"),
         ({"[schedule]": "[schedule"}, "not valid TOML"),
+        ({"limit_mps = 100.0": "limit_mps = 0.0"}, "track.speed_limits.0.limit_mps: Input should be greater than 0"),
+        (
+            {
+                "{ start_m = 0.0, gradient_permille = 0.0 },": "{ start_m = 0.0, gradient_permille = 0.0 },"
+                "{ start_m = 500.0, gradient_permille = 1.0 },{ start_m = 400.0, gradient_permille = 0.0 },"
+            },
+            "track: gradients[2].start_m = 400.0 must be greater than the previous 500.0",
+        ),
+        ({"origin_m = 0.0": "origin_m = 2500.0"}, "origin"),
+        (
+            {
+                "traction_delay_s = 2.8": "traction_delay_s = 1500.0",
+                "braking_delay_s = 2.8": "braking_delay_s = 1500.0",
+            },
+            "train.traction_delay_s = 1500 s is as long as the whole trip",
+        ),
+        # the minimum is what `railmpc runtime` prints for this 2 km file: 121.7 s
+        ({"arrival_max_s = 1000.0": "arrival_max_s = 60.0"}, "cannot be met: the minimum running time is 121.7 s"),
     ],
 )
 def test_bad_input_is_one_line_exit_2_no_output(tmp_path: Path, change: dict[str, str], expected: str) -> None:

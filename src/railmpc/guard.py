@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import bisect
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -38,6 +38,8 @@ class GuardSettings:
     """Args:
     delay_margin: the delays it assumes are the model's times ``1 + delay_margin``.
     mass_margin: the braking it counts on is that of a train ``1 + mass_margin`` heavier.
+    tolerance_mps: it keeps the speed this far under every limit (what its estimate and
+        model may be off by).
     accel_bound_mps2: an unmodelled acceleration that may push the train on [m/s^2].
     sigmas: standard deviations of its speed estimate added to it (noisy sensors).
     sensor_position_var_m2, sensor_speed_var_m2ps2: the sensors' variances (0: exact
@@ -47,6 +49,7 @@ class GuardSettings:
 
     delay_margin: float = 0.0
     mass_margin: float = 0.0
+    tolerance_mps: float = 0.05
     accel_bound_mps2: float = 0.0
     sigmas: float = 2.0
     sensor_position_var_m2: float = 0.0
@@ -67,10 +70,13 @@ class OverspeedGuard:
         self, model: Train, track: Track, period_s: float, substeps: int, settings: GuardSettings, origin_m: float
     ) -> None:
         self.settings = settings
-        slow = replace(
-            model,
-            traction_delay_s=model.traction_delay_s * (1.0 + settings.delay_margin),
-            braking_delay_s=model.braking_delay_s * (1.0 + settings.delay_margin),
+        # its mirror of the delay lines keeps the model's delays (its best guess of what acts
+        # now; with longer ones it took a released brake for one still on and let a train
+        # 0.1 m/s over a limit). The delay margin holds its own brake back instead: in a
+        # roll-out the command goes on for that much longer before the brake is called.
+        slow = model
+        self._late_periods = math.ceil(
+            settings.delay_margin * max(model.traction_delay_s, model.braking_delay_s) / period_s - 1e-9
         )
         # its roll-outs brake a heavier train (with the model's mass, a train 15 % heavier
         # than it ran 0.2 m/s over a limit under an intervention that came too late)
@@ -90,7 +96,7 @@ class OverspeedGuard:
         self.brake_n = model.max_braking_force_n
         mu = model.braking_rate_limit_n_per_s
         # from a brake command to full braking: the delay, the ramp, a period of hold
-        self._reach_s = slow.braking_delay_s + (self.brake_n / mu if mu else 0.0) + 2 * period_s
+        self._reach_s = slow.braking_delay_s + (self.brake_n / mu if mu else 0.0) + (2 + self._late_periods) * period_s
         lim, grad = track.speed_limit, track.gradient
         self._starts_l, self._limits_l = list(lim.starts_m), list(lim.values)
         self._grad_starts, self._grad_values = list(grad.starts_m), list(grad.values)
@@ -135,13 +141,14 @@ class OverspeedGuard:
         higher end speed against the lowest limit on the way made the guard brake a
         minimum-time plan's approach to a restriction early)."""
         lim = self.track.limit
-        if v0 > float(lim(s0)) + 1e-9 or v1 > float(lim(s1)) + 1e-9:
+        tol = -self.settings.tolerance_mps
+        if v0 > float(lim(s0)) + tol or v1 > float(lim(s1)) + tol:
             return False
         i = bisect.bisect_right(self._starts_l, s0)
         while i < len(self._starts_l) and self._starts_l[i] <= s1:
             x = self._starts_l[i]
             vx = v0 + (v1 - v0) * (x - s0) / (s1 - s0) if s1 > s0 else v0
-            if vx > min(self._limits_l[i], self._limits_l[i - 1] if i > 0 else math.inf) + 1e-9:
+            if vx > min(self._limits_l[i], self._limits_l[i - 1] if i > 0 else math.inf) + tol:
                 return False
             i += 1
         return True
@@ -161,7 +168,7 @@ class OverspeedGuard:
         dt = 0.05
         for _ in range(20000):
             reach = v * v / (2.0 * self._b_min) + 1.0
-            if v <= self._lowest_limit(s, s + reach) + 1e-9:
+            if v <= self._lowest_limit(s, s + reach) - self.settings.tolerance_mps:
                 return True  # below every limit it could still meet
             b = (float(np.interp(v, self._v_grid, self._b_grid)) + self._resist(v)) / inertia
             i = max(bisect.bisect_right(self._grad_starts, s) - 1, 0)
@@ -186,9 +193,10 @@ class OverspeedGuard:
         a_up = f_up / m.inertial_mass_kg + self._downhill + st.accel_bound_mps2
         v_up = v + a_up * H
         s_up = s + v_up * H
-        if v_up <= self._lowest_limit(s, s_up + v_up * v_up / (2.0 * self._b_min) + 1.0):
+        tol = self.settings.tolerance_mps
+        if v_up <= self._lowest_limit(s, s_up + v_up * v_up / (2.0 * self._b_min) + 1.0) - tol:
             return True  # far from every limit: no roll-out needed
-        if self._lowest_limit(s, s_up) >= v_up and self._braked(s_up, v_up):
+        if self._lowest_limit(s, s_up) - tol >= v_up and self._braked(s_up, v_up):
             return True
         self.checks += 1
         acts = self.predictor.actuators.copy()
@@ -196,15 +204,18 @@ class OverspeedGuard:
         fm.extra_force_n = m.inertial_mass_kg * st.accel_bound_mps2  # the disturbance pushes on
         state = KinematicState(t, s, max(v, 0.0), moving=v > 0, departed=v > 0)
         acts.issue(t, cmd.traction_n, cmd.braking_n)
-        tk = t
+        tk, k = t, 0
         try:
             while tk < t + H - 1e-9:
                 s0, v0 = state.s, state.v
                 integrate(fm, state, acts, self.period_s, self.predictor.h_max)
-                tk += self.period_s
+                tk, k = tk + self.period_s, k + 1
                 if not self._within(s0, v0, state.s, state.v):
                     return False
-                acts.issue(tk, 0.0, self.brake_n)
+                if k <= self._late_periods:  # the delays may be longer: the command goes on
+                    acts.issue(tk, cmd.traction_n, cmd.braking_n)
+                else:
+                    acts.issue(tk, 0.0, self.brake_n)
         finally:
             fm.extra_force_n = 0.0
         return self._braked(state.s, state.v)

@@ -234,11 +234,18 @@ class ReplanningController:
             # the last creep went this share of the way the model predicted (a resistance
             # the model underrates, say): aim this one as much further; if it did not
             # move the train at all, pull twice as hard
-            gain = (s_rest - prev.start_m) / (prev.predicted_m - prev.start_m)
-            if gain < 0.1:
+            predicted = prev.predicted_m - prev.start_m
+            gain = (s_rest - prev.start_m) / predicted
+            # trusted as far as the two rest positions behind it are: with a noisy sensor a
+            # 0.3 m creep measured a third of its prediction, the next aimed three times as
+            # far and ended 0.73 m past the stop (sd of the difference: sqrt(2) rest sd)
+            sd = self._rest_sd()
+            noise = 3.0 * math.sqrt(2.0) * (0.0 if math.isnan(sd) else sd)
+            trust = predicted**2 / (predicted**2 + noise**2)
+            if gain < 0.1 and trust > 0.9:
                 self._creep_accel *= 2.0
             else:
-                self._creep_gain = float(np.clip(gain, 0.25, 4.0))
+                self._creep_gain = float(np.clip(1.0 + trust * (gain - 1.0), 0.25, 4.0))
         plan = plan_creep(
             self.predictor,
             y.t,

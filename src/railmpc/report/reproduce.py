@@ -226,8 +226,10 @@ def _run_case(name: str, fig_dir: str) -> dict[str, Any]:
         for suffix, make in (("response", response_figure), ("solve-times", solve_time_figure)):
             fig = make(res.log, res.metrics, name)
             path = Path(fig_dir) / f"{name}-{suffix}.png"
-            fig.savefig(path, dpi=90)
+            tmp = path.with_name(f".{path.name}.tmp.png")  # whole or absent: renamed when complete
+            fig.savefig(tmp, dpi=90)
             plt.close(fig)
+            tmp.replace(path)
         row["error"] = ""
     except Exception as exc:  # a case that raises is a row with its error
         row.update({"status": "error", "error": f"{type(exc).__name__}: {exc}".replace("\n", " ")[:300]})

@@ -308,6 +308,7 @@ def make_guard(spec: ScenarioSpec, model: Train, track: Track) -> OverspeedGuard
         mass_margin=g.mass_margin,
         accel_bound_mps2=g.accel_bound_mps2,
         sigmas=g.sigmas,
+        tolerance_mps=g.tolerance_mps,
         sensor_position_var_m2=sim.sensor_position_var_m2,
         sensor_speed_var_m2ps2=sim.sensor_speed_var_m2ps2,
         process_accel_bound_mps2=sim.process_accel_bound_mps2,

@@ -385,7 +385,9 @@ def _short(formulation: str) -> Callable[[], Scenario]:
             "delay_mode": "equalize" if convex else "compensate",
             **({"nodes": 101, "w_rho": 1000.0, "w_e": 100.0} if convex else {}),
             **({} if convex else {"mileposts": 41, "w_t": 1.0, "w_e": 60.0 / 3.6e6, "w_dctrl": 1e-5}),
-            "speed_margin_mps": 0.3,
+            # the plans keep 0.4 m/s under the limits: with delays 20 % off, the convex cruise
+            # wanders +-0.25 m/s around its plan, and the guard keeps 0.1 m/s in hand
+            "speed_margin_mps": 0.4,
             "estimator": "kalman",
             "estimate_mass": True,
             "planning_mass_sigmas": 2.0,
@@ -403,7 +405,8 @@ def _short(formulation: str) -> Callable[[], Scenario]:
             "description": (
                 "TTOBench CN_Beijing_Subway over 2 km: a 50 km/h restriction on a 15 permille climb, a 10 permille "
                 f"descent into the stop; delays 0.7 / 1.5 s, {what}; thesis noise; Kalman filter with mass "
-                "estimation, a 10 % braking reserve, aiming 0.2 m short and creeping on (the robustness campaigns)."
+                "estimation, a 10 % braking reserve, aiming 0.2 m short and creeping on; the overspeed guard allows "
+                "for a train 10 % heavier and delays 20 % longer (the robustness campaigns)."
             ),
             "train": {
                 "ttobench": "CN_Beijing_Subway",
@@ -418,6 +421,11 @@ def _short(formulation: str) -> Callable[[], Scenario]:
             "track": _short_track(),
             "schedule": {"origin_m": 0.0, "destination_m": 2000.0, "arrival_max_s": 160.0},
             "controller": controller,
+            # the guard allows for what the campaigns vary: a train up to 10 % heavier, delays
+            # up to 20 % longer, and keeps 0.1 m/s under the limits (with no margins, 2 of 50
+            # campaign runs broke the restriction by 0.02 m/s; with them it does not act in a
+            # run without errors)
+            "guard": {"mass_margin": 0.1, "delay_margin": 0.2, "tolerance_mps": 0.1},
             "simulation": {
                 "period_s": 0.1,
                 "substeps": 2,

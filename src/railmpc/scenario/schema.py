@@ -445,6 +445,12 @@ class GuardSpec(_Strict):
         "out: taken as a sustained push, its bound made the guard brake before every restriction)",
     )
     sigmas: NonNegative = Field(2.0, description="standard deviations of its speed estimate added to it")
+    tolerance_mps: float = Field(
+        0.05,
+        ge=0.0,
+        le=2.0,
+        description="it keeps the speed this far under every limit (its estimate's and model's error)",
+    )
 
 
 class ReferenceSpec(_Strict):
