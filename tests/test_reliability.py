@@ -163,14 +163,12 @@ def test_a_mode_channel_takes_the_delay_of_the_mode_it_switches_from() -> None:
 
 
 def test_compensate_knows_the_mode_dependent_delay_a_constant_delay_controller_does_not() -> None:
-    """Braking 1.5 s after coasting, 3.5 s after traction (metro interface limits), at
-    minimum time so that the braking follows the traction: Algorithm 2 with the
-    mode-dependent model stops within 0.3 m; the same controller assuming the 1.5 s
-    throughout overruns the stop by metres."""
-    mode = {"train": {"braking_delay_from_traction_s": 3.5}, "controller": {"w_e": 0.0}}
-    aware, _ = _run(_short("nonconvex", **mode))
-    const = {**mode, "controller": {"w_e": 0.0, "constant_delays": True}}
-    blind, _ = _run(_short("nonconvex", **const))
+    """Built-ins short-2km-mode-delays(-constant): braking 1.5 s after coasting, 3.5 s
+    after traction (metro interface limits), at minimum time so that the braking follows
+    the traction. Algorithm 2 with the mode-dependent model stops within 0.3 m; the same
+    controller assuming the 1.5 s throughout overruns the stop by metres."""
+    aware, _ = _run(BUILTINS["short-2km-mode-delays"]())
+    blind, _ = _run(BUILTINS["short-2km-mode-delays-constant"]())
     assert aware.status == "arrived" and abs(aware.stop_error_m) <= 0.3, aware
     assert aware.max_overspeed_mps < 0.0
     assert blind.stop_error_m > 3.0, blind
