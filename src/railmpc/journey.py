@@ -71,8 +71,20 @@ class SectionRun:
             "solve_time_max_s": m.solve_time_max_s,
             "creeps": m.creeps,
             "both_applied_s": m.both_applied_s,
+            **{k: getattr(m, k) for k in SAFETY_COUNTS},
             "wall_s": self.wall_s,
         }
+
+
+# what went wrong and was caught, per section and summed over the journey (issue 8)
+SAFETY_COUNTS = (
+    "injected_faults",
+    "fallback_events",
+    "fallback_s",
+    "measurements_lost",
+    "guard_interventions",
+    "guard_s",
+)
 
 
 @dataclass(frozen=True)
@@ -110,6 +122,7 @@ class JourneyResult:
             "solves": sum(s["solves"] for s in secs),
             "failed_solves": sum(s["failed_solves"] for s in secs),
             "solve_time_max_s": max(s["solve_time_max_s"] for s in secs) if secs else math.nan,
+            **{k: sum(s[k] for s in secs) for k in SAFETY_COUNTS},
             "wall_s": sum(s["wall_s"] for s in secs),
             "sections": secs,
         }
