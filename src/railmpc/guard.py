@@ -97,11 +97,6 @@ class OverspeedGuard:
         mu = model.braking_rate_limit_n_per_s
         # from a brake command to full braking: the delay, the ramp, a period of hold
         self._reach_s = slow.braking_delay_s + (self.brake_n / mu if mu else 0.0) + (2 + self._late_periods) * period_s
-        lim, grad = track.speed_limit, track.gradient
-        self._starts_l, self._limits_l = list(lim.starts_m), list(lim.values)
-        self._grad_starts, self._grad_values = list(grad.starts_m), list(grad.values)
-        self._v_grid = np.linspace(0.0, max(track.max_limit_mps, 1.0) + 10.0, 200)
-        self._b_grid = slow.max_braking(self._v_grid)
         # the steepest descent's pull, and the weakest deceleration anywhere (for how far ahead to look)
         self._downhill = GRAVITY_MPS2 * slow.gravity_share * max(-float(np.min(track.gradient.values)), 0.0)
         v_top = max(track.max_limit_mps, 1.0)
@@ -131,31 +126,18 @@ class OverspeedGuard:
     # --- what braking can do
     def _lowest_limit(self, a: float, b: float) -> float:
         """The lowest limit on [a, b]."""
-        i = max(bisect.bisect_right(self._starts_l, a) - 1, 0)
-        j = max(bisect.bisect_right(self._starts_l, b) - 1, 0)
-        return min(self._limits_l[i : j + 1])
+        fm = self.predictor.fast
+        i = max(bisect.bisect_right(fm.l_starts, a) - 1, 0)
+        j = max(bisect.bisect_right(fm.l_starts, b) - 1, 0)
+        return min(fm.l_values[i : j + 1])
 
     def _within(self, s0: float, v0: float, s1: float, v1: float) -> bool:
-        """The speed, linear in position from (s0, v0) to (s1, v1), keeps every limit on the
-        way: checked at both ends and at every change of limit between (a check of the
-        higher end speed against the lowest limit on the way made the guard brake a
-        minimum-time plan's approach to a restriction early)."""
-        lim = self.track.limit
-        tol = -self.settings.tolerance_mps
-        if v0 > float(lim(s0)) + tol or v1 > float(lim(s1)) + tol:
-            return False
-        i = bisect.bisect_right(self._starts_l, s0)
-        while i < len(self._starts_l) and self._starts_l[i] <= s1:
-            x = self._starts_l[i]
-            vx = v0 + (v1 - v0) * (x - s0) / (s1 - s0) if s1 > s0 else v0
-            if vx > min(self._limits_l[i], self._limits_l[i - 1] if i > 0 else math.inf) + tol:
-                return False
-            i += 1
-        return True
-
-    def _resist(self, v: float) -> float:
-        m = self.model
-        return m.davis_a_n + m.davis_b_n_per_mps * v + m.davis_c_n_per_mps2 * v * v if v > 0 else 0.0
+        """The speed, linear in position from (s0, v0) to (s1, v1), stays ``tolerance_mps``
+        under every limit on the way (the plant's own check,
+        :meth:`railmpc.dynamics._FastModel.overspeed`: a check of the higher end speed
+        against the lowest limit on the way made the guard brake a minimum-time plan's
+        approach to a restriction early)."""
+        return self.predictor.fast.overspeed(s0, v0, s1, v1) <= -self.settings.tolerance_mps
 
     def _braked(self, s: float, v: float) -> bool:
         """From (s, v) with the brake fully on, every limit holds: the one here and every
@@ -163,16 +145,13 @@ class OverspeedGuard:
         ``mass_margin`` heavier, gravity and resistance are the model's and the disturbance
         pushes on (leaving the resistance out, the guard braked 1.5 s before a minimum-time
         plan did in a run without any error)."""
-        m, st = self.model, self.settings
-        inertia = m.inertial_mass_kg * (1.0 + st.mass_margin)
+        st, fm = self.settings, self.predictor.fast  # the heavier train's forces
         dt = 0.05
         for _ in range(20000):
             reach = v * v / (2.0 * self._b_min) + 1.0
-            if v <= self._lowest_limit(s, s + reach) - self.settings.tolerance_mps:
+            if v <= self._lowest_limit(s, s + reach) - st.tolerance_mps:
                 return True  # below every limit it could still meet
-            b = (float(np.interp(v, self._v_grid, self._b_grid)) + self._resist(v)) / inertia
-            i = max(bisect.bisect_right(self._grad_starts, s) - 1, 0)
-            a = -b - GRAVITY_MPS2 * m.gravity_share * self._grad_values[i] + st.accel_bound_mps2
+            a = fm.accel(s, v, 0.0, math.inf)[0] + st.accel_bound_mps2
             if a >= 0.0:
                 return False  # it cannot slow down here
             v1 = max(v + a * dt, 0.0)

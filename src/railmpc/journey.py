@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from railmpc.api import RunResult, run
+from railmpc.metrics import SAFETY_COUNTS
 from railmpc.planning.sections import Section, scenario_sections
 from railmpc.plant import Measurement
 from railmpc.scenario.loader import ScenarioError, scenario_from_dict
@@ -74,17 +75,6 @@ class SectionRun:
             **{k: getattr(m, k) for k in SAFETY_COUNTS},
             "wall_s": self.wall_s,
         }
-
-
-# what went wrong and was caught, per section and summed over the journey (issue 8)
-SAFETY_COUNTS = (
-    "injected_faults",
-    "fallback_events",
-    "fallback_s",
-    "measurements_lost",
-    "guard_interventions",
-    "guard_s",
-)
 
 
 @dataclass(frozen=True)

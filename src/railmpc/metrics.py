@@ -12,6 +12,16 @@ from railmpc.formulations.base import NO_PLAN, SolveStatus
 
 FAILED = NO_PLAN
 
+# what went wrong in a run and was caught (issue 8): faults, safe stops, lost readings, the guard
+SAFETY_COUNTS = (
+    "injected_faults",
+    "fallback_events",
+    "fallback_s",
+    "measurements_lost",
+    "guard_interventions",
+    "guard_s",
+)
+
 
 @dataclass(frozen=True)
 class Metrics:

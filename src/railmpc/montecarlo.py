@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 
 from railmpc.api import write_atomic
+from railmpc.metrics import SAFETY_COUNTS
 from railmpc.scenario.loader import scenario_from_dict
 from railmpc.scenario.schema import ScenarioSpec
 
@@ -52,12 +53,7 @@ FIELDS = (
     "mass_estimate_kg",
     "mass_estimate_at_braking_kg",
     "true_mass_kg",
-    "injected_faults",
-    "fallback_events",
-    "fallback_s",
-    "guard_interventions",
-    "guard_s",
-    "measurements_lost",
+    *SAFETY_COUNTS,
 )
 SUMMARY_METRICS = (
     "stop_error_m",

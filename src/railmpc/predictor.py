@@ -32,7 +32,7 @@ class Predictor:
         self._model = fast_model(model, track)
         self.actuators = Actuators.for_train(model)
         self.predicted_actuators = self.actuators  # the actuators at the end of the last prediction
-        self._before_last: tuple[float, Actuators, Command] | None = None  # (t, actuators then, command)
+        self._before_last: tuple[Actuators, Command] | None = None  # the actuators then, the command
 
     @property
     def fast(self) -> _FastModel:
@@ -45,7 +45,7 @@ class Predictor:
 
     def record(self, t: float, command: Command) -> None:
         """Tell the predictor that ``command`` was issued at ``t`` for one period."""
-        self._before_last = (t, self.actuators.copy(), command)
+        self._before_last = (self.actuators.copy(), command)
         self.actuators.issue(t, max(command.traction_n, 0.0), max(command.braking_n, 0.0))
         advance_actuators(self.actuators, t, self.period_s, self.h_max)
 
@@ -55,7 +55,7 @@ class Predictor:
         state = KinematicState(y.t, y.s, max(y.v, 0.0), moving=y.v > 0.0, departed=y.v > 0.0)
         if self._before_last is None:
             return state
-        _, acts, cmd = self._before_last
+        acts, cmd = self._before_last
         acts = acts.copy()
         acts.issue(y.t, max(cmd.traction_n, 0.0), max(cmd.braking_n, 0.0))
         integrate(self._model, state, acts, self.period_s, self.h_max)

@@ -87,9 +87,7 @@ class ReplanningController:
     _in_fallback: bool = False
     _next_retry: float = -np.inf
     fallback_events: int = 0  # times the safe stop took over
-    fallback_periods: int = 0  # control periods it drove
     measurements_lost: int = 0  # NaN or missing readings, bridged by the model
-    _y_used: Measurement | None = None  # the state the controller worked from last period
     origin_m: float = 0.0  # where the trip starts
     _pending: tuple[float, Command] | None = None  # the command issued last, not yet followed
 
@@ -286,7 +284,7 @@ class ReplanningController:
                 y = self._dead_reckoned(y.t)
         if self.estimator is not None:
             y = self.estimator.update(y)
-        self._y_last = self._y_used = y
+        self._y_last = y
         fa = self.final_approach
         if fa.done(y):
             self.plan_over = True
@@ -305,7 +303,7 @@ class ReplanningController:
 
     def _dead_reckoned(self, t: float) -> Measurement:
         """The state at ``t`` rolled on from the last one used (the origin at rest before any)."""
-        prev = self._y_used
+        prev = self._y_last  # (still the last period's: this one's is being made)
         if prev is None:  # no reading yet: the train waits at the origin
             return Measurement(t, self.origin_m, 0.0)
         st = self.predictor.roll_last_period(prev)
@@ -317,10 +315,10 @@ class ReplanningController:
         kind = None if self.faults is None else self.faults.draw()
         if kind is None:
             return False
-        from railmpc.controllers.algorithm1 import SolveRecord
+        from railmpc.controllers.algorithm1 import SolveRecord  # (it imports this module)
 
-        status = SolveStatus.TIMEOUT if kind == "timeout" else SolveStatus.FAILED
         assert self.faults is not None
+        status = SolveStatus.TIMEOUT if kind == "timeout" else SolveStatus.FAILED
         spent = self.faults.budget_s if kind == "timeout" else 0.0
         self.solves.append(SolveRecord(y.t, y.s, pred.t, pred.s, pred.v, status, spent, 0, math.nan, 0, True))
         self._solved(False)
@@ -353,8 +351,8 @@ class ReplanningController:
             self._in_fallback = False
             return None
         h_trk, h_brk = self._channel_horizons
-        at_trk = self.predictor.predict(y, h_trk)
         pred = self.predictor.predict(y, h_brk)
+        at_trk = pred if h_trk == h_brk else self.predictor.predict(y, h_trk)
         if self.safe_stop.stop_m - pred.s < 0.3 and pred.v < 0.3:  # at the stop: hold, as a plan would
             self._in_fallback = False
             if y.v <= 0.05:  # and at rest there: nothing is left to plan
@@ -364,7 +362,6 @@ class ReplanningController:
             self.fallback_events += 1
             self._next_retry = y.t + RETRY_S
         self._in_fallback = True
-        self.fallback_periods += 1
         return self.safe_stop.command(at_trk, pred)
 
     def _issued(self, t: float, cmd: Command) -> None:
