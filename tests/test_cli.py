@@ -119,19 +119,17 @@ def test_unknown_scenario_name() -> None:
     assert "not a file and not a built-in" in res.stderr
 
 
-def test_a_train_that_cannot_start_times_out_with_exit_1(tmp_path: Path) -> None:
-    """Resistance above the traction cap: the plan is infeasible, the train never leaves;
-    the run ends at the time-out, writes its results and says so."""
-    scen = _short_scenario(
-        tmp_path, **{"davis_a_n = 0.1": "davis_a_n = 2.0", "arrival_max_s = 1000.0": "arrival_max_s = 100.0"}
-    )
+def test_a_run_that_has_not_arrived_by_its_time_out_exits_1(tmp_path: Path) -> None:
+    """The time-out comes 60 s into a 2 km trip: the run ends there, writes its results
+    and says so. (A train too weak to move is refused at load, tests/test_bad_input.py.)"""
+    scen = _short_scenario(tmp_path, **{"[simulation]\n": "[simulation]\ntimeout_s = 60.0\n"})
     out = tmp_path / "o"
     res = runner.invoke(app, ["run", str(scen), "--out", str(out), "--json", "--no-figures"])
     assert res.exit_code == 1
     assert "did not come to rest" in res.stderr
     metrics = json.loads((out / "metrics.json").read_text())
-    assert metrics["status"] == "timeout" and metrics["failed_solves"] >= 1
-    assert metrics["final_position_m"] == 0.0
+    assert metrics["status"] == "timeout"
+    assert 0.0 < metrics["final_position_m"] < 2000.0
 
 
 def test_montecarlo_writes_one_row_per_seed_a_summary_and_a_histogram(tmp_path: Path) -> None:

@@ -2,8 +2,8 @@
 reference them, and the richer physics they bring (rotating mass, blended braking with a
 power-limited electric brake, efficiencies, curves, train length).
 
-The TTOBench files are the ones shipped in ``railmpc/data/ttobench`` (a copy of
-``../shared/ttobench``, BSD 2-Clause, with its LICENSE)."""
+The TTOBench files are the ones shipped in ``railmpc/data/ttobench`` (a subset of the
+TTOBench benchmark, BSD 2-Clause, with its LICENSE)."""
 
 from __future__ import annotations
 
@@ -254,17 +254,6 @@ def test_pantograph_energy_in_metrics() -> None:
     train = make_train(load_scenario("beijing-yizhuang-journey").train)
     # 100 MJ of traction at 70 %, 50 MJ regenerated at 80 %: 100/0.7 - 0.8 * 50 = 102.86 MJ
     assert pantograph_kwh(train, 100e6, 50e6) == pytest.approx((100e6 / 0.7 - 0.8 * 50e6) / 3.6e6)
-
-
-def test_shipped_files_match_the_shared_copy() -> None:
-    """The package's copy is the shared TTOBench subset, byte for byte, with its licence."""
-    shared = Path(__file__).resolve().parents[2] / "shared" / "ttobench"
-    if not shared.is_dir():
-        pytest.skip("no ../shared/ttobench beside this checkout")
-    ours = resolve("CN_Beijing_Subway", "trains", None).parents[1]
-    assert (ours / "LICENSE").read_bytes() == (shared / "LICENSE").read_bytes()
-    for f in shared.rglob("*.json"):
-        assert (ours / f.relative_to(shared)).read_bytes() == f.read_bytes()
 
 
 def test_gravity_uses_static_mass() -> None:

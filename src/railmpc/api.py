@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import csv
 import io
-import json
 import os
 import shutil
 import tempfile
@@ -23,6 +22,8 @@ import numpy as np
 
 from railmpc.closed_loop import TripLog, simulate
 from railmpc.metrics import Metrics, compute_metrics
+from railmpc.outputs import record_outputs
+from railmpc.plain import json_text
 from railmpc.plant import Measurement
 from railmpc.scenario import ScenarioError, ScenarioSpec, build, scenario_to_toml
 
@@ -96,12 +97,13 @@ def current_umask() -> int:
 
 
 @contextmanager
-def staged(out_dir: str | Path) -> Iterator[tuple[Path, list[Path]]]:
+def staged(out_dir: str | Path, command: str = "run") -> Iterator[tuple[Path, list[Path]]]:
     """A private folder beside ``out_dir`` to write a result into, and the list to name the
     files in: when the block ends, every file is moved into ``out_dir`` in one quick pass
     (each by an atomic rename, ``metrics.json`` last), so the slow work (figures) never
     leaves a half-replaced result behind; if the block raises, nothing is moved. Other
-    files already in ``out_dir`` are left alone."""
+    files already in ``out_dir`` are left alone; the moved ones are recorded in its manifest
+    as written by ``command`` (:mod:`railmpc.outputs`)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     work = Path(tempfile.mkdtemp(prefix=f".{out.name}.partial-", dir=out.parent))
@@ -111,6 +113,7 @@ def staged(out_dir: str | Path) -> Iterator[tuple[Path, list[Path]]]:
         for path in sorted(names, key=lambda p: p.name == "metrics.json"):
             os.chmod(path, 0o666 & ~current_umask())
             os.replace(path, out / path.name)
+        record_outputs(out, command, [p.name for p in names])
     finally:
         shutil.rmtree(work, ignore_errors=True)
 
@@ -121,7 +124,7 @@ def write_outputs(result: RunResult, out_dir: str | Path, figures: bool = True) 
     out = Path(out_dir)
     with staged(out) as (work, names):
         names += [work / "metrics.json", work / "trajectory.csv", work / "scenario.toml"]
-        write_atomic(names[0], json.dumps(result.metrics.to_dict(), indent=2) + "\n")
+        write_atomic(names[0], json_text(result.metrics.to_dict()))
         write_atomic(names[1], trajectory_csv(result.log))
         write_atomic(names[2], scenario_to_toml(result.spec))
         if figures:

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
 from typing import Annotated
@@ -22,6 +21,7 @@ from rich.table import Table
 
 from railmpc.api import RunResult, run, write_outputs
 from railmpc.metrics import Metrics
+from railmpc.plain import json_text
 from railmpc.scenario import ScenarioError, builtin_names, load_scenario, scenario_to_toml
 from railmpc.scenario.builtins import DEFAULT_SCENARIO
 from railmpc.scenario.schema import ScenarioSpec
@@ -31,6 +31,7 @@ app = typer.Typer(
     no_args_is_help=True,
     help="Delay-compensating economic MPC for commuter trains.",
     pretty_exceptions_enable=False,
+    rich_markup_mode=None,  # help texts are plain: "[m/s]" and "[default: ...]" are text, not markup
 )
 err = Console(stderr=True)
 out = Console()
@@ -39,6 +40,20 @@ out = Console()
 def _fail(message: str) -> typer.Exit:
     err.print(f"[bold red]error:[/] {message}", highlight=False, soft_wrap=True)
     return typer.Exit(code=2)
+
+
+def _check_out(target: Path, writes: tuple[str, ...] = (), force: bool = False, whole: str | None = None) -> None:
+    """Refuse an output place that cannot or must not be written, before any work."""
+    from railmpc.outputs import OutputError, check_output_place
+
+    try:
+        check_output_place(target, writes, force=force, replaces_folder_of=whole)
+    except OutputError as e:
+        raise _fail(str(e)) from None
+
+
+RUN_FILES = ("metrics.json", "trajectory.csv", "scenario.toml", "response.png", "solve_times.png", "estimation.png")
+JOURNEY_FILES = ("metrics.json", "trajectory.csv", "scenario.toml", "journey.png", "solve_times.png")
 
 
 def _counting_progress() -> Progress:
@@ -111,6 +126,9 @@ def run_cmd(
     check: Annotated[
         bool, typer.Option("--check", help="Validate the scenario and build its controller; run and write nothing.")
     ] = False,
+    force: Annotated[
+        bool, typer.Option("--force", help="Replace files in the output folder that railmpc did not write.")
+    ] = False,
 ) -> None:
     """Run one closed-loop trip; print its KPIs, write metrics, trajectory and figures.
 
@@ -121,6 +139,7 @@ def run_cmd(
         spec = load_scenario(scenario)
     except ScenarioError as e:
         raise _fail(str(e)) from None
+    _size_warnings(spec)
     if check:
         from railmpc.journey import section_spec
         from railmpc.planning.sections import scenario_sections
@@ -136,6 +155,7 @@ def run_cmd(
         return
     _model_notes(spec)
     target = out_dir if out_dir is not None else Path("railmpc-out") / spec.name
+    _check_out(target, JOURNEY_FILES if spec.schedule.is_journey else RUN_FILES, force)
     if spec.schedule.is_journey:
         _run_journey(spec, target, as_json, no_figures)
         return
@@ -159,7 +179,7 @@ def run_cmd(
     paths = write_outputs(result, target, figures=not no_figures)
     m = result.metrics
     if as_json:
-        out.print_json(json.dumps(m.to_dict()))
+        out.print_json(json_text(m.to_dict()))
     else:
         out.print(_kpi_table(result))
         out.print(f"wrote {', '.join(str(p) for p in paths)}", highlight=False, soft_wrap=True)
@@ -189,6 +209,9 @@ def montecarlo_cmd(
     ] = None,
     jobs: Annotated[int | None, typer.Option("--jobs", min=1, help="Worker processes [default: the cores].")] = None,
     seed0: Annotated[int, typer.Option("--seed0", min=0, help="The first seed.")] = 0,
+    force: Annotated[
+        bool, typer.Option("--force", help="Replace files in the output folder that railmpc did not write.")
+    ] = False,
 ) -> None:
     """Run one scenario over many noise seeds in parallel; write runs.csv (a row per run,
     errors included), summary.json (mean, median, p95, max of each metric; the share of
@@ -205,6 +228,9 @@ def montecarlo_cmd(
     if spec.schedule.is_journey:
         raise _fail(f"{scenario}: montecarlo runs single trips; this schedule is a journey of several sections")
     target = out_dir if out_dir is not None else Path("railmpc-out") / "montecarlo" / spec.name
+    from railmpc.montecarlo import MONTECARLO_FILES
+
+    _check_out(target, MONTECARLO_FILES, force)
     with _counting_progress() as bar:
         task = bar.add_task(spec.name, total=seeds, info="")
         within = [0, 0]
@@ -254,7 +280,10 @@ def montecarlo_cmd(
 
 
 reproduce_app = typer.Typer(
-    no_args_is_help=True, help="Reproduce a publication's results side by side with ours.", add_completion=False
+    no_args_is_help=True,
+    help="Reproduce a publication's results side by side with ours.",
+    add_completion=False,
+    rich_markup_mode=None,
 )
 app.add_typer(reproduce_app, name="reproduce")
 
@@ -269,6 +298,10 @@ def reproduce_thesis_cmd(
     seeds: Annotated[
         int, typer.Option("--seeds", min=0, max=10000, help="Also run each disturbed case over N seeds.")
     ] = 0,
+    force: Annotated[
+        bool,
+        typer.Option("--force", help="Replace the output folder even if it is not an earlier reproduction."),
+    ] = False,
 ) -> None:
     """Run every Chapter 8 case of the thesis (and our variants); write table.csv,
     table.md, kpis.json, each case's response and computation-time figures, and one
@@ -283,6 +316,9 @@ def reproduce_thesis_cmd(
         names = thesis_cases(only)
     except ReproduceError as e:
         raise _fail(str(e)) from None
+    from railmpc.report.reproduce import REPRODUCE_COMMAND
+
+    _check_out(out_dir, force=force, whole=REPRODUCE_COMMAND)
     with _counting_progress() as bar:
         task = bar.add_task("thesis cases", total=len(names), info="")
 
@@ -298,7 +334,7 @@ def reproduce_thesis_cmd(
             if camp[0] is not None:
                 bar.update(camp[0], advance=1)  # type: ignore[arg-type]
 
-        rep = reproduce(out_dir, names, jobs, seeds, case_done, campaign, seed_done)
+        rep = reproduce(out_dir, names, jobs, seeds, case_done, campaign, seed_done, force=force)
     verdicts = rep.verdicts()
     n = len(names)
     title = f"thesis Chapter 8: {n} case{'s' if n != 1 else ''} in {rep.wall_s / 60:.1f} min"
@@ -379,7 +415,7 @@ def _run_journey(spec: ScenarioSpec, target: Path, as_json: bool, no_figures: bo
     paths = write_journey_outputs(result, target, figures=not no_figures)
     d = result.to_dict()
     if as_json:
-        out.print_json(json.dumps(result.to_json()))
+        out.print_json(json_text(result.to_json()))
     else:
         table = Table(title=f"{spec.name}: {d['sections_run']} sections")
         cols = ("section", "from [m]", "to [m]", "stop error [m]", "arrival [s]", "window [s]", "overspeed [m/s]",
@@ -411,13 +447,20 @@ def _run_journey(spec: ScenarioSpec, target: Path, as_json: bool, no_figures: bo
         raise typer.Exit(code=1)
 
 
-def _load(scenario: str):  # type: ignore[no-untyped-def]
+def _load(scenario: str, closed_loop: bool = True) -> ScenarioSpec:
     try:
-        spec = load_scenario(scenario)
+        spec = load_scenario(scenario, closed_loop=closed_loop)
     except ScenarioError as e:
         raise _fail(str(e)) from None
     _model_notes(spec)
     return spec
+
+
+def _size_warnings(spec: ScenarioSpec) -> None:
+    from railmpc.scenario.loader import size_warnings
+
+    for w in size_warnings(spec):
+        err.print(f"[bold yellow]warning:[/] {escape(w)}", highlight=False, soft_wrap=True)
 
 
 def _model_notes(spec: ScenarioSpec) -> None:
@@ -438,20 +481,25 @@ def runtime_cmd(
     ] = None,
     as_json: Annotated[bool, typer.Option("--json", help="Print the result as JSON on stdout.")] = False,
     no_figures: Annotated[bool, typer.Option("--no-figures", help="Skip the PNG figure.")] = False,
+    force: Annotated[
+        bool, typer.Option("--force", help="Replace files in the output folder that railmpc did not write.")
+    ] = False,
 ) -> None:
     """The minimum running time of every section by the max-effort envelope (full traction
     forwards, full braking backwards from every stop and lower limit): no optimiser, the
     calculation of running-time tools such as OSRD and TrainRuns.jl."""
     from railmpc.planning.api import min_running_times, write_runtime
 
-    spec = _load(scenario)
+    spec = _load(scenario, closed_loop=False)
+    target = out_dir or Path("railmpc-out") / spec.name / "runtime"
+    _check_out(target, ("runtime.json", "runtime.csv", "runtime.png"), force)
     try:
         report = min_running_times(spec)
     except ValueError as e:
         raise _fail(f"{scenario}: {e}") from None
-    paths = write_runtime(report, out_dir or Path("railmpc-out") / spec.name / "runtime", figures=not no_figures)
+    paths = write_runtime(report, target, figures=not no_figures)
     if as_json:
-        out.print_json(json.dumps(report.to_dict()))
+        out.print_json(json_text(report.to_dict()))
         return
     table = Table(title=f"{spec.name}: minimum running time (max-effort envelope)")
     for col in ("section", "from [m]", "to [m]", "min running time [s]", "scheduled [s]", "top speed [km/h]"):
@@ -492,13 +540,16 @@ def plan_cmd(
     ] = None,
     as_json: Annotated[bool, typer.Option("--json", help="Print the result as JSON on stdout.")] = False,
     no_figures: Annotated[bool, typer.Option("--no-figures", help="Skip the PNG figure.")] = False,
+    force: Annotated[
+        bool, typer.Option("--force", help="Replace files in the output folder that railmpc did not write.")
+    ] = False,
 ) -> None:
     """The optimal open-loop trajectory of every section (no plant, no delays): profile CSV,
     energy (wheel and pantograph), trip time and a figure of the line."""
     from railmpc.planning.api import plan_scenario, write_plan
     from railmpc.planning.planner import Objective, PlanError
 
-    spec = _load(scenario)
+    spec = _load(scenario, closed_loop=False)
     if formulation not in ("convex", "nonconvex"):
         raise _fail(f"--formulation: {formulation!r} is neither convex nor nonconvex")
     choices = [o.value for o in Objective]
@@ -509,14 +560,16 @@ def plan_cmd(
     )
     if running_time is not None and running_time <= 0:
         raise _fail(f"--running-time: {running_time:g} s must be positive")
+    target = out_dir or Path("railmpc-out") / spec.name / "plan"
+    _check_out(target, ("plan.json", "plan.csv", "plan.png"), force)
     try:
         report = plan_scenario(spec, formulation, obj, running_time, energy_weight, intervals, v_start, v_end)
     except PlanError as e:
         raise _fail(f"{scenario}: {e}") from None
-    paths = write_plan(report, out_dir or Path("railmpc-out") / spec.name / "plan", figures=not no_figures)
+    paths = write_plan(report, target, figures=not no_figures)
     late = [p for p in report.sections if p.late_s > 0.05]
     if as_json:
-        out.print_json(json.dumps(report.to_dict()))
+        out.print_json(json_text(report.to_dict()))
     else:
         table = Table(title=f"{spec.name}: {formulation} plan, {obj.value}")
         for col in (
@@ -568,6 +621,9 @@ def sweep_cmd(
         str | None,
         typer.Option("--scheduler", help="A Dask scheduler address (tcp://host:8786), or local:N for a LocalCluster."),
     ] = None,
+    force: Annotated[
+        bool, typer.Option("--force", help="Replace files in the output folder that railmpc did not write.")
+    ] = False,
 ) -> None:
     """Run a parameter sweep: every combination of the grid, every seed; one row per run in
     results.parquet, written as runs finish. Running it again skips the runs already done.
@@ -579,10 +635,14 @@ def sweep_cmd(
     try:
         sweep, base = load_sweep(sweep_file)
         runs = expand(sweep, base, str(sweep_file))
-        engine = None if scheduler is None else dask_rows(check_scheduler(scheduler))
     except ScenarioError as e:
         raise _fail(str(e)) from None
     target = out_dir if out_dir is not None else Path("railmpc-out") / "sweep" / sweep_file.stem
+    _check_out(target, ("results.parquet", "summary.md", "sweep.png", "stop_errors.png"), force)
+    try:
+        engine = None if scheduler is None else dask_rows(check_scheduler(scheduler))
+    except ScenarioError as e:
+        raise _fail(str(e)) from None
     with _counting_progress() as bar:
         task = bar.add_task(sweep_file.stem, total=len(runs), info="")
         errors = 0

@@ -19,6 +19,7 @@ import numpy as np
 
 from railmpc.api import RunResult, run
 from railmpc.metrics import SAFETY_COUNTS
+from railmpc.plain import json_text, plain
 from railmpc.planning.sections import Section, scenario_sections
 from railmpc.plant import Measurement
 from railmpc.scenario.loader import ScenarioError, scenario_from_dict
@@ -50,7 +51,7 @@ class SectionRun:
     def to_dict(self) -> dict[str, Any]:
         m = self.result.metrics
         sec = self.section
-        return {
+        d = {
             "index": self.index,
             "from_m": sec.from_m,
             "to_m": sec.to_m,
@@ -75,6 +76,8 @@ class SectionRun:
             **{k: getattr(m, k) for k in SAFETY_COUNTS},
             "wall_s": self.wall_s,
         }
+        out: dict[str, Any] = plain(d)
+        return out
 
 
 @dataclass(frozen=True)
@@ -91,13 +94,13 @@ class JourneyResult:
     def to_json(self) -> dict[str, Any]:
         """:meth:`to_dict` with every non-finite number as None (JSON has no NaN); the
         contents of metrics.json."""
-        clean: dict[str, Any] = _finite(self.to_dict())
+        clean: dict[str, Any] = plain(self.to_dict(), finite=True)
         return clean
 
     def to_dict(self) -> dict[str, Any]:
         secs = [s.to_dict() for s in self.sections]
         errors = [abs(s["stop_error_m"]) for s in secs]
-        return {
+        d = {
             "scenario": self.spec.name,
             "status": "arrived" if self.arrived else "timeout",
             "sections_run": len(secs),
@@ -116,17 +119,8 @@ class JourneyResult:
             "wall_s": sum(s["wall_s"] for s in secs),
             "sections": secs,
         }
-
-
-def _finite(x: Any) -> Any:
-    """``x`` with every non-finite float, at any depth of dicts and lists, as None."""
-    if isinstance(x, float):
-        return x if math.isfinite(x) else None
-    if isinstance(x, dict):
-        return {k: _finite(v) for k, v in x.items()}
-    if isinstance(x, list | tuple):
-        return [_finite(v) for v in x]
-    return x
+        out: dict[str, Any] = plain(d)
+        return out
 
 
 def section_spec(spec: ScenarioSpec, index: int, sec: Section, start_m: float, depart_s: float) -> ScenarioSpec:
@@ -257,7 +251,6 @@ def write_journey_outputs(result: JourneyResult, out_dir: Any, figures: bool = T
     """metrics.json (the journey's KPIs and a ``sections`` list), trajectory.csv,
     scenario.toml and, with ``figures``, journey.png (speed and time against position) and
     solve_times.png. Each file is written under a temporary name, renamed when complete."""
-    import json
     from pathlib import Path
 
     from railmpc.api import staged, write_atomic
@@ -266,7 +259,7 @@ def write_journey_outputs(result: JourneyResult, out_dir: Any, figures: bool = T
     out = Path(out_dir)
     with staged(out) as (work, names):
         names += [work / "metrics.json", work / "trajectory.csv", work / "scenario.toml"]
-        write_atomic(names[0], json.dumps(result.to_json(), indent=2) + "\n")
+        write_atomic(names[0], json_text(result.to_json()))
         write_atomic(names[1], journey_csv(result))
         write_atomic(names[2], scenario_to_toml(result.spec))
         if figures and result.sections:

@@ -9,6 +9,7 @@ import numpy as np
 
 from railmpc.closed_loop import TripLog
 from railmpc.formulations.base import NO_PLAN, SolveStatus
+from railmpc.plain import plain
 
 FAILED = NO_PLAN
 
@@ -66,7 +67,8 @@ class Metrics:
     def to_dict(self) -> dict[str, object]:
         d = asdict(self)
         d["arrival_window_s"] = list(self.arrival_window_s)
-        return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in d.items()}
+        out: dict[str, object] = plain(d, finite=True)
+        return out
 
 
 def _mass_at_braking(log: TripLog) -> float:

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import csv
 import functools
-import json
 import math
 import os
 import time
@@ -26,6 +25,8 @@ import numpy as np
 
 from railmpc.api import write_atomic
 from railmpc.metrics import SAFETY_COUNTS
+from railmpc.outputs import record_outputs
+from railmpc.plain import json_text
 from railmpc.scenario.loader import scenario_from_dict
 from railmpc.scenario.schema import ScenarioSpec
 
@@ -102,6 +103,9 @@ def _one_run(data: dict[str, Any], seed: int) -> dict[str, Any]:
     return row
 
 
+MONTECARLO_FILES = ("runs.csv", "summary.json", "stop_errors.png", "runs.partial.csv")
+
+
 @dataclass(frozen=True)
 class Campaign:
     """What a campaign produced: the rows (sorted by seed) and its summary."""
@@ -138,8 +142,9 @@ def run_campaign(
     write_atomic(out_dir / "runs.csv", _csv_text(rows))
     partial.unlink(missing_ok=True)
     summary = summarize(rows, spec)
-    write_atomic(out_dir / "summary.json", json.dumps(summary, indent=2) + "\n")
+    write_atomic(out_dir / "summary.json", json_text(summary))
     histogram(rows, spec.name, out_dir / "stop_errors.png")
+    record_outputs(out_dir, "montecarlo", MONTECARLO_FILES)
     return Campaign(rows, summary, out_dir)
 
 

@@ -225,8 +225,11 @@ def run_sweep(
     atomically) after each completed run, so an interrupted sweep keeps what finished.
     ``rows_of`` runs a list of runs and yields their rows (default: the local process pool);
     ``on_start`` is told how many runs were already done."""
+    from railmpc.outputs import record_outputs
+
     out_dir.mkdir(parents=True, exist_ok=True)
     path = out_dir / "results.parquet"
+    record_outputs(out_dir, "sweep", [path.name])  # ours from its first row on (a resumed sweep reads it)
     columns = _columns(runs)
     wanted = {r.run_id for r in runs}
     rows = [r for r in read_results(path) if r.get("run_id") in wanted]

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import csv
 import io
-import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -13,6 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from railmpc.api import staged, write_atomic
+from railmpc.plain import json_text
 from railmpc.planning.planner import Objective, PlannedSection, PlanRequest, plan
 from railmpc.planning.runtime import Envelope, max_effort
 from railmpc.planning.sections import Section, scenario_sections
@@ -73,9 +73,9 @@ def _profile_csv(rows: list[tuple[int, object, object, object, object]], header:
 def write_runtime(report: RuntimeReport, out_dir: Path, figures: bool = True) -> list[Path]:
     """runtime.json, runtime.csv (section, s, v, t of each envelope) and runtime.png, all or
     none (:func:`railmpc.api.staged`)."""
-    with staged(out_dir) as (work, names):
+    with staged(out_dir, "runtime") as (work, names):
         names += [work / "runtime.json", work / "runtime.csv"]
-        write_atomic(names[0], json.dumps(report.to_dict(), indent=2) + "\n")
+        write_atomic(names[0], json_text(report.to_dict()))
         rows = [
             (i, s, v, t)
             for i, (_, env) in enumerate(report.sections)
@@ -191,9 +191,9 @@ def plan_scenario(
 def write_plan(report: PlanReport, out_dir: Path, figures: bool = True) -> list[Path]:
     """plan.json, plan.csv (section, s, t, v, force at the nodes) and plan.png, all or none
     (:func:`railmpc.api.staged`)."""
-    with staged(out_dir) as (work, names):
+    with staged(out_dir, "plan") as (work, names):
         names += [work / "plan.json", work / "plan.csv"]
-        write_atomic(names[0], json.dumps(report.to_dict(), indent=2) + "\n")
+        write_atomic(names[0], json_text(report.to_dict()))
         rows = []
         for i, p in enumerate(report.sections):
             # the convex plan's force holds from its node to the next (the last node has none)

@@ -30,7 +30,6 @@ import fnmatch
 import functools
 import html
 import io
-import json
 import math
 import os
 import re
@@ -43,6 +42,8 @@ from pathlib import Path
 from typing import Any
 
 from railmpc.api import current_umask, write_atomic
+from railmpc.outputs import check_output_place, record_outputs
+from railmpc.plain import json_text
 from railmpc.scenario import ScenarioSpec, builtin_names, load_scenario
 
 STOP_WINDOW_M = 0.3  # issues 2-4: stop within +-0.3 m of the mark
@@ -67,6 +68,9 @@ KPI_FIELDS = (
     "solve_time_median_s",
     "solve_time_max_s",
 )
+
+
+REPRODUCE_COMMAND = "reproduce thesis"
 
 
 class ReproduceError(ValueError):
@@ -271,13 +275,19 @@ def reproduce(
     on_case: Callable[[dict[str, Any]], None] | None = None,
     on_campaign: Callable[[str, int], None] | None = None,
     on_seed: Callable[[dict[str, Any]], None] | None = None,
+    force: bool = False,
 ) -> Reproduction:
     """Run ``names`` (thesis built-ins) on ``jobs`` processes and write the folder.
+
+    An existing ``out_dir`` is replaced whole if it is an earlier reproduction (or with
+    ``force``); any other non-empty folder, or a file, is refused before any case runs
+    (:func:`railmpc.outputs.check_output_place`).
 
     ``on_case`` sees each finished case, ``on_campaign(name, seeds)`` each campaign as it
     starts and ``on_seed`` each of its runs.
     """
     t0 = time.perf_counter()
+    check_output_place(out_dir, force=force, replaces_folder_of=REPRODUCE_COMMAND)
     cases = [_case(load_scenario(n)) for n in names]
     jobs = max(1, min(jobs or os.cpu_count() or 1, len(names)))
     out_dir = Path(out_dir)
@@ -305,6 +315,7 @@ def reproduce(
                 rep.campaigns[c.name] = camp.summary
         rep.wall_s = time.perf_counter() - t0
         write_report(rep, work)
+        record_outputs(work, REPRODUCE_COMMAND, [p.name for p in work.iterdir()])
         if out_dir.exists():
             old = out_dir.with_name(f".{out_dir.name}.old-{os.getpid()}")
             out_dir.rename(old)
@@ -322,7 +333,7 @@ def reproduce(
 def write_report(rep: Reproduction, folder: Path) -> None:
     """kpis.json, table.csv, table.md and index.html of ``rep`` into ``folder`` (whose
     ``figures/`` the runs filled)."""
-    write_atomic(folder / "kpis.json", json.dumps(_kpis_json(rep), indent=2) + "\n")
+    write_atomic(folder / "kpis.json", json_text(_kpis_json(rep)))
     write_atomic(folder / "table.csv", table_csv(rep))
     write_atomic(folder / "table.md", table_md(rep))
     write_atomic(folder / "index.html", index_html(rep, folder / "figures"))

@@ -157,6 +157,10 @@ def sweep_figures(rows: list[dict[str, Any]], grid: dict[str, list[Any]], out_di
 
 def write_summary(rows: list[dict[str, Any]], grid: dict[str, list[Any]], title: str, out_dir: Path) -> list[Path]:
     """summary.md and the figures."""
+    from railmpc.outputs import record_outputs
+
     path = out_dir / "summary.md"
     write_atomic(path, summary_markdown(rows, grid, title))
-    return [path, *sweep_figures(rows, grid, out_dir)] if grid else [path]
+    paths = [path, *sweep_figures(rows, grid, out_dir)] if grid else [path]
+    record_outputs(out_dir, "sweep", [p.name for p in paths])
+    return paths

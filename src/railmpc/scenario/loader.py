@@ -4,16 +4,19 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import tomllib
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import tomli_w
 from pydantic import ValidationError
 
 from railmpc.scenario import ttobench
 from railmpc.scenario.builtins import BUILTINS
 from railmpc.scenario.errors import ScenarioError
+from railmpc.scenario.limits import PLAUSIBLE_ACCEL_MPS2
 from railmpc.scenario.schema import ScenarioSpec
 
 __all__ = ["ScenarioError", "builtin_names", "expand_ttobench", "load_scenario", "scenario_from_dict"]
@@ -63,16 +66,39 @@ def expand_ttobench(data: dict[str, Any], source: str, base: Path | None) -> dic
     return out
 
 
-def scenario_from_dict(data: dict[str, Any], source: str, base: Path | None = None) -> ScenarioSpec:
+def scenario_from_dict(
+    data: dict[str, Any], source: str, base: Path | None = None, closed_loop: bool = True
+) -> ScenarioSpec:
     """Validate ``data`` (TTOBench references resolved against ``base``); errors name
-    ``source``, the field and the problem."""
+    ``source``, the field and the problem. ``closed_loop``: see :func:`load_scenario`."""
     data = expand_ttobench(data, source, base)
     try:
-        spec = ScenarioSpec.model_validate(data)
+        spec = ScenarioSpec.model_validate(data, context={"closed_loop": closed_loop})
     except ValidationError as err:
         raise ScenarioError(_format_validation(source, err)) from None
+    check_train(spec, source)
     check_schedule(spec, source)
     return spec
+
+
+def check_train(spec: ScenarioSpec, source: str) -> None:
+    """Refuse a train whose full traction or full braking at standstill, per unit of its
+    inertial mass, is outside :data:`PLAUSIBLE_ACCEL_MPS2` (a force in the wrong unit)."""
+    from railmpc.scenario.build import make_train
+
+    train = make_train(spec.train)
+    lo, hi = PLAUSIBLE_ACCEL_MPS2
+    m = train.inertial_mass_kg
+    for field, force in (
+        ("train.traction", float(train.max_traction(np.array([0.0]))[0])),
+        ("train.max_braking_force_n", float(train.max_braking(np.array([0.0]))[0])),
+    ):
+        a = force / m
+        if not lo <= a <= hi:
+            raise ScenarioError(
+                f"{source}: {field}: {force:.4g} N at standstill on {m:.4g} kg is {a:.3g} m/s^2, outside the "
+                f"plausible {lo:g} to {hi:g} m/s^2 (a force in the wrong unit, N for kN or kN for N?)"
+            )
 
 
 def check_schedule(spec: ScenarioSpec, source: str) -> None:
@@ -95,10 +121,14 @@ def check_schedule(spec: ScenarioSpec, source: str) -> None:
                 raise ScenarioError(
                     f"{source}: train.{name} = {delay:g} s is as long as the whole trip ({where} allows {allowed:g} s)"
                 )
-        if not math.isfinite(allowed):
-            continue
         t_min = _min_running_time(spec, sec.from_m, sec.to_m)
-        if not math.isfinite(t_min):  # the train cannot get there at all: its run will show where
+        if not math.isfinite(t_min):
+            span = "" if len(sections) == 1 else f" (section {i + 1}, {sec.from_m:g} to {sec.to_m:g} m)"
+            raise ScenarioError(
+                f"{source}: train.traction: full traction cannot move the train over the track{span}: "
+                "the resistance and the gradient beat it somewhere (railmpc runtime shows where)"
+            )
+        if not math.isfinite(allowed):
             continue
         if allowed < 0.999 * t_min + t.traction_delay_s:
             raise ScenarioError(
@@ -129,23 +159,52 @@ _RUNTIME_CACHE: dict[str, float] = {}
 
 
 def read_toml(path: Path) -> dict[str, Any]:
-    """The TOML file at ``path``; a file that cannot be read or parsed is a ScenarioError."""
+    """The TOML file at ``path`` (a UTF-8 byte-order mark is allowed); a file that cannot be
+    read or parsed is a ScenarioError that says where and, for a repeated key, which key."""
+    if path.is_dir():
+        raise ScenarioError(f"{path}: is a folder, not a TOML file")
     try:
-        return tomllib.loads(path.read_text(encoding="utf-8"))
-    except tomllib.TOMLDecodeError as err:
-        raise ScenarioError(f"{path}: not valid TOML: {err}") from None
+        text = path.read_text(encoding="utf-8-sig")
     except (OSError, UnicodeDecodeError) as err:
         raise ScenarioError(f"{path}: cannot read: {err}") from None
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as err:
+        raise ScenarioError(f"{path}: not valid TOML: {_toml_problem(text, err)}") from None
 
 
-def load_scenario(ref: str | Path) -> ScenarioSpec:
-    """A scenario from a TOML file path or a built-in name (see :func:`builtin_names`)."""
+def _toml_problem(text: str, err: tomllib.TOMLDecodeError) -> str:
+    """tomllib's message, naming the key where it only says a value cannot be overwritten."""
+    msg = str(err)
+    where = re.search(r"\(at line (\d+), column \d+\)", msg)
+    if not msg.startswith("Cannot overwrite a value") or where is None:
+        return msg
+    lines = text.splitlines()
+    n = int(where.group(1))
+    line = lines[n - 1] if 0 < n <= len(lines) else ""
+    key = line.split("=", 1)[0].strip()
+    if not key:
+        return msg
+    table = next((m.group(1) for m in map(_TABLE_RE.match, reversed(lines[: n - 1])) if m), "")
+    full = f"{table}.{key}" if table else key
+    return f"the key {full!r} is given twice (line {n})"
+
+
+_TABLE_RE = re.compile(r"^\s*\[+\s*([^\]]+?)\s*\]+")
+
+
+def load_scenario(ref: str | Path, closed_loop: bool = True) -> ScenarioSpec:
+    """A scenario from a TOML file path or a built-in name (see :func:`builtin_names`).
+
+    ``closed_loop=False`` (running times, open-loop plans) leaves out the rules only a
+    closed-loop run needs (delays that are whole numbers of control periods, the delay
+    split a controller can compensate)."""
     path = Path(ref)
-    if path.is_file():
-        return scenario_from_dict(read_toml(path), str(path), path.parent)
+    if path.is_file() or path.is_dir():
+        return scenario_from_dict(read_toml(path), str(path), path.parent, closed_loop)
     name = str(ref)
     if name in BUILTINS:
-        return scenario_from_dict(BUILTINS[name](), f"built-in {name}")
+        return scenario_from_dict(BUILTINS[name](), f"built-in {name}", closed_loop=closed_loop)
     if path.suffix == ".toml" or "/" in name:
         raise ScenarioError(f"{name}: no such file")
     raise ScenarioError(f"{name}: not a file and not a built-in scenario (run 'railmpc scenarios' to list them)")
@@ -162,3 +221,22 @@ def scenario_to_toml(spec: ScenarioSpec) -> str:
     if spec.description:
         header += "".join(f"# {line}\n" for line in spec.description.splitlines())
     return header + tomli_w.dumps(data)
+
+
+MANY_PERIODS = 10**7
+
+
+def size_warnings(spec: ScenarioSpec) -> list[str]:
+    """What to warn of before a run starts: more than :data:`MANY_PERIODS` control periods
+    (at about 10 microseconds of plant work each, a day of computing)."""
+    sim, sch = spec.simulation, spec.schedule
+    horizon = sim.timeout_s if sim.timeout_s is not None else (sch.arrival_max_s + 600.0)
+    if sch.arrival_max_s >= 1e6 and sim.timeout_s is None:  # a journey without a last latest time
+        return []
+    periods = horizon / sim.period_s
+    if periods <= MANY_PERIODS:
+        return []
+    return [
+        f"{spec.name}: up to {periods:.3g} control periods ({horizon:g} s at simulation.period_s = "
+        f"{sim.period_s:g} s); this run may take very long"
+    ]

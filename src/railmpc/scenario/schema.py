@@ -9,7 +9,7 @@ from __future__ import annotations
 import itertools
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, model_validator
 
 Positive = Annotated[float, Field(gt=0)]
 NonNegative = Annotated[float, Field(ge=0)]
@@ -399,8 +399,18 @@ class ControllerSpec(_Strict):
         return self
 
 
+# a journey's stop must be within this of one of the track's stations [m]
+STATION_TOLERANCE_M = 1.0
+
+# the control periods a train controller plausibly runs at [s]: faster ones only cost time
+# (1e-6 s would take hours), slower ones leave a trip a handful of decisions
+PERIOD_RANGE_S = (1e-3, 1.0)
+
+
 class SimulationSpec(_Strict):
-    period_s: Positive = Field(0.07, description="T_S, the control period")
+    period_s: float = Field(
+        0.07, ge=PERIOD_RANGE_S[0], le=PERIOD_RANGE_S[1], description="T_S, the control period (1 ms to 1 s)"
+    )
     substeps: int = Field(4, ge=1, le=1000, description="RK4 sub-steps per period")
     timeout_s: Positive | None = Field(None, description="default: arrival_max_s + 600 s")
     seed: int = Field(0, ge=0, description="seeds the sensor and process noise")
@@ -474,12 +484,22 @@ class ScenarioSpec(_Strict):
     reference: ReferenceSpec | None = None
 
     @model_validator(mode="after")
-    def _check(self) -> ScenarioSpec:
+    def _check(self, info: ValidationInfo) -> ScenarioSpec:
+        closed_loop = not isinstance(info.context, dict) or info.context.get("closed_loop", True)
         if self.schedule.destination_m > self.track.length_m:
             raise ValueError(
                 f"schedule.destination_m = {self.schedule.destination_m} is beyond the track end "
                 f"(track.length_m = {self.track.length_m})"
             )
+        stations = self.track.stops_m
+        if stations:
+            for i, p in enumerate(self.schedule.timing_points):
+                nearest = min(stations, key=lambda x: abs(x - p.position_m))
+                if p.is_stop and abs(nearest - p.position_m) > STATION_TOLERANCE_M:
+                    raise ValueError(
+                        f"schedule.timing_points[{i}].position_m = {p.position_m:g} m is a stop but no station of "
+                        f"the track (track.stops_m; the nearest is at {nearest:g} m)"
+                    )
         ctl, t, period = self.controller, self.train, self.simulation.period_s
         trip = self.schedule.destination_m - self.schedule.origin_m
         sch = self.schedule
@@ -491,7 +511,7 @@ class ScenarioSpec(_Strict):
         if ctl.aim_short_m >= 0.5 * trip:
             raise ValueError(f"controller.aim_short_m = {ctl.aim_short_m:g} m is not short of a {trip:g} m trip")
         unequal = abs(t.traction_delay_s - t.braking_delay_s) > 1e-9
-        if ctl.delay_mode == "compensate" and ctl.formulation == "convex" and unequal:
+        if closed_loop and ctl.delay_mode == "compensate" and ctl.formulation == "convex" and unequal:
             raise ValueError(
                 "train: the convex controller needs equal traction and braking delays "
                 f'(got {t.traction_delay_s} s and {t.braking_delay_s} s); use delay_mode = "equalize" '
@@ -516,13 +536,13 @@ class ScenarioSpec(_Strict):
             )
         long = t.braking_delay_from_traction_s
         if long is not None:
-            if ctl.formulation != "nonconvex":
+            if closed_loop and ctl.formulation != "nonconvex":
                 raise ValueError(
                     'train.braking_delay_from_traction_s: mode-dependent delays need formulation = "nonconvex" '
                     "(Algorithm 2 chooses the time region of the mode it is in)"
                 )
             steps = (long - t.traction_delay_s) / period
-            if long < t.traction_delay_s or abs(steps - round(steps)) > 1e-6:
+            if closed_loop and (long < t.traction_delay_s or abs(steps - round(steps)) > 1e-6):
                 raise ValueError(
                     f"train.braking_delay_from_traction_s = {long:g} s must exceed traction_delay_s by a whole "
                     f"number of control periods (simulation.period_s = {period:g} s)"
@@ -531,7 +551,7 @@ class ScenarioSpec(_Strict):
                 raise ValueError(f"simulation.delay_error_s = {sim.delay_error_s:g} s makes the true delays negative")
         if ctl.delay_mode == "equalize" and ctl.formulation != "convex":
             raise ValueError('controller.delay_mode: "equalize" pads the shorter delay for the convex controller')
-        if ctl.delay_mode in ("equalize", "compensate") and unequal:
+        if closed_loop and ctl.delay_mode in ("equalize", "compensate") and unequal:
             steps = abs(t.traction_delay_s - t.braking_delay_s) / period
             if abs(steps - round(steps)) > 1e-6:
                 raise ValueError(

@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from railmpc.scenario.errors import ScenarioError
+from railmpc.scenario.limits import PLAUSIBLE_ACCEL_MPS2
 
 # unit -> (dimension, factor to SI)
 _UNITS: dict[str, tuple[str, float]] = {
@@ -216,6 +217,28 @@ def read_train(path: Path) -> dict[str, Any]:
     length = q("length", "length", required=False)
     if length is not None:
         out["length_m"] = length
+    assert mass is not None  # required above
+    inertia = mass * (1.0 + out["rotating_mass_factor"])
+    lo, hi = PLAUSIBLE_ACCEL_MPS2
+    forces = (
+        ("max traction force", out["traction"]["max_force_n"]),
+        ("max reg braking force", regen_force or 0.0),
+        ("max pn braking force", pn),
+    )
+    for key, force in forces:
+        if force == 0.0 and key != "max traction force":
+            continue  # a brake the train does not have
+        a = force / inertia
+        # a force above the train's comfort limit is capped by it (the FLIRT's 1220 kN
+        # pneumatic brake, 9.1 m/s^2, acts as its 1.1 m/s^2), so only the lower bound applies
+        comfort = out.get("max_acceleration_mps2" if key == "max traction force" else "max_deceleration_mps2")
+        if not lo <= a <= (hi if comfort is None else max(hi, a)):
+            entry = doc.data[key]
+            raise doc.fail(
+                key,
+                f"{entry['value']} {entry['unit']} on a train of {mass / 1e3:g} t is {a:.3g} m/s^2, outside the "
+                f"plausible {lo:g} to {hi:g} m/s^2 (a force in the wrong unit, N for kN or kN for N?)",
+            )
     tunnels = doc.table("tunnel resistance", {"cross section": "area", "coefficient": "davis2"}, required=False)
     out["tunnel_resistance"] = [
         {"cross_section_m2": row[0], "coefficient_n_per_mps2": row[1]} for row in tunnels if None not in row
