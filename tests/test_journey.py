@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Any
 
 import pytest
 from typer.testing import CliRunner
@@ -12,6 +13,7 @@ from typer.testing import CliRunner
 from railmpc.cli import app
 from railmpc.planning.sections import scenario_sections
 from railmpc.scenario import ScenarioError, load_scenario
+from railmpc.scenario.loader import scenario_from_dict
 
 runner = CliRunner()
 
@@ -179,3 +181,65 @@ def test_convex_min_time_refuses_an_earliest_arrival(tmp_path: Path) -> None:
     spec = load_scenario(journey)
     sub = section_spec(spec, 0, scenario_sections(spec)[0], 8254.0, 0.0)
     assert sub.schedule.arrival_min_s == 0.0 and sub.schedule.arrival_max_s == 102.0
+
+
+SHORT_JOURNEY = Path(__file__).parent / "data" / "short-noisy-journey.toml"
+
+
+def _section_plants(seed: int) -> list[Any]:
+    """The plant of every section of the short noisy journey run with ``seed``."""
+    from railmpc.journey import section_spec
+    from railmpc.scenario.build import build
+
+    data = load_scenario(SHORT_JOURNEY).model_dump(mode="json", exclude_none=True)
+    data["simulation"]["seed"] = seed
+    spec = scenario_from_dict(data, "test")
+    secs = scenario_sections(spec)
+    return [build(section_spec(spec, i, s, s.from_m, s.depart_s)).plant for i, s in enumerate(secs)]
+
+
+def test_one_run_of_a_journey_is_one_train_with_its_own_noise_per_section() -> None:
+    """Every section of a run has the same true mass and delays; no two sections, of this
+    seed or the next, draw the same sensor noise (seed + index made seed 1 section 1 the
+    same as seed 0 section 2, and the mass changed at every stop)."""
+    runs = {seed: _section_plants(seed) for seed in (0, 1)}
+    for plants in runs.values():
+        assert len({(p.train.mass_kg, p.train.traction_delay_s, p.train.braking_delay_s) for p in plants}) == 1
+    assert runs[0][0].train.mass_kg != runs[1][0].train.mass_kg  # a seed is a train
+    draws = [tuple(p.measure().s for _ in range(3)) for plants in runs.values() for p in plants]
+    assert len(set(draws)) == len(draws) == 4
+
+
+def test_journey_figures_show_the_guard_and_the_safe_stop(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Periods where the guard or the safe stop drove are shaded along the line and in the
+    solve-time figure, as on a single trip's figures."""
+    import numpy as np
+
+    import railmpc.report.line as line
+    from railmpc.journey import run_journey
+
+    data = load_scenario(SHORT_JOURNEY).model_dump(mode="json", exclude_none=True)
+    for key in ("sensor_position_var_m2", "sensor_speed_var_m2ps2", "process_accel_bound_mps2"):
+        data["simulation"][key] = 0.0
+    result = run_journey(scenario_from_dict(data, "test"))
+    for r in result.sections:  # mark a stretch of each section as overridden
+        n = r.result.log.t_s.size
+        r.result.log.guard = np.arange(n) % 200 < 20
+        r.result.log.fallback = (np.arange(n) > n // 2) & (np.arange(n) < n // 2 + 30)
+    object.__setattr__(result.sections[0].result.metrics, "guard_interventions", 3)
+    figs: dict[str, Any] = {}
+
+    def keep(fig: Any, path: Path) -> Path:
+        figs[path.name] = fig
+        return path
+
+    monkeypatch.setattr(line, "save_line_figure", keep)
+    line.journey_figures(result, tmp_path)
+    for name, axes in (
+        ("journey.png", figs["journey.png"].axes[:2]),
+        ("solve_times.png", figs["solve_times.png"].axes),
+    ):
+        for ax in axes:
+            labels = [str(p.get_label()) for p in ax.patches]
+            assert any(lab.startswith("overspeed guard") for lab in labels), (name, labels)
+            assert any(lab.startswith("safe stop") for lab in labels), (name, labels)

@@ -172,3 +172,95 @@ def test_compensate_knows_the_mode_dependent_delay_a_constant_delay_controller_d
     assert aware.status == "arrived" and abs(aware.stop_error_m) <= 0.3, aware
     assert aware.max_overspeed_mps < 0.0
     assert blind.stop_error_m > 3.0, blind
+
+
+class _FullTraction:
+    """Blind to delays and limits: full traction until ``brake_at_m``, then full braking."""
+
+    solves: list[Any] = []  # noqa: RUF012
+    budget_exceeded = creeps = fallback_events = measurements_lost = 0
+    estimates: list[Any] = []  # noqa: RUF012
+    creep_failed = in_fallback = False
+
+    def __init__(self, traction_n: float, braking_n: float, brake_at_m: float) -> None:
+        self.f, self.b, self.brake_at_m, self.finished = traction_n, braking_n, brake_at_m, False
+
+    def step(self, y: Measurement) -> Command:
+        self.finished = y.s >= self.brake_at_m
+        return Command(0.0, self.b) if self.finished else Command(self.f, 0.0)
+
+    def applied(self, cmd: Command) -> None:
+        pass
+
+
+def test_the_guard_reaches_as_far_as_a_brake_called_after_traction_takes() -> None:
+    """Mode-dependent delays (braking 1.5 s after coasting, 3.5 s straight after
+    traction): a controller that only ever asks for full traction runs at the 50 km/h
+    restriction; the guard, counting the 3.5 s the brake takes after traction, keeps it
+    under (counting 1.5 s it let the train 2.1 m/s over)."""
+    from railmpc.guard import GuardSettings, OverspeedGuard
+    from railmpc.plant import Plant
+    from railmpc.scenario.build import make_track
+
+    spec = scenario_from_dict(BUILTINS["short-2km-mode-delays"](), "test")
+    train, track, sim = make_train(spec.train), make_track(spec), spec.simulation
+    plant = Plant(train, track, sim.period_s, sim.substeps)
+    guard = OverspeedGuard(train, track, sim.period_s, sim.substeps, GuardSettings(), 0.0)
+    blind = _FullTraction(train.traction.max_force_n, train.max_braking_force_n, 1500.0)
+    log = simulate(plant, blind, 300.0, None, guard)
+    assert guard.interventions > 0
+    assert log.max_overspeed_mps <= 0.0 and log.both_applied_s == 0.0
+
+
+def test_the_guard_brakes_no_harder_than_it_must() -> None:
+    """With full traction on for a second, 20 m before the 50 km/h restriction: at
+    13.5 m/s cutting the traction is enough and the guard applies no brake; at 13.9 m/s
+    it brakes; far from the restriction full traction passes."""
+    from railmpc.guard import GuardSettings, OverspeedGuard
+    from railmpc.scenario.build import make_track
+
+    spec = scenario_from_dict(_short("nonconvex"), "test")
+    train, track, sim = make_train(spec.train), make_track(spec), spec.simulation
+    full = Command(train.traction.max_force_n, 0.0)
+
+    def guard_after_a_second_of_traction() -> OverspeedGuard:
+        guard = OverspeedGuard(train, track, sim.period_s, sim.substeps, GuardSettings(), 0.0)
+        for k in range(10):
+            guard.record(k * sim.period_s, full)
+        return guard
+
+    assert guard_after_a_second_of_traction().supervise(Measurement(1.0, 780.0, 13.5), full) == Command(0.0, 0.0)
+    braked = guard_after_a_second_of_traction().supervise(Measurement(1.0, 780.0, 13.9), full)
+    assert braked.traction_n == 0.0 and braked.braking_n > 0.0
+    assert guard_after_a_second_of_traction().supervise(Measurement(1.0, 100.0, 5.0), full) == full
+
+
+def test_the_guard_leaves_a_noisy_run_on_its_plan_alone() -> None:
+    """Thesis noise on the first Beijing section, convex controller: the plans keep the
+    margin the guard needs (its tolerance and 2 + 3 standard deviations of its estimate,
+    0.205 m/s) and the guard does not act: energy and stop as with the guard off. With
+    the plans 0.1 m/s under the limits it braked 3 times and the run took 22 % more
+    energy."""
+    from railmpc.journey import section_spec
+    from railmpc.planning.sections import scenario_sections
+    from railmpc.scenario import load_scenario
+    from railmpc.scenario.build import plan_speed_margin
+
+    def section(guard: bool) -> Any:
+        d = load_scenario("beijing-yizhuang-journey").model_dump(mode="json", exclude_none=True)
+        d["simulation"].update(dict.fromkeys(NOISE, 0.1))
+        ctl = d["controller"]
+        for k in ("mileposts", "w_dctrl", "energy_at"):
+            ctl.pop(k)
+        ctl.update(formulation="convex", delay_mode="equalize", nodes=151, w_rho=1000.0, w_e=100.0, estimator="kalman")
+        d["guard"] = {"enabled": guard}
+        spec = scenario_from_dict(d, "test")
+        sec = scenario_sections(spec)[0]
+        return section_spec(spec, 0, sec, sec.from_m, sec.depart_s)
+
+    on_spec = section(True)
+    assert plan_speed_margin(on_spec) == pytest.approx(0.205, abs=1e-3)
+    off, _ = _run(section(False).model_dump(mode="json", exclude_none=True))
+    on, _ = _run(on_spec.model_dump(mode="json", exclude_none=True))
+    assert on.guard_interventions == 0 and on.max_overspeed_mps < 0.0
+    assert abs(on.energy_kwh / off.energy_kwh - 1.0) < 0.02 and abs(on.stop_error_m - off.stop_error_m) < 0.1

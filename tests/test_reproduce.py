@@ -14,6 +14,7 @@ from typer.testing import CliRunner
 
 import railmpc.report.reproduce as rp
 from railmpc.cli import app
+from railmpc.outputs import MANIFEST
 from railmpc.scenario import load_scenario
 
 DATA = Path(__file__).parent / "data"
@@ -29,6 +30,37 @@ ENERGY_TOL_REL = 2e-3  # 0.2 %: a period's traction at cruise is ~0.1 % of the t
 FAILED_SOLVES_TOL = 1  # a nonconvex re-solve near its 2 s wall-clock budget may fail on a busier machine
 # the regression subset CI re-runs: one convex (~5 s) and one nonconvex (~20 s) case
 FAST_CASES = ("thesis-tp1-min-time-2.8", "thesis-tp2-min-energy-short")
+
+
+def _matches_the_regression(out: Path, cases: tuple[str, ...] | list[str]) -> None:
+    """Every row of the reproduction in ``out`` against tests/data/thesis-kpis.json."""
+    ours = json.loads((out / "kpis.json").read_text())["cases"]
+    reference = json.loads((DATA / "thesis-kpis.json").read_text())["cases"]
+    assert set(cases) <= set(reference)
+    for case in cases:
+        got, want = ours[case], reference[case]
+        assert got["status"] == want["status"], case
+        assert got["stop_error_m"] == pytest.approx(want["stop_error_m"], abs=STOP_TOL_M), case
+        assert got["trip_time_s"] == pytest.approx(want["trip_time_s"], abs=TRIP_TOL_S), case
+        assert got["energy_j"] == pytest.approx(want["energy_j"], rel=ENERGY_TOL_REL), case
+        assert abs(got["failed_solves"] - want["failed_solves"]) <= FAILED_SOLVES_TOL, case
+        assert got["both_applied_s"] == 0.0, case
+
+
+@pytest.mark.slow
+def test_the_whole_reproduction_meets_its_figures_and_matches_the_regression(tmp_path: Path) -> None:
+    """All 39 cases (about 9 minutes on 2 cores; ``pytest -m slow``): every row within the
+    tolerances of its reference, never traction and braking together, and every row that
+    has figures to meet meets them (exit 0)."""
+    out = tmp_path / "rep"
+    res = CliRunner().invoke(app, ["reproduce", "thesis", "--out", str(out), "--jobs", "2"])
+    cases = rp.thesis_cases()
+    assert len(cases) == 39
+    _matches_the_regression(out, cases)
+    with (out / "table.csv").open() as fh:
+        rows = list(csv.DictReader(fh))
+    assert [r for r in rows if r["meets"].startswith("FAIL")] == []
+    assert res.exit_code == 0, res.output
 
 
 def test_only_selects_by_pattern_and_an_empty_selection_is_refused(tmp_path: Path) -> None:
@@ -95,9 +127,12 @@ def test_the_row_checks_follow_the_earlier_issues() -> None:
 def test_an_interrupted_reproduction_leaves_the_previous_folder_whole(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
+    from railmpc.outputs import record_outputs
+
     out = tmp_path / "rep"
     out.mkdir()
     (out / "table.md").write_text("the previous result\n")
+    record_outputs(out, rp.REPRODUCE_COMMAND, ["table.md"])  # an earlier reproduction
 
     def interrupted(names: list[str], fig_dir: Path, jobs: int) -> Any:
         yield {"name": names[0], "status": "arrived"}
@@ -118,7 +153,7 @@ def test_a_reproduction_writes_a_whole_self_contained_folder_matching_the_regres
     assert res.exit_code == 0, res.output
     assert "tp1-min-time-2.8" in res.output and "pass" in res.output
     names = {p.name for p in out.iterdir()}
-    assert names == {"figures", "index.html", "table.md", "table.csv", "kpis.json"}
+    assert names == {"figures", "index.html", "table.md", "table.csv", "kpis.json", MANIFEST}
     for case in FAST_CASES:
         for suffix in ("response", "solve-times"):
             assert (out / "figures" / f"{case}-{suffix}.png").stat().st_size > 10_000
@@ -127,15 +162,7 @@ def test_a_reproduction_writes_a_whole_self_contained_folder_matching_the_regres
     assert not re.search(r'src="(?!data:)', page)  # nothing loaded from disk or the network
     assert "Compensating removes the overshoot" in page
     assert "8.1" in (out / "table.md").read_text()
-    ours = json.loads((out / "kpis.json").read_text())["cases"]
-    reference = json.loads((DATA / "thesis-kpis.json").read_text())["cases"]
-    for case in FAST_CASES:
-        got, want = ours[case], reference[case]
-        assert got["status"] == want["status"]
-        assert got["stop_error_m"] == pytest.approx(want["stop_error_m"], abs=STOP_TOL_M), case
-        assert got["trip_time_s"] == pytest.approx(want["trip_time_s"], abs=TRIP_TOL_S), case
-        assert got["energy_j"] == pytest.approx(want["energy_j"], rel=ENERGY_TOL_REL), case
-        assert abs(got["failed_solves"] - want["failed_solves"]) <= FAILED_SOLVES_TOL, case
+    _matches_the_regression(out, FAST_CASES)
     with (out / "table.csv").open() as fh:
         rows = list(csv.DictReader(fh))
     assert [r["case"] for r in rows] == list(FAST_CASES)

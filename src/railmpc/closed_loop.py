@@ -112,22 +112,22 @@ def simulate(
             break
         if on_period is not None:
             on_period(y)
-        cmd = controller.step(y)
-        if guard is not None:
-            guarded = guard.supervise(y, cmd)
-            if guarded != cmd:  # the controller is told what went out, as over a train bus
-                controller.applied(guarded)
-            cmd = guarded
+        asked = controller.step(y)
+        cmd = guard.supervise(y, asked) if guard is not None else asked
         fallback.append(controller.in_fallback)
-        rec = plant.advance(cmd)
+        rec = plant.advance(cmd)  # through the interlock
+        if guard is not None:
+            guard.record(rec.t_start, rec.command)
+        if rec.command != asked:  # the controller is told what went out, as over a train bus
+            controller.applied(rec.command)
         rows.append(
             (
                 rec.t_start,
                 rec.s_start,
                 rec.v_start,
                 rec.acceleration_mps2,
-                cmd.traction_n,
-                cmd.braking_n,
+                rec.command.traction_n,
+                rec.command.braking_n,
                 rec.traction_applied_n,
                 rec.braking_applied_n,
             )

@@ -22,6 +22,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.linalg
 
 from railmpc.dynamics import KinematicState, integrate
 from railmpc.estimation import KalmanEstimator, KalmanSettings
@@ -31,6 +32,7 @@ from railmpc.track import GRAVITY_MPS2, Track
 from railmpc.train import Train
 
 RELEASE_MPS = 0.3  # an intervention ends once the command is safe with this much more speed
+BRAKE_GRADES = (0.25, 0.5, 0.75)  # the shares of full service braking it tries before full
 
 
 @dataclass(frozen=True)
@@ -57,6 +59,34 @@ class GuardSettings:
     process_accel_bound_mps2: float = 0.0  # the zero-mean noise its filter allows for
 
 
+NOISE_SIGMAS = 3.0  # the plans keep this many more of its standard deviations below its band
+
+
+def steady_speed_sigma(settings: GuardSettings, period_s: float) -> float:
+    """The standard deviation of the guard's speed estimate in steady motion [m/s]: the
+    steady state of its Kalman filter on the constant-speed model (its own filter drops to
+    it within seconds of the start; 0 with exact readings)."""
+    if settings.sensor_position_var_m2 <= 0 and settings.sensor_speed_var_m2ps2 <= 0:
+        return 0.0
+    T = period_s
+    q = max(settings.process_accel_bound_mps2**2 / 3.0, 1e-6)
+    A = np.array([[1.0, T], [0.0, 1.0]])
+    Q = q * np.array([[T**4 / 4, T**3 / 2], [T**3 / 2, T**2]])
+    R = np.diag([max(settings.sensor_position_var_m2, 1e-6), max(settings.sensor_speed_var_m2ps2, 1e-6)])
+    prior = scipy.linalg.solve_discrete_are(A.T, np.eye(2), Q, R)
+    post = prior - prior @ np.linalg.solve(prior + R, prior)
+    return math.sqrt(max(float(post[1, 1]), 0.0))
+
+
+def plan_margin_mps(settings: GuardSettings, period_s: float) -> float:
+    """How far under every limit the plans must keep for the guard to leave a train on its
+    plan alone: its tolerance, the standard deviations it adds to its estimate, and
+    :data:`NOISE_SIGMAS` more for the estimate's own error (with thesis noise 0.205 m/s at
+    the default tolerance; with a smaller margin it braked a noisy convex run 3 times in
+    200 s, and the catching up cost 22 % more energy than the run without it)."""
+    return settings.tolerance_mps + (settings.sigmas + NOISE_SIGMAS) * steady_speed_sigma(settings, period_s)
+
+
 class OverspeedGuard:
     """Args:
     model: the train as the guard knows it (the controller's model).
@@ -75,9 +105,8 @@ class OverspeedGuard:
         # 0.1 m/s over a limit). The delay margin holds its own brake back instead: in a
         # roll-out the command goes on for that much longer before the brake is called.
         slow = model
-        self._late_periods = math.ceil(
-            settings.delay_margin * max(model.traction_delay_s, model.braking_delay_s) / period_s - 1e-9
-        )
+        longest = max(model.traction_delay_s, model.braking_delay_s, model.braking_delay_from_traction_s or 0.0)
+        self._late_periods = math.ceil(settings.delay_margin * longest / period_s - 1e-9)
         # its roll-outs brake a heavier train (with the model's mass, a train 15 % heavier
         # than it ran 0.2 m/s over a limit under an intervention that came too late)
         heavy = slow.with_mass_factor(1.0 + settings.mass_margin)
@@ -95,8 +124,8 @@ class OverspeedGuard:
         self._y_prev: Measurement | None = None
         self.brake_n = model.max_braking_force_n
         mu = model.braking_rate_limit_n_per_s
-        # from a brake command to full braking: the delay, the ramp, a period of hold
-        self._reach_s = slow.braking_delay_s + (self.brake_n / mu if mu else 0.0) + (2 + self._late_periods) * period_s
+        # from a brake command to full braking, less its delay: the ramp, a period of hold
+        self._ramp_s = (self.brake_n / mu if mu else 0.0) + (2 + self._late_periods) * period_s
         # the steepest descent's pull, and the weakest deceleration anywhere (for how far ahead to look)
         self._downhill = GRAVITY_MPS2 * slow.gravity_share * max(-float(np.min(track.gradient.values)), 0.0)
         v_top = max(track.max_limit_mps, 1.0)
@@ -161,10 +190,18 @@ class OverspeedGuard:
             s, v = s1, v1
         return False
 
+    def _brake_delay_s(self, t: float, cmd: Command) -> float:
+        """The delay of full braking issued one period after ``cmd``: the braking channel's
+        own (:meth:`railmpc.dynamics.Channel.delay_for`), the long one of a mode-dependent
+        brake when traction is on, queued or asked for then."""
+        acts = self.predictor.actuators.copy()
+        acts.issue(t, cmd.traction_n, cmd.braking_n)
+        return acts.braking.delay_for(self.brake_n, acts.traction)
+
     def _safe(self, t: float, s: float, v: float, cmd: Command) -> bool:
         """``cmd`` now and full braking from the next period keep the train within the limits."""
         m, st = self.model, self.settings
-        H = self._reach_s + self.period_s
+        H = self._brake_delay_s(t, cmd) + self._ramp_s + self.period_s
         # the most traction that can act before the brake does: applied, queued or asked for
         trk = self.predictor.actuators.traction
         f_up = max([trk.applied, trk.target, cmd.traction_n, *(f for _, f in trk.queue)])
@@ -200,18 +237,35 @@ class OverspeedGuard:
         return self._braked(state.s, state.v)
 
     def supervise(self, y: Measurement, cmd: Command) -> Command:
-        """The command that goes to the plant: ``cmd``, or traction off and full service
-        braking when ``cmd`` could let the train exceed a limit."""
+        """The command that goes to the plant: ``cmd`` if it keeps every limit, else the
+        mildest of: traction off (the controller's braking kept), then service braking at
+        a quarter, half and three quarters of full, then full braking, that does."""
         t, s, v = self._state(y)
-        # once it has intervened it lets go only with some speed in hand (passing every
-        # command that is just safe, it let weaker braking through between interventions)
+        # once it has intervened it lets go, and grades its braking, only with some speed in
+        # hand (passing every command that is just safe, it let weaker braking through
+        # between interventions)
         held = bool(self.active and self.active[-1])
-        ok = self._safe(t, s, v + (RELEASE_MPS if held else 0.0), cmd)
-        out = cmd if ok else Command(0.0, self.brake_n)
-        if not ok and not (self.active and self.active[-1]):
+        v_check = v + (RELEASE_MPS if held else 0.0)
+        out = cmd
+        if not self._safe(t, s, v_check, cmd):
+            out = next((c for c in self._grades(cmd) if self._safe(t, s, v_check, c)), Command(0.0, self.brake_n))
+        acted = out != cmd
+        if acted and not held:
             self.interventions += 1
-        self.active.append(not ok)
-        self.predictor.record(t, out)
-        if self.estimator is not None:
-            self.estimator.record(t, out)
+        self.active.append(acted)
         return out
+
+    def _grades(self, cmd: Command) -> list[Command]:
+        """The interventions milder than full braking, mildest first."""
+        out = [Command(0.0, cmd.braking_n)] if cmd.traction_n > 0.0 else []
+        for share in BRAKE_GRADES:
+            brake = share * self.brake_n
+            if brake > cmd.braking_n:
+                out.append(Command(0.0, brake))
+        return out
+
+    def record(self, t: float, cmd: Command) -> None:
+        """What went to the plant at ``t`` (after the interlock): its mirror follows it."""
+        self.predictor.record(t, cmd)
+        if self.estimator is not None:
+            self.estimator.record(t, cmd)

@@ -4,7 +4,9 @@ Each section is one closed-loop trip (:func:`railmpc.api.run`) from where the tr
 actually came to rest to the next stop. It departs at the departure point's earliest time,
 or after the least dwell if it arrived late; its arrival window is the arrival point's,
 measured from that departure (the thesis's t_min(s) / t_max(s) of Eq. 4.1.2.8 at the stop).
-Noise seeds differ per section (``simulation.seed + section index``).
+One run of a journey is one train: the journey's seed draws one true mass and one set of
+delay errors for every section, and each section draws its noise from streams of its own
+(:mod:`railmpc.streams`).
 """
 
 from __future__ import annotations
@@ -149,7 +151,7 @@ def section_spec(spec: ScenarioSpec, index: int, sec: Section, start_m: float, d
         "arrival_max_s": latest,
     }
     sim = data.setdefault("simulation", {})
-    sim["seed"] = int(sim.get("seed", 0)) + index
+    sim["section"] = index  # its own noise streams; the same seed, so the same true train
     sim.pop("timeout_s", None)
     try:
         return scenario_from_dict(data, f"{spec.name} section {index + 1}")

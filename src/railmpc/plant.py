@@ -5,13 +5,10 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-import numpy as np
-
-from railmpc.dynamics import Actuators, KinematicState, StepMonitor, fast_model, integrate
+from railmpc.dynamics import Actuators, Channel, KinematicState, StepMonitor, fast_model, integrate
+from railmpc.streams import Stream, rng
 from railmpc.track import Track
 from railmpc.train import Train
-
-LOSS_STREAM = 4  # spawn key of the lost-reading draws in the seed (0, 1: sensor, process; 3: faults)
 
 
 @dataclass(frozen=True)
@@ -43,6 +40,66 @@ class Command:
         return Command(trk, brk)
 
 
+ON_N = 1e-9  # a channel whose output is above this is applied (the plant's monitor's test)
+
+
+def _busy(ch: Channel) -> bool:
+    """The channel is on now or has a non-zero command on its way."""
+    return ch.applied > ON_N or ch.target > ON_N or any(v > ON_N for _, v in ch.queue)
+
+
+class Interlock:
+    """Traction and braking are never applied together, whatever the controller, the safe
+    stop or the guard ask for: the last thing a command passes before the delay lines.
+
+    A command is admitted if, issued now and followed by nothing but zero commands, it
+    never has both actuator outputs on within one integration sub-step. The admitted
+    sequence keeps that true at every period (a zero command changes nothing that the
+    previous check did not already assume), so whatever follows can always be refused
+    safely. Of a command that is not admitted it keeps the braking if that alone is
+    admitted, else the traction, else neither. The check rolls a copy of the delay lines
+    and rate limiters forward (:meth:`Actuators.substeps`, exactly as the plant moves them)
+    only while the other channel is busy; otherwise it costs nothing.
+    """
+
+    def __init__(self, period_s: float, h_max: float) -> None:
+        self.period_s, self.h_max = period_s, h_max
+        self.cut = 0  # commands it changed
+
+    def _overlaps(self, actuators: Actuators, t: float, cmd: Command) -> bool:
+        if not (cmd.traction_n > ON_N or _busy(actuators.traction)) or not (
+            cmd.braking_n > ON_N or _busy(actuators.braking)
+        ):
+            return False  # one channel stays off for good: nothing can overlap
+        acts = actuators.copy()
+        acts.issue(t, cmd.traction_n, cmd.braking_n)
+        trk, brk = acts.traction, acts.braking
+        tk = t
+        for _ in range(1_000_000):
+            for t_sub, h in acts.substeps(tk, self.period_s, self.h_max):
+                trk.pull(t_sub)
+                brk.pull(t_sub)
+                f_trk, f_brk = trk.slew(h), brk.slew(h)  # both move, whatever the first shows
+                if f_trk > ON_N and f_brk > ON_N:
+                    return True
+            tk += self.period_s
+            if not _busy(trk) or not _busy(brk):
+                return False
+            acts.issue(tk, 0.0, 0.0)
+        return True  # (never reached: zero commands drain both lines)
+
+    def admit(self, actuators: Actuators, t: float, cmd: Command) -> Command:
+        """The command that may go to ``actuators`` at ``t`` in place of ``cmd``."""
+        if not self._overlaps(actuators, t, cmd):
+            return cmd
+        for alone in (Command(0.0, cmd.braking_n), Command(cmd.traction_n, 0.0)):
+            if max(alone.traction_n, alone.braking_n) > ON_N and not self._overlaps(actuators, t, alone):
+                self.cut += 1
+                return alone
+        self.cut += 1
+        return Command(0.0, 0.0)
+
+
 @dataclass(frozen=True)
 class Measurement:
     """What the sensors report: time [s], position [m], speed [m/s]."""
@@ -62,6 +119,7 @@ class PeriodRecord:
     acceleration_mps2: float
     traction_applied_n: float
     braking_applied_n: float
+    command: Command  # what went to the delay lines (the interlock's output)
 
 
 @dataclass(frozen=True)
@@ -77,6 +135,7 @@ class Disturbance:
     accel_bound_mps2: float = 0.0
     seed: int = 0
     loss_rate: float = 0.0  # share of readings lost: the sensor reports NaN
+    section: int | None = None  # the journey section this run is (its own streams), or None
 
     @property
     def any(self) -> bool:
@@ -111,11 +170,11 @@ class Plant:
         if period_s <= 0 or substeps < 1:
             raise ValueError("period_s must be > 0 and substeps >= 1")
         self.disturbance = disturbance if disturbance is not None and disturbance.any else None
-        sensor, process = np.random.SeedSequence(0 if disturbance is None else disturbance.seed).spawn(2)
-        self._sensor_rng = np.random.default_rng(sensor)
-        self._process_rng = np.random.default_rng(process)
         seed = 0 if disturbance is None else disturbance.seed
-        self._loss_rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(LOSS_STREAM,)))
+        section = None if disturbance is None else disturbance.section
+        self._sensor_rng = rng(seed, Stream.SENSOR, section)
+        self._process_rng = rng(seed, Stream.PROCESS, section)
+        self._loss_rng = rng(seed, Stream.LOSS, section)
         self.train = train
         self.track = track
         self.period_s = period_s
@@ -123,6 +182,7 @@ class Plant:
         self._model = fast_model(train, track)
         self.state = KinematicState(0.0, start_m, 0.0)
         self.actuators = Actuators.for_train(train)
+        self.interlock = Interlock(period_s, self.h_max)
         self.monitor = StepMonitor()
 
     def measure(self) -> Measurement:
@@ -137,10 +197,13 @@ class Plant:
         return Measurement(st.t, st.s + math.sqrt(d.position_var_m2) * ns, st.v + math.sqrt(d.speed_var_m2ps2) * nv)
 
     def advance(self, command: Command) -> PeriodRecord:
-        """Issue ``command`` now and integrate one control period."""
+        """Issue ``command`` now, as far as the interlock admits it (the record says what
+        went out), and integrate one control period."""
         st, mon = self.state, self.monitor
         t0, s0, v0 = st.t, st.s, st.v
-        self.actuators.issue(t0, max(command.traction_n, 0.0), max(command.braking_n, 0.0))
+        command = Command(max(command.traction_n, 0.0), max(command.braking_n, 0.0))
+        command = self.interlock.admit(self.actuators, t0, command)
+        self.actuators.issue(t0, command.traction_n, command.braking_n)
         mon.traction_impulse = mon.braking_impulse = 0.0
         d = self.disturbance
         if d is not None and d.accel_bound_mps2 > 0:
@@ -148,7 +211,7 @@ class Plant:
             self._model.extra_force_n = self.train.inertial_mass_kg * a
         integrate(self._model, st, self.actuators, self.period_s, self.h_max, mon)
         T = self.period_s
-        return PeriodRecord(t0, s0, v0, (st.v - v0) / T, mon.traction_impulse / T, mon.braking_impulse / T)
+        return PeriodRecord(t0, s0, v0, (st.v - v0) / T, mon.traction_impulse / T, mon.braking_impulse / T, command)
 
     @property
     def at_rest_after_departure(self) -> bool:

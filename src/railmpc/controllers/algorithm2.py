@@ -19,7 +19,6 @@ import numpy as np
 from railmpc.controllers.algorithm1 import DelayMode, SolveRecord
 from railmpc.controllers.base import ReplanningController
 from railmpc.controllers.final_approach import FinalApproach
-from railmpc.dynamics import actuator_steps
 from railmpc.estimation import KalmanEstimator
 from railmpc.formulations.base import SolveStatus
 from railmpc.formulations.nonconvex import NonconvexFormulation, TimePlan
@@ -170,42 +169,8 @@ class Algorithm2Controller(ReplanningController):
         creep = self._creep_command(y.t)
         if creep is not None:  # creeping on to the stop after stopping short
             cmd = creep
-        cmd = self._exclusive_at_plant(y.t, cmd)
         self._issued(y.t, cmd)
         self._last = cmd
-        return cmd
-
-    def _exclusive_at_plant(self, t: float, cmd: Command) -> Command:
-        """``cmd`` with its shorter-delay channel off if, even released at once after this
-        command, that channel's actuator would still be on while the other's is. The test
-        above reads the current plan; the delay lines hold commands of earlier plans,
-        which differ when the plans change every 0.25 s near the stop (min-energy -kalman
-        runs had traction and braking together for up to 0.44 s). The longer-delay
-        channel's commands acting before ``t + d_long`` are all issued already, so this
-        reads them through the predictor's mirror of the delay lines."""
-        gap = self.d_brk - self.d_trk
-        if abs(gap) < 2 * self.period_s:  # nothing issued later can act before the short channel
-            return cmd
-        traction_short = gap > 0
-        value = cmd.traction_n if traction_short else cmd.braking_n
-        if value <= 0.0:
-            return cmd
-        T = self.period_s
-        acts = self.predictor.actuators.copy()
-        acts.issue(t, cmd.traction_n, cmd.braking_n)
-        short, other = (acts.traction, acts.braking) if traction_short else (acts.braking, acts.traction)
-        d_short, d_long = min(self.d_trk, self.d_brk), max(self.d_trk, self.d_brk)
-        off_s = value / self.rate_limit if self.rate_limit else 0.0  # the ramp down from it
-        end = t + min(d_short + 2 * T + off_s, d_long)
-        k = 1
-        while t + k * T < end - d_short:  # released after this command, as fast as it can be
-            short.issue(t + k * T, 0.0)
-            k += 1
-        s0, o0 = short.applied, other.applied  # the outputs at each sub-step's start (a pull keeps them)
-        for t_sub, h in actuator_steps(acts, t, end - t, self.predictor.h_max):
-            if t_sub + h > t + d_short + 1e-9 and max(s0, short.applied) > 1e-9 and max(o0, other.applied) > 1e-9:
-                return Command(0.0, cmd.braking_n) if traction_short else Command(cmd.traction_n, 0.0)
-            s0, o0 = short.applied, other.applied
         return cmd
 
     def _fixed_buffer(self, t_pred: float) -> np.ndarray:

@@ -23,10 +23,10 @@ import numpy as np
 
 from railmpc.dynamics import KinematicState
 from railmpc.plant import Command
+from railmpc.streams import Stream, rng
 from railmpc.track import GRAVITY_MPS2, Track
 from railmpc.train import Train
 
-FAULT_STREAM = 3  # spawn key of the fault draws in the run's seed (0, 1: sensor, process)
 RETRY_S = 1.0  # while the safe stop drives, a re-solve is tried this often [s]
 PLAN_POSITION_TOL_M = 3.0  # a plan is valid while the predicted state is this close to it
 PLAN_SPEED_TOL_MPS = 0.5
@@ -40,16 +40,17 @@ class FaultInjector:
         kind: ``fail`` (the solver reports failure), ``timeout`` (it runs out of its
             budget) or ``mixed`` (each fault either, with equal chance).
         seed: the run's seed (the draws come from their own stream of it).
+        section: the journey section this run is (its own stream), or None.
         budget_s: the solve time recorded for a time-out [s].
     """
 
-    def __init__(self, rate: float, kind: str, seed: int, budget_s: float) -> None:
+    def __init__(self, rate: float, kind: str, seed: int, budget_s: float, section: int | None = None) -> None:
         if not 0.0 <= rate < 1.0:
             raise ValueError(f"fault rate {rate} is not in [0, 1)")
         if kind not in ("fail", "timeout", "mixed"):
             raise ValueError(f"fault kind {kind!r} is not fail, timeout or mixed")
         self.rate, self.kind, self.budget_s = rate, kind, budget_s
-        self._rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(FAULT_STREAM,)))
+        self._rng = rng(seed, Stream.FAULTS, section)
 
     def draw(self) -> str | None:
         """``fail``, ``timeout`` or None (this re-solve runs)."""

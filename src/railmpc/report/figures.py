@@ -68,16 +68,21 @@ def response_figure(log: TripLog, metrics: Metrics, title: str) -> Figure:
     return fig
 
 
-def _shade(ax: plt.Axes, t: np.ndarray, on: np.ndarray | None, color: str, label: str) -> None:
-    """Shade the periods where ``on`` holds (one legend entry)."""
+def _shade(ax: plt.Axes, t: np.ndarray, on: np.ndarray | None, color: str, label: str | None) -> None:
+    """Shade the periods where ``on`` holds, from the ``t`` (time or position) of its first
+    period to that of the period after its last (one legend entry, none if ``label`` is None)."""
     if on is None or not on.any() or t.size == 0:
         return
     n = min(on.size, t.size)
     on = on[:n]
-    period = float(np.median(np.diff(t))) if t.size > 1 else 1.0
+    step = float(np.median(np.diff(t))) if t.size > 1 else 1.0
     edges = np.flatnonzero(np.diff(np.concatenate(([0], on.astype(int), [0]))))
     for k, (a, b) in enumerate(zip(edges[::2], edges[1::2], strict=True)):
-        ax.axvspan(t[a], t[b - 1] + period, color=color, alpha=0.18, lw=0, label=label if k == 0 else None)
+        end = t[b] if b < t.size else t[b - 1] + step
+        ax.axvspan(t[a], end, color=color, alpha=0.18, lw=0, label=label if k == 0 else None)
+
+
+shade_periods = _shade
 
 
 def solve_time_figure(log: TripLog, metrics: Metrics, title: str) -> Figure:

@@ -136,6 +136,7 @@ def journey_figures(result: object, out_dir: Path) -> list[Path]:
     :class:`railmpc.journey.JourneyResult`."""
     from railmpc.formulations.base import NO_PLAN, SolveStatus
     from railmpc.journey import JourneyResult
+    from railmpc.report.figures import shade_periods
     from railmpc.scenario.build import make_track
 
     assert isinstance(result, JourneyResult)
@@ -159,8 +160,6 @@ def journey_figures(result: object, out_dir: Path) -> list[Path]:
         f"{d['arrivals_on_time']}/{d['sections_run']} on time, {d['energy_kwh']:.1f} kWh"
     )
     stops = [r.section.from_m for r in result.sections] + [result.sections[-1].section.to_m]
-    paths = [save_line_figure(line_figure(track, profiles, title, stops, windows), out_dir / "journey.png")]
-    fig, ax = plt.subplots(figsize=(11, 4), constrained_layout=True)
     labelled: set[str] = set()
 
     def once(name: str) -> str | None:
@@ -168,6 +167,23 @@ def journey_figures(result: object, out_dir: Path) -> list[Path]:
             return None
         labelled.add(name)
         return name
+
+    guard = f"overspeed guard ({d['guard_interventions']}×)"
+    safe = f"safe stop ({d['fallback_events']}×)"
+    line = line_figure(track, profiles, title, stops, windows)
+    speed_ax, force_ax = line.axes[0], line.axes[1]
+    for a in (speed_ax, force_ax):  # where the guard or the safe stop drove, along the line
+        shown: set[str] = set()
+        for r in result.sections:
+            log = r.result.log
+            for on, colour, name in ((log.guard, "C4", guard), (log.fallback, "C3", safe)):
+                if on is not None and on.any():
+                    shade_periods(a, log.s_m * 1e-3, on, colour, None if name in shown else name)
+                    shown.add(name)
+    if d["guard_interventions"] or d["fallback_events"]:
+        speed_ax.legend(loc="lower right", fontsize=8)
+    paths = [save_line_figure(line, out_dir / "journey.png")]
+    fig, ax = plt.subplots(figsize=(11, 4), constrained_layout=True)
 
     for r in result.sections:
         recs = [x for x in r.result.log.solves if x.status is not SolveStatus.NOTHING_TO_PLAN]
@@ -177,6 +193,9 @@ def journey_figures(result: object, out_dir: Path) -> list[Path]:
         ax.plot(t[~bad], dt[~bad], ".", ms=3, color="C0", label=once("solved"))
         if bad.any():
             ax.plot(t[bad], dt[bad], "x", ms=6, color="C3", label=once("failed"))
+        tj = r.result.log.t_s + r.depart_s
+        shade_periods(ax, tj, r.result.log.guard, "C4", once(guard))
+        shade_periods(ax, tj, r.result.log.fallback, "C3", once(safe))
     ax.set_yscale("log")
     ax.set_xlabel("journey time [s]")
     ax.set_ylabel("solve time [ms]")

@@ -15,10 +15,11 @@ from railmpc.estimation import KalmanEstimator, KalmanSettings
 from railmpc.formulations.convex import ConvexFormulation, ConvexSettings, EnergyTerm
 from railmpc.formulations.envelope_fit import EnvelopeFit, fit_envelope
 from railmpc.formulations.nonconvex import NonconvexFormulation, NonconvexSettings
-from railmpc.guard import GuardSettings, OverspeedGuard
+from railmpc.guard import GuardSettings, OverspeedGuard, plan_margin_mps
 from railmpc.plant import Disturbance, Plant
 from railmpc.predictor import Predictor
 from railmpc.scenario.schema import ScenarioSpec, TractionSpec, TrainSpec
+from railmpc.streams import Stream, rng
 from railmpc.track import PiecewiseConstant, Track
 from railmpc.train import EnvelopeKind, TractionEnvelope, Train
 
@@ -162,9 +163,6 @@ class Built:
     guard: OverspeedGuard | None = None
 
 
-MODEL_ERROR_STREAM = 2  # spawn key of the per-seed model-error draws (0, 1: sensor, process)
-
-
 def true_train_of(spec: ScenarioSpec, model: Train) -> Train:
     """The plant's train: the model with ``simulation``'s errors, the spread ones drawn from
     their own stream of the seed (uniform: the mass error in ``mass_error +- spread``, each
@@ -173,8 +171,7 @@ def true_train_of(spec: ScenarioSpec, model: Train) -> Train:
     mass_error = sim.mass_error
     true_train = model.perturbed(1.0, 1.0 + sim.davis_error, sim.delay_error_s)
     if sim.mass_error_spread > 0 or sim.delay_error_spread > 0:
-        rng = np.random.default_rng(np.random.SeedSequence(sim.seed, spawn_key=(MODEL_ERROR_STREAM,)))
-        u_mass, u_trk, u_brk = rng.uniform(-1.0, 1.0, 3)
+        u_mass, u_trk, u_brk = rng(sim.seed, Stream.MODEL_ERROR).uniform(-1.0, 1.0, 3)
         mass_error += sim.mass_error_spread * u_mass
         long = true_train.braking_delay_from_traction_s
         true_train = replace(
@@ -199,6 +196,7 @@ def build(spec: ScenarioSpec) -> Built:
         sim.process_accel_bound_mps2,
         sim.seed,
         sim.measurement_loss_rate,
+        sim.section,
     )
     plant = Plant(true_train, track, sim.period_s, sim.substeps, start_m=sch.origin_m, disturbance=noise)
     timeout = sim.timeout_s if sim.timeout_s is not None else sch.arrival_max_s + 600.0
@@ -225,7 +223,7 @@ def build(spec: ScenarioSpec) -> Built:
         tol=ctl.solver_tol,
         rate_limit_n_per_s=model.command_rate_limit_n_per_s,
         braking_reserve=ctl.braking_reserve,
-        speed_margin_mps=ctl.speed_margin_mps,
+        speed_margin_mps=plan_speed_margin(spec),
     )
     formulation = ConvexFormulation(ctl_model, track, nodes, envelope, settings)
     predictor = Predictor(ctl_model, track, sim.period_s, sim.substeps)
@@ -270,7 +268,7 @@ def _build_nonconvex(
         braking_reserve=ctl.braking_reserve,
         braking_rate_reserve=ctl.braking_rate_reserve,
         energy_at=ctl.energy_at,
-        speed_margin_mps=ctl.speed_margin_mps,
+        speed_margin_mps=plan_speed_margin(spec),
     )
     aim = sch.destination_m - ctl.aim_short_m
     formulation = NonconvexFormulation(
@@ -298,12 +296,19 @@ def _build_nonconvex(
     return Built(spec, model, true_train, track, mileposts, None, plant, controller, timeout)
 
 
-def make_guard(spec: ScenarioSpec, model: Train, track: Track) -> OverspeedGuard | None:
-    """The overspeed guard ``spec.guard`` asks for (None: off)."""
+def plan_speed_margin(spec: ScenarioSpec) -> float:
+    """How far under every limit the plans keep: ``controller.speed_margin_mps``, or with the
+    guard on at least what it needs to leave a train on its plan alone
+    (:func:`railmpc.guard.plan_margin_mps`)."""
+    margin = spec.controller.speed_margin_mps
+    if not spec.guard.enabled:
+        return margin
+    return max(margin, plan_margin_mps(guard_settings(spec), spec.simulation.period_s))
+
+
+def guard_settings(spec: ScenarioSpec) -> GuardSettings:
     g, sim = spec.guard, spec.simulation
-    if not g.enabled:
-        return None
-    settings = GuardSettings(
+    return GuardSettings(
         delay_margin=g.delay_margin,
         mass_margin=g.mass_margin,
         accel_bound_mps2=g.accel_bound_mps2,
@@ -313,7 +318,14 @@ def make_guard(spec: ScenarioSpec, model: Train, track: Track) -> OverspeedGuard
         sensor_speed_var_m2ps2=sim.sensor_speed_var_m2ps2,
         process_accel_bound_mps2=sim.process_accel_bound_mps2,
     )
-    return OverspeedGuard(model, track, sim.period_s, sim.substeps, settings, spec.schedule.origin_m)
+
+
+def make_guard(spec: ScenarioSpec, model: Train, track: Track) -> OverspeedGuard | None:
+    """The overspeed guard ``spec.guard`` asks for (None: off)."""
+    if not spec.guard.enabled:
+        return None
+    sim = spec.simulation
+    return OverspeedGuard(model, track, sim.period_s, sim.substeps, guard_settings(spec), spec.schedule.origin_m)
 
 
 def _fail_safe(
@@ -325,9 +337,11 @@ def _fail_safe(
     if not isinstance(controller, (Algorithm1Controller, Algorithm2Controller)):
         return
     if ctl.delay_mode != "ignore":  # the thesis's delay-blind baselines stay as they were
-        controller.safe_stop = SafeStop(model, track, spec.schedule.destination_m, ctl.speed_margin_mps)
+        controller.safe_stop = SafeStop(model, track, spec.schedule.destination_m, plan_speed_margin(spec))
     if sim.solver_fault_rate > 0:
-        controller.faults = FaultInjector(sim.solver_fault_rate, sim.solver_fault_kind, sim.seed, ctl.solve_budget_s)
+        controller.faults = FaultInjector(
+            sim.solver_fault_rate, sim.solver_fault_kind, sim.seed, ctl.solve_budget_s, sim.section
+        )
 
 
 def make_estimator(spec: ScenarioSpec, model: Train, track: Track) -> KalmanEstimator | None:

@@ -414,6 +414,12 @@ class SimulationSpec(_Strict):
     substeps: int = Field(4, ge=1, le=1000, description="RK4 sub-steps per period")
     timeout_s: Positive | None = Field(None, description="default: arrival_max_s + 600 s")
     seed: int = Field(0, ge=0, description="seeds the sensor and process noise")
+    section: int | None = Field(
+        None,
+        ge=0,
+        description="the journey section this trip is: its noise, faults and lost readings come from streams of "
+        "their own (railmpc.streams); set by the journey",
+    )
     mass_error: float = Field(0.0, gt=-0.9, lt=10.0, description="true mass = model mass * (1 + mass_error)")
     davis_error: float = Field(
         0.0, gt=-0.9, lt=10.0, description="true Davis A, B, C = the model's * (1 + davis_error)"
@@ -421,10 +427,17 @@ class SimulationSpec(_Strict):
     delay_error_s: float = Field(
         0.0, ge=-100.0, le=100.0, description="true delays = the model's + delay_error_s (both channels)"
     )
-    sensor_position_var_m2: NonNegative = Field(0.0, description="Gaussian position sensor noise (thesis: 0.1)")
-    sensor_speed_var_m2ps2: NonNegative = Field(0.0, description="Gaussian speed sensor noise (thesis: 0.1)")
-    process_accel_bound_mps2: NonNegative = Field(
-        0.0, description="uniform random acceleration in +-bound, per period (thesis: 0.1)"
+    sensor_position_var_m2: float = Field(
+        0.0, ge=0.0, le=1e4, description="Gaussian position sensor noise (thesis: 0.1; at most a 100 m deviation)"
+    )
+    sensor_speed_var_m2ps2: float = Field(
+        0.0, ge=0.0, le=100.0, description="Gaussian speed sensor noise (thesis: 0.1; at most a 10 m/s deviation)"
+    )
+    process_accel_bound_mps2: float = Field(
+        0.0,
+        ge=0.0,
+        le=10.0,
+        description="uniform random acceleration in +-bound, per period (thesis: 0.1; at most 1 g)",
     )
     mass_error_spread: float = Field(
         0.0, ge=0.0, lt=0.9, description="per seed, the mass error is drawn uniformly in mass_error +- this"
