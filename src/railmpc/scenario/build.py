@@ -297,13 +297,11 @@ def _build_nonconvex(
 
 
 def plan_speed_margin(spec: ScenarioSpec) -> float:
-    """How far under every limit the plans keep: ``controller.speed_margin_mps``, or with the
-    guard on at least what it needs to leave a train on its plan alone
-    (:func:`railmpc.guard.plan_margin_mps`)."""
-    margin = spec.controller.speed_margin_mps
-    if not spec.guard.enabled:
-        return margin
-    return max(margin, plan_margin_mps(guard_settings(spec), spec.simulation.period_s))
+    """How far under every limit the plans keep: ``controller.speed_margin_mps``, or at least
+    what the guard needs to leave a train on its plan alone
+    (:func:`railmpc.guard.plan_margin_mps`). The guard's settings decide it whether the
+    guard is on or off, so that switching the guard off changes nothing but the guard."""
+    return max(spec.controller.speed_margin_mps, plan_margin_mps(guard_settings(spec), spec.simulation.period_s))
 
 
 def guard_settings(spec: ScenarioSpec) -> GuardSettings:
