@@ -135,6 +135,8 @@ def run_cmd(
     Exit codes: 0 the train arrived, 1 it did not come to rest in time (results are
     still written), 2 bad input (nothing is written).
     """
+    if out_dir is not None and not check:
+        _check_out(out_dir)  # the place itself, at once; what it holds once the scenario is known
     try:
         spec = load_scenario(scenario)
     except ScenarioError as e:
@@ -221,6 +223,8 @@ def montecarlo_cmd(
     """
     from railmpc.montecarlo import run_campaign
 
+    if out_dir is not None:
+        _check_out(out_dir)
     try:
         spec = load_scenario(scenario)
     except ScenarioError as e:
@@ -490,6 +494,8 @@ def runtime_cmd(
     calculation of running-time tools such as OSRD and TrainRuns.jl."""
     from railmpc.planning.api import min_running_times, write_runtime
 
+    if out_dir is not None:
+        _check_out(out_dir)
     spec = _load(scenario, closed_loop=False)
     target = out_dir or Path("railmpc-out") / spec.name / "runtime"
     _check_out(target, ("runtime.json", "runtime.csv", "runtime.png"), force)
@@ -549,6 +555,8 @@ def plan_cmd(
     from railmpc.planning.api import plan_scenario, write_plan
     from railmpc.planning.planner import Objective, PlanError
 
+    if out_dir is not None:
+        _check_out(out_dir)
     spec = _load(scenario, closed_loop=False)
     if formulation not in ("convex", "nonconvex"):
         raise _fail(f"--formulation: {formulation!r} is neither convex nor nonconvex")
@@ -632,6 +640,8 @@ def sweep_cmd(
 
     if not sweep_file.is_file():
         raise _fail(f"{sweep_file}: no such file")
+    if out_dir is not None:
+        _check_out(out_dir)
     try:
         sweep, base = load_sweep(sweep_file)
         runs = expand(sweep, base, str(sweep_file))
