@@ -31,7 +31,10 @@ from railmpc.predictor import Predictor
 from railmpc.track import GRAVITY_MPS2, Track
 from railmpc.train import Train
 
-RELEASE_MPS = 0.3  # an intervention ends once the command is safe with this much more speed
+# an intervention ends once the command is safe with this much more speed (with 0.3 m/s,
+# each intervention on a noisy 31 km run slowed the train until the controller had to
+# catch up: 25 interventions, 16.8 % more energy than without the guard; with 0.05 m/s, 2)
+RELEASE_MPS = 0.05
 BRAKE_GRADES = (0.25, 0.5, 0.75)  # the shares of full service braking it tries before full
 
 
@@ -242,8 +245,7 @@ class OverspeedGuard:
         a quarter, half and three quarters of full, then full braking, that does."""
         t, s, v = self._state(y)
         # once it has intervened it lets go, and grades its braking, only with some speed in
-        # hand (passing every command that is just safe, it let weaker braking through
-        # between interventions)
+        # hand, so that it does not chatter at the edge of its check
         held = bool(self.active and self.active[-1])
         v_check = v + (RELEASE_MPS if held else 0.0)
         out = cmd
