@@ -2,14 +2,17 @@
 
 Every control period it takes the controller's command and asks: if this command goes
 out now and full service braking follows from the next period on, does the train stay
-within every speed limit, the one it is under and every lower one ahead? If not, it cuts
-traction and applies the service brake instead. It answers from its own state estimate
-(its own Kalman filter on the raw readings when the sensors are noisy, two of its
-standard deviations added to the speed), its own mirror of the delay lines (fed the
-commands that actually reach the plant) and worst-case assumptions: the disturbance
-bound pushes the train on, and the delays and the mass may be longer and heavier than
-the model's by the margins it is given. It shares nothing with the controller, which is
-not told of an intervention and sees it in its next reading.
+within every speed limit, the one it is under and every lower one ahead? If not, it sends
+the mildest command that does: traction cut, then graded service braking, then full. It
+answers from its own state estimate (its own Kalman filter on the raw readings when the
+sensors are noisy, two of its standard deviations added to the speed), its own mirror of
+the delay lines (fed the commands that actually reach the plant) and worst-case
+assumptions: the disturbance bound pushes the train on, and the delays and the mass may
+be longer and heavier than the model's by the margins it is given. It shares no state
+with the controller; the loop tells the controller what went out.
+
+The plans keep :func:`plan_margin_mps` under the limits, so that a train on its plan is
+outside the guard's band and the guard acts only when the limit is really threatened.
 
 The check is cheap where the train is far from any limit (a bound on the speed it could
 reach before the brake acts), and a short roll-out of its model otherwise.
@@ -31,9 +34,10 @@ from railmpc.predictor import Predictor
 from railmpc.track import GRAVITY_MPS2, Track
 from railmpc.train import Train
 
-# an intervention ends once the command is safe with this much more speed (with 0.3 m/s,
-# each intervention on a noisy 31 km run slowed the train until the controller had to
-# catch up: 25 interventions, 16.8 % more energy than without the guard; with 0.05 m/s, 2)
+# an intervention ends once the command is safe with this much more speed: enough not to
+# chatter at the edge of the check, small because the guard holds each intervention until
+# the train has lost that much and the controller then catches up (0.3 m/s made 25
+# interventions on a noisy 31 km run and cost 16.8 % more energy; 0.05 m/s, 2 and 0.5 %)
 RELEASE_MPS = 0.05
 BRAKE_GRADES = (0.25, 0.5, 0.75)  # the shares of full service braking it tries before full
 
