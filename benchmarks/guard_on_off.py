@@ -6,8 +6,8 @@ every limit (the guard should cost nothing there).
 The runs: every section of ``beijing-yizhuang-journey`` with the convex controller
 (equalised delays, 151 nodes) and with Algorithm 2 (the built-in's), and the 31 km
 ``flirt-fribourg-bern`` section with its convex controller; thesis noise (sensor variances
-0.1, process noise 0.1 m/s^2), a Kalman filter, seeds 0 and 1. 108 runs, about 8 minutes on
-2 cores.
+0.1, process noise 0.1 m/s^2), a Kalman filter, seeds 0 and 1. 108 runs, 6.5 minutes on
+2 cores (2026-12-15).
 
     python3 benchmarks/guard_on_off.py [--out rows.jsonl]
 """
