@@ -160,3 +160,23 @@ def test_noisy_journey_writes_its_results(tmp_path: Path) -> None:
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["sections_run"] == 2 and json.loads(res.stdout) == metrics
     assert isinstance(metrics["stops_within_0_3_m"], int) and isinstance(metrics["sections"][0]["on_time"], bool)
+
+
+def test_an_interrupted_campaign_may_be_run_again_into_its_folder(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A campaign stopped after its first run leaves runs.partial.csv; it is railmpc's, so
+    the same command may write into that folder again without --force."""
+    import railmpc.montecarlo as mc
+    from railmpc.scenario import load_scenario
+
+    def interrupted(data: object, seeds: range, jobs: int) -> object:
+        yield {"seed": seeds[0], "status": "arrived", "stop_error_m": 0.0, "error": ""}
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(mc, "_execute", interrupted)
+    out = tmp_path / "mc"
+    with pytest.raises(KeyboardInterrupt):
+        mc.run_campaign(load_scenario("thesis-tp1-min-time-2.8"), 2, out, jobs=1)
+    assert (out / "runs.partial.csv").is_file()
+    check_output_place(out, mc.MONTECARLO_FILES)

@@ -125,6 +125,7 @@ def run_campaign(
 ) -> Campaign:
     """Run ``seeds`` seeds of ``spec`` on ``jobs`` processes (default: the cores)."""
     out_dir.mkdir(parents=True, exist_ok=True)
+    record_outputs(out_dir, "montecarlo", MONTECARLO_FILES)  # ours from the first row on
     data = spec.model_dump(mode="json", exclude_none=True)
     jobs = max(1, min(jobs or os.cpu_count() or 1, seeds))
     rows: list[dict[str, Any]] = []
@@ -144,7 +145,6 @@ def run_campaign(
     summary = summarize(rows, spec)
     write_atomic(out_dir / "summary.json", json_text(summary))
     histogram(rows, spec.name, out_dir / "stop_errors.png")
-    record_outputs(out_dir, "montecarlo", MONTECARLO_FILES)
     return Campaign(rows, summary, out_dir)
 
 
