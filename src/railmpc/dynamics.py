@@ -74,6 +74,10 @@ class Channel:
     def copy(self) -> Channel:
         return Channel(self.delay_s, self.rate_limit, self.target, self.applied, deque(self.queue))
 
+    def busy(self, above: float = 0.0) -> bool:
+        """The output, the input or a command on its way is above ``above``."""
+        return self.applied > above or self.target > above or any(v > above for _, v in self.queue)
+
     def delay_for(self, value: float, other: Channel | None = None) -> float:
         """The delay a command of ``value`` issued now would have."""
         return self.delay_s
@@ -101,9 +105,7 @@ class ModeChannel(Channel):
             return self.episode_delay_s
         if value <= 0.0:
             return self.delay_s
-        traction_on = other is not None and (
-            other.applied > 0.0 or other.target > 0.0 or any(v > 0.0 for _, v in other.queue)
-        )
+        traction_on = other is not None and other.busy()
         return self.from_traction_s if traction_on else self.delay_s
 
     def issue_after(self, t: float, value: float, other: Channel) -> None:

@@ -27,7 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg
 
-from railmpc.dynamics import KinematicState, integrate
+from railmpc.dynamics import KinematicState, ModeChannel, integrate
 from railmpc.estimation import KalmanEstimator, KalmanSettings
 from railmpc.plant import Command, Measurement
 from railmpc.predictor import Predictor
@@ -201,6 +201,8 @@ class OverspeedGuard:
         """The delay of full braking issued one period after ``cmd``: the braking channel's
         own (:meth:`railmpc.dynamics.Channel.delay_for`), the long one of a mode-dependent
         brake when traction is on, queued or asked for then."""
+        if not isinstance(self.predictor.actuators.braking, ModeChannel):
+            return self.predictor.actuators.braking.delay_s  # one delay: nothing to roll on
         acts = self.predictor.actuators.copy()
         acts.issue(t, cmd.traction_n, cmd.braking_n)
         return acts.braking.delay_for(self.brake_n, acts.traction)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from railmpc.dynamics import Actuators, Channel, KinematicState, StepMonitor, fast_model, integrate
+from railmpc.dynamics import Actuators, KinematicState, StepMonitor, fast_model, integrate
 from railmpc.streams import Stream, rng
 from railmpc.track import Track
 from railmpc.train import Train
@@ -43,11 +43,6 @@ class Command:
 ON_N = 1e-9  # a channel whose output is above this is applied (the plant's monitor's test)
 
 
-def _busy(ch: Channel) -> bool:
-    """The channel is on now or has a non-zero command on its way."""
-    return ch.applied > ON_N or ch.target > ON_N or any(v > ON_N for _, v in ch.queue)
-
-
 class Interlock:
     """Traction and braking are never applied together, whatever the controller, the safe
     stop or the guard ask for: the last thing a command passes before the delay lines.
@@ -67,8 +62,8 @@ class Interlock:
         self.cut = 0  # commands it changed
 
     def _overlaps(self, actuators: Actuators, t: float, cmd: Command) -> bool:
-        if not (cmd.traction_n > ON_N or _busy(actuators.traction)) or not (
-            cmd.braking_n > ON_N or _busy(actuators.braking)
+        if not (cmd.traction_n > ON_N or actuators.traction.busy(ON_N)) or not (
+            cmd.braking_n > ON_N or actuators.braking.busy(ON_N)
         ):
             return False  # one channel stays off for good: nothing can overlap
         acts = actuators.copy()
@@ -83,7 +78,7 @@ class Interlock:
                 if f_trk > ON_N and f_brk > ON_N:
                     return True
             tk += self.period_s
-            if not _busy(trk) or not _busy(brk):
+            if not trk.busy(ON_N) or not brk.busy(ON_N):
                 return False
             acts.issue(tk, 0.0, 0.0)
         return True  # (never reached: zero commands drain both lines)
