@@ -180,3 +180,26 @@ def test_an_interrupted_campaign_may_be_run_again_into_its_folder(
         mc.run_campaign(load_scenario("thesis-tp1-min-time-2.8"), 2, out, jobs=1)
     assert (out / "runs.partial.csv").is_file()
     check_output_place(out, mc.MONTECARLO_FILES)
+
+
+def test_the_files_checked_before_a_command_are_the_files_it_writes(tmp_path: Path) -> None:
+    """What run, runtime and plan write (their manifests) is among the names the CLI
+    checks before the work: a file they add without naming it would be overwritten
+    unchecked."""
+    from railmpc.api import RUN_FILES
+    from railmpc.planning.api import PLAN_FILES, RUNTIME_FILES
+
+    scen = tmp_path / "short.toml"
+    text = runner.invoke(app, ["scenarios", "--show", "thesis-tp1-min-time-2.8"]).stdout
+    text = text.replace("length_m = 10000.0", "length_m = 2000.0").replace(
+        "destination_m = 10000.0", "destination_m = 2000.0"
+    )
+    scen.write_text(text.replace("nodes = 401", "nodes = 81"))
+    for cmd, names in (("run", RUN_FILES), ("runtime", RUNTIME_FILES), ("plan", PLAN_FILES)):
+        out = tmp_path / cmd
+        extra = ["--formulation", "nonconvex", "--intervals", "40"] if cmd == "plan" else []
+        res = runner.invoke(app, [cmd, str(scen), "--out", str(out), *extra])
+        assert res.exit_code == 0, res.output
+        written = set(read_manifest(out))
+        assert written and written <= set(names), (cmd, written - set(names))
+        assert {p.name for p in out.iterdir()} - {MANIFEST} == written

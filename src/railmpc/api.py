@@ -118,6 +118,10 @@ def staged(out_dir: str | Path, command: str = "run") -> Iterator[tuple[Path, li
         shutil.rmtree(work, ignore_errors=True)
 
 
+# every file write_outputs may put in its folder (the CLI checks them before the run)
+RUN_FILES = ("metrics.json", "trajectory.csv", "scenario.toml", "response.png", "solve_times.png", "estimation.png")
+
+
 def write_outputs(result: RunResult, out_dir: str | Path, figures: bool = True) -> list[Path]:
     """Write metrics.json, trajectory.csv, scenario.toml and the figures into ``out_dir``
     (:func:`staged`: all or none of them)."""

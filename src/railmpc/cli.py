@@ -52,10 +52,6 @@ def _check_out(target: Path, writes: tuple[str, ...] = (), force: bool = False, 
         raise _fail(str(e)) from None
 
 
-RUN_FILES = ("metrics.json", "trajectory.csv", "scenario.toml", "response.png", "solve_times.png", "estimation.png")
-JOURNEY_FILES = ("metrics.json", "trajectory.csv", "scenario.toml", "journey.png", "solve_times.png")
-
-
 def _counting_progress() -> Progress:
     """A progress bar of counted work (runs, cases) with its rate of completion: done/total,
     a free info field, elapsed and remaining time; on stderr, off when it is no terminal."""
@@ -157,6 +153,9 @@ def run_cmd(
         return
     _model_notes(spec)
     target = out_dir if out_dir is not None else Path("railmpc-out") / spec.name
+    from railmpc.api import RUN_FILES
+    from railmpc.journey import JOURNEY_FILES
+
     _check_out(target, JOURNEY_FILES if spec.schedule.is_journey else RUN_FILES, force)
     if spec.schedule.is_journey:
         _run_journey(spec, target, as_json, no_figures)
@@ -492,13 +491,13 @@ def runtime_cmd(
     """The minimum running time of every section by the max-effort envelope (full traction
     forwards, full braking backwards from every stop and lower limit): no optimiser, the
     calculation of running-time tools such as OSRD and TrainRuns.jl."""
-    from railmpc.planning.api import min_running_times, write_runtime
+    from railmpc.planning.api import RUNTIME_FILES, min_running_times, write_runtime
 
     if out_dir is not None:
         _check_out(out_dir)
     spec = _load(scenario, closed_loop=False)
     target = out_dir or Path("railmpc-out") / spec.name / "runtime"
-    _check_out(target, ("runtime.json", "runtime.csv", "runtime.png"), force)
+    _check_out(target, RUNTIME_FILES, force)
     try:
         report = min_running_times(spec)
     except ValueError as e:
@@ -552,7 +551,7 @@ def plan_cmd(
 ) -> None:
     """The optimal open-loop trajectory of every section (no plant, no delays): profile CSV,
     energy (wheel and pantograph), trip time and a figure of the line."""
-    from railmpc.planning.api import plan_scenario, write_plan
+    from railmpc.planning.api import PLAN_FILES, plan_scenario, write_plan
     from railmpc.planning.planner import Objective, PlanError
 
     if out_dir is not None:
@@ -569,7 +568,7 @@ def plan_cmd(
     if running_time is not None and running_time <= 0:
         raise _fail(f"--running-time: {running_time:g} s must be positive")
     target = out_dir or Path("railmpc-out") / spec.name / "plan"
-    _check_out(target, ("plan.json", "plan.csv", "plan.png"), force)
+    _check_out(target, PLAN_FILES, force)
     try:
         report = plan_scenario(spec, formulation, obj, running_time, energy_weight, intervals, v_start, v_end)
     except PlanError as e:
@@ -636,7 +635,7 @@ def sweep_cmd(
     """Run a parameter sweep: every combination of the grid, every seed; one row per run in
     results.parquet, written as runs finish. Running it again skips the runs already done.
     By default on a local process pool; with --scheduler on a Dask distributed cluster."""
-    from railmpc.sweep import check_scheduler, dask_rows, expand, load_sweep, run_sweep
+    from railmpc.sweep import SWEEP_FILES, check_scheduler, dask_rows, expand, load_sweep, run_sweep
 
     if not sweep_file.is_file():
         raise _fail(f"{sweep_file}: no such file")
@@ -648,7 +647,7 @@ def sweep_cmd(
     except ScenarioError as e:
         raise _fail(str(e)) from None
     target = out_dir if out_dir is not None else Path("railmpc-out") / "sweep" / sweep_file.stem
-    _check_out(target, ("results.parquet", "summary.md", "sweep.png", "stop_errors.png"), force)
+    _check_out(target, SWEEP_FILES, force)
     try:
         engine = None if scheduler is None else dask_rows(check_scheduler(scheduler))
     except ScenarioError as e:

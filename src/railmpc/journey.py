@@ -249,6 +249,10 @@ def journey_csv(result: JourneyResult) -> str:
     return "\n".join(lines) + "\n"
 
 
+# every file write_journey_outputs may put in its folder (the CLI checks them before the run)
+JOURNEY_FILES = ("metrics.json", "trajectory.csv", "scenario.toml", "journey.png", "solve_times.png")
+
+
 def write_journey_outputs(result: JourneyResult, out_dir: Any, figures: bool = True) -> list[Any]:
     """metrics.json (the journey's KPIs and a ``sections`` list), trajectory.csv,
     scenario.toml and, with ``figures``, journey.png (speed and time against position) and

@@ -213,6 +213,10 @@ class SweepResult:
     out_dir: Path
 
 
+# every file a sweep may put in its folder but the heatmaps (checked before the runs)
+SWEEP_FILES = ("results.parquet", "summary.md", "sweep.png", "stop_errors.png")
+
+
 def run_sweep(
     runs: list[SweepRun],
     out_dir: Path,

@@ -70,6 +70,11 @@ def _profile_csv(rows: list[tuple[int, object, object, object, object]], header:
     return buf.getvalue()
 
 
+# every file write_runtime and write_plan may put in their folders (checked before the work)
+RUNTIME_FILES = ("runtime.json", "runtime.csv", "runtime.png")
+PLAN_FILES = ("plan.json", "plan.csv", "plan.png")
+
+
 def write_runtime(report: RuntimeReport, out_dir: Path, figures: bool = True) -> list[Path]:
     """runtime.json, runtime.csv (section, s, v, t of each envelope) and runtime.png, all or
     none (:func:`railmpc.api.staged`)."""

@@ -56,8 +56,8 @@ def response_figure(log: TripLog, metrics: Metrics, title: str) -> Figure:
     ax[4].plot(t, log.braking_cmd_n, color="C1", lw=0.8, label="commanded")
     ax[4].plot(t, log.braking_applied_n, color="C2", lw=1.2, label="applied")
     for a in (ax[1], ax[4]):
-        _shade(a, t, log.guard, "C4", f"overspeed guard ({metrics.guard_interventions}×)")
-        _shade(a, t, log.fallback, "C3", f"safe stop ({metrics.fallback_events}×)")
+        shade_periods(a, t, log.guard, "C4", f"overspeed guard ({metrics.guard_interventions}×)")
+        shade_periods(a, t, log.fallback, "C3", f"safe stop ({metrics.fallback_events}×)")
     ax[1].legend(loc="upper right")
     ax[4].set_ylabel("braking [N]")
     ax[4].set_xlabel("time [s]")
@@ -68,7 +68,7 @@ def response_figure(log: TripLog, metrics: Metrics, title: str) -> Figure:
     return fig
 
 
-def _shade(ax: plt.Axes, t: np.ndarray, on: np.ndarray | None, color: str, label: str | None) -> None:
+def shade_periods(ax: plt.Axes, t: np.ndarray, on: np.ndarray | None, color: str, label: str | None) -> None:
     """Shade the periods where ``on`` holds, from the ``t`` (time or position) of its first
     period to that of the period after its last (one legend entry, none if ``label`` is None)."""
     if on is None or not on.any() or t.size == 0:
@@ -80,9 +80,6 @@ def _shade(ax: plt.Axes, t: np.ndarray, on: np.ndarray | None, color: str, label
     for k, (a, b) in enumerate(zip(edges[::2], edges[1::2], strict=True)):
         end = t[b] if b < t.size else t[b - 1] + step
         ax.axvspan(t[a], end, color=color, alpha=0.18, lw=0, label=label if k == 0 else None)
-
-
-shade_periods = _shade
 
 
 def solve_time_figure(log: TripLog, metrics: Metrics, title: str) -> Figure:
@@ -117,8 +114,12 @@ def solve_time_figure(log: TripLog, metrics: Metrics, title: str) -> Figure:
             ls="--",
             label=f"median {metrics.solve_time_median_s * 1e3:.1f} ms",
         )
-    _shade(ax, log.t_s, log.fallback, "C3", f"safe stop drove ({metrics.fallback_events}×, {metrics.fallback_s:.1f} s)")
-    _shade(ax, log.t_s, log.guard, "C4", f"overspeed guard ({metrics.guard_interventions}×, {metrics.guard_s:.1f} s)")
+    shade_periods(
+        ax, log.t_s, log.fallback, "C3", f"safe stop drove ({metrics.fallback_events}×, {metrics.fallback_s:.1f} s)"
+    )
+    shade_periods(
+        ax, log.t_s, log.guard, "C4", f"overspeed guard ({metrics.guard_interventions}×, {metrics.guard_s:.1f} s)"
+    )
     ax.set_xlabel("time [s]")
     ax.set_ylabel("solve time [ms]")
     ax.grid(True, alpha=0.3)
