@@ -11,7 +11,7 @@ After prediction over the shorter delay, the horizon has two regions (thesis Fig
 Traction and braking never act together. In the tau region the plan has a single signed
 force F (traction F > 0, braking F < 0), split after solving. The prototype found this
 the fastest and most reliable coupling; the exact complementarity u_trk u_brk = 0
-stalled IPOPT for up to 74 s (``../shared/notes/solver-prototype.md``). In the time
+stalled IPOPT for up to 74 s in that prototype. In the time
 region the free channel's upper bound is 0 wherever the buffered command of the other
 channel is non-zero, so exclusivity is exact there too.
 
