@@ -11,6 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from railmpc.closed_loop import simulate
+from railmpc.metrics import compute_metrics
 from railmpc.plant import Command, Plant
 from railmpc.scenario.build import build
 from railmpc.scenario.builtins import BUILTINS
@@ -102,3 +103,6 @@ def test_failing_solvers_never_apply_both(formulation: str, train: dict[str, flo
     b = build(scenario_from_dict(d, "test"))
     log = simulate(b.plant, b.controller, b.timeout_s, None, b.guard)
     assert log.both_applied_s == 0.0
+    sch = b.spec.schedule
+    metrics = compute_metrics(log, sch.destination_m, (sch.arrival_min_s, sch.arrival_max_s))
+    assert metrics.interlock_cuts == b.plant.interlock.cut == log.interlock_cuts

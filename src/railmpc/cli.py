@@ -101,6 +101,8 @@ def _kpi_table(res: RunResult) -> Table:
         row("energy at the pantograph [kWh]", f"{m.energy_kwh:.2f}")
     row("max overspeed [m/s]", f"{m.max_overspeed_mps:.3f}")
     row("traction & braking together [s]", f"{m.both_applied_s:.2f}")
+    if m.interlock_cuts:
+        row("commands cut by the interlock", str(m.interlock_cuts))
     row("solves (failed)", f"{m.solves} ({m.failed_solves})")
     if m.creeps:
         row("creeps after stopping short", f"{m.creeps} (first stop {m.first_stop_error_m:+.3f} m)")

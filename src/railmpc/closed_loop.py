@@ -88,6 +88,7 @@ class TripLog:
     measurements_lost: int = 0
     guard: NDArray[np.bool_] | None = None  # per period: the overspeed guard overrode the command
     guard_interventions: int = 0
+    interlock_cuts: int = 0  # commands the plant's interlock cut (traction and braking would overlap)
 
 
 def simulate(
@@ -162,6 +163,7 @@ def simulate(
         fallback=np.asarray(fallback, dtype=bool),
         guard=np.asarray(guard.active if guard is not None else [], dtype=bool),
         guard_interventions=guard.interventions if guard is not None else 0,
+        interlock_cuts=plant.interlock.cut,
         fallback_events=controller.fallback_events,
         measurements_lost=controller.measurements_lost,
     )

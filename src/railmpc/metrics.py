@@ -21,6 +21,7 @@ SAFETY_COUNTS = (
     "measurements_lost",
     "guard_interventions",
     "guard_s",
+    "interlock_cuts",
 )
 
 
@@ -63,6 +64,7 @@ class Metrics:
     measurements_lost: int = 0  # NaN or lost readings, bridged by the model
     guard_interventions: int = 0  # times the overspeed guard cut traction and braked
     guard_s: float = 0.0  # how long it overrode the controller [s]
+    interlock_cuts: int = 0  # commands the plant's interlock cut (traction and braking would overlap)
 
     def to_dict(self) -> dict[str, object]:
         d = asdict(self)
@@ -150,4 +152,5 @@ def compute_metrics(
         measurements_lost=log.measurements_lost,
         guard_interventions=log.guard_interventions,
         guard_s=float(np.count_nonzero(log.guard)) * period if log.guard is not None else 0.0,
+        interlock_cuts=log.interlock_cuts,
     )

@@ -75,6 +75,7 @@ SUMMARY_METRICS = (
     "fallback_s",
     "guard_interventions",
     "guard_s",
+    "interlock_cuts",
 )
 
 
