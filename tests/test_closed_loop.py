@@ -1,6 +1,6 @@
-"""Closed-loop runs of the built-in scenarios: the figures issue #2 asks for.
+"""Closed-loop runs of the built-in scenarios: the figures they must reach.
 
-Targets (issue #2): compensate runs stop within +-0.3 m of 10 000 m, min-energy runs
+Targets: compensate runs stop within +-0.3 m of 10 000 m, min-energy runs
 arrive no later than t_max + 0.5 s, never over the speed limit (<= 0.05 m/s), never
 traction and braking together; the ignore baselines overshoot visibly more.
 """

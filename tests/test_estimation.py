@@ -1,4 +1,4 @@
-"""The Kalman filter and the mass estimate (issue #4): the filter's covariance is the
+"""The Kalman filter and the mass estimate: the filter's covariance is the
 error it makes, the mass is recovered from noisy motion, and noisy runs are
 reproducible by seed."""
 

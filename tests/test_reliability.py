@@ -1,4 +1,4 @@
-"""Failing solvers, lost readings, the safe stop and the overspeed guard (issue 8).
+"""Failing solvers, lost readings, the safe stop and the overspeed guard.
 
 The runs are the built-in ``short-2km-*`` scenarios (2 km, a 50 km/h restriction on a
 climb, a descent into the stop; TTOBench's Beijing subway train), without noise unless a

@@ -101,19 +101,19 @@ def _kpi(**kw: Any) -> dict[str, Any]:
     return {**base, "both_applied_s": 0.0, **kw}
 
 
-def test_the_row_checks_follow_the_earlier_issues() -> None:
+def test_the_row_checks_follow_the_figures_set_for_each_row() -> None:
     cases = {n: rp._case(load_scenario(n)) for n in rp.thesis_cases()}
     clean_energy = cases["thesis-tp2-min-energy-short"]
     assert rp.requirements(clean_energy, _kpi())[0] == "pass"
     assert rp.requirements(clean_energy, _kpi(stop_error_m=-0.31))[0] == "FAIL"
-    assert rp.requirements(clean_energy, _kpi(lateness_s=0.6))[0] == "FAIL"  # issue 2: t_max + 0.5 s
+    assert rp.requirements(clean_energy, _kpi(lateness_s=0.6))[0] == "FAIL"  # t_max + 0.5 s
     assert rp.requirements(clean_energy, _kpi(max_overspeed_mps=0.06))[0] == "FAIL"
     assert rp.requirements(clean_energy, _kpi(both_applied_s=0.07))[0] == "FAIL"
     assert rp.requirements(cases["thesis-tp2-min-time-short-ignore"], _kpi(stop_error_m=30.0))[0] == "n/a"
-    raw = cases["thesis-tp4-min-time"]  # the raw noisy measurement: no stop figure (issue 4)
+    raw = cases["thesis-tp4-min-time"]  # the raw noisy measurement: no stop figure
     assert rp.requirements(raw, _kpi(stop_error_m=8.0)) == ("pass", "safety, raw measurement: no stop figure")
     kal = cases["thesis-tp5-min-energy-kalman"]
-    assert rp.requirements(kal, _kpi(lateness_s=0.9))[0] == "pass"  # issue 4: 1 s
+    assert rp.requirements(kal, _kpi(lateness_s=0.9))[0] == "pass"  # 1 s
     assert rp.requirements(kal, _kpi(stop_error_m=0.6))[0] == "pass"  # one seed: within 1 m
     assert rp.requirements(kal, _kpi(stop_error_m=-1.1))[0] == "FAIL"
     camp = {"runs": 20, "metrics": {"stop_error_m": {"within_0.3_m": 0.95, "abs_max": 0.9}}}

@@ -1,4 +1,4 @@
-"""Unequal traction/braking delays (issue #3): Algorithm 2 follows its own plan, the
+"""Unequal traction/braking delays: Algorithm 2 follows its own plan, the
 signed-force NLP has the optimum of an independent complementarity NLP, and the
 delay-equalising convex controller meets the stop targets on the rate-limited plant."""
 

@@ -13,7 +13,7 @@ from railmpc.plain import plain
 
 FAILED = NO_PLAN
 
-# what went wrong in a run and was caught (issue 8): faults, safe stops, lost readings, the guard
+# what went wrong in a run and was caught : faults, safe stops, lost readings, the guard
 SAFETY_COUNTS = (
     "injected_faults",
     "fallback_events",

@@ -6,7 +6,7 @@ writes into the output folder:
 - ``table.csv`` and ``table.md``: a row per case with the thesis figure, the thesis's
   final position, overshoot, trip time, trip delay and energy (its figure captions),
   ours for the same quantities, the differences, our solve times, and whether the row
-  meets the figures the earlier issues set for it (:func:`requirements`);
+  meets the figures set for it (:func:`requirements`);
 - ``figures/NAME-response.png`` and ``figures/NAME-solve-times.png``: the two figures the
   thesis shows for each case, drawn the same way (:mod:`railmpc.report.figures`);
 - ``index.html``: one self-contained page (figures embedded) with the table, a reading
@@ -46,12 +46,12 @@ from railmpc.outputs import check_output_place, record_outputs
 from railmpc.plain import json_text
 from railmpc.scenario import ScenarioSpec, builtin_names, load_scenario
 
-STOP_WINDOW_M = 0.3  # issues 2-4: stop within +-0.3 m of the mark
-LATE_NOMINAL_S = 0.5  # issues 2-3: a min-energy row arrives by t_max + 0.5 s
-LATE_KALMAN_S = 1.0  # issue 4: min-energy -kalman lateness p95 <= 1 s
-OVERSPEED_MPS = 0.05  # issues 2-3: max_overspeed_mps <= 0.05
-CAMPAIGN_WITHIN = 0.95  # issue 4: 95 % of the stops within +-0.3 m
-CAMPAIGN_MAX_M = 1.0  # issue 4: none beyond +-1 m
+STOP_WINDOW_M = 0.3  # stop within +-0.3 m of the mark
+LATE_NOMINAL_S = 0.5  # a min-energy row arrives by t_max + 0.5 s
+LATE_KALMAN_S = 1.0  # min-energy -kalman lateness p95 <= 1 s
+OVERSPEED_MPS = 0.05  # max_overspeed_mps <= 0.05
+CAMPAIGN_WITHIN = 0.95  # 95 % of the stops within +-0.3 m
+CAMPAIGN_MAX_M = 1.0  # none beyond +-1 m
 
 KPI_FIELDS = (
     "status",
@@ -153,18 +153,18 @@ def thesis_cases(only: str | None = None) -> list[str]:
 
 # ----------------------------------------------------------------------------- checks
 def requirements(case: Case, kpi: dict[str, Any], campaign: dict[str, Any] | None = None) -> tuple[str, str]:
-    """Whether a row meets the figures set for it in the earlier issues: ("pass" | "FAIL"
+    """Whether a row meets the figures set for it: ("pass" | "FAIL"
     | "n/a", what was checked or missed).
 
     - every row but the delay-blind baselines: no overspeed (<= 0.05 m/s), traction and
-      braking never together (issues 2-3);
+      braking never together;
     - noise-free ``compensate``/``equalize`` rows: stop within +-0.3 m, a min-energy row
-      at most 0.5 s late (issues 2-3);
-    - ``-kalman`` rows (issue 4): with a campaign, 95 % of the stops within +-0.3 m, none
+      at most 0.5 s late;
+    - ``-kalman`` rows: with a campaign, 95 % of the stops within +-0.3 m, none
       beyond 1 m, lateness p95 <= 1 s; one seed can only be held to what holds for
       every seed: within 1 m (and at most 1 s late in min energy);
     - the raw-measurement disturbed rows have no stop figure: they show why estimation
-      matters (issue 4); the baselines show what ignoring the delays costs.
+      matters; the baselines show what ignoring the delays costs.
     """
     if case.variant == "ignore":
         return "n/a", "delay-blind baseline"
@@ -365,7 +365,7 @@ COLUMNS = (
     ("solve_median_ms", "solve median [ms]"),
     ("solve_max_ms", "solve max [ms]"),
     ("failed_solves", "failed solves"),
-    ("meets", "meets the issues' figures"),
+    ("meets", "meets its figures"),
 )
 CAMPAIGN_COLUMNS = (
     ("mc_seeds", "seeds"),

@@ -356,7 +356,7 @@ BUILTINS["flirt-fribourg-bern"] = _flirt_fribourg_bern
 BUILTINS["beijing-yizhuang-journey"] = _beijing_journey
 
 
-# The short robustness scenarios (issue 8): TTOBench's Beijing subway train (278 t, 310 kN,
+# The short robustness scenarios: TTOBench's Beijing subway train (278 t, 310 kN,
 # 260 kN electric brake, 4.3 MW) over 2 km with a 50 km/h restriction on a 15 permille
 # climb and a 10 permille descent into the stop, thesis noise (Sec. 8.2.4), traction and
 # braking delays 0.7 / 1.5 s. railmpc runtime: 129.6 s at full effort; the schedule gives
