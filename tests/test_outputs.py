@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-import railmpc.report.reproduce
+import railmpc.reproduction
 from railmpc.cli import app
 from railmpc.outputs import MANIFEST, OutputError, check_output_place, read_manifest
 from railmpc.plain import json_text, plain
@@ -30,7 +30,7 @@ def no_work(monkeypatch: pytest.MonkeyPatch) -> None:
     """Any computation the commands would start raises: an output check must come first."""
     for target in (
         "railmpc.api.simulate",
-        "railmpc.report.reproduce._execute",
+        "railmpc.reproduction._execute",
         "railmpc.montecarlo._execute",
         "railmpc.planning.api.min_running_times",
         "railmpc.planning.api.plan_scenario",
@@ -96,7 +96,7 @@ def test_reproduce_replaces_its_own_output_whole(tmp_path: Path, monkeypatch: py
         for n in names:
             yield {"name": n, **recorded[n]}
 
-    monkeypatch.setattr(railmpc.report.reproduce, "_execute", fake_rows)
+    monkeypatch.setattr(railmpc.reproduction, "_execute", fake_rows)
     out = tmp_path / "rep"
     args = ["reproduce", "thesis", "--only", "*tp1-min-time-2.8", "--out", str(out)]
     first = runner.invoke(app, args)

@@ -13,6 +13,7 @@ import pytest
 from typer.testing import CliRunner
 
 import railmpc.report.reproduce as rp
+import railmpc.reproduction as reproduction
 from railmpc.cli import app
 from railmpc.outputs import MANIFEST
 from railmpc.scenario import load_scenario
@@ -138,9 +139,9 @@ def test_an_interrupted_reproduction_leaves_the_previous_folder_whole(
         yield {"name": names[0], "status": "arrived"}
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(rp, "_execute", interrupted)
+    monkeypatch.setattr(reproduction, "_execute", interrupted)
     with pytest.raises(KeyboardInterrupt):
-        rp.reproduce(out, ["thesis-tp1-min-time-2.8", "thesis-tp1-min-time-7.0"], jobs=1)
+        reproduction.reproduce(out, ["thesis-tp1-min-time-2.8", "thesis-tp1-min-time-7.0"], jobs=1)
     assert (out / "table.md").read_text() == "the previous result\n"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["rep"]  # no partial folder left
 
@@ -197,9 +198,9 @@ def test_with_seeds_the_disturbed_rows_carry_their_campaign_and_are_judged_by_it
         }
         return mc.Campaign([], summary, out_dir)
 
-    monkeypatch.setattr(rp, "_execute", fake_execute)
-    monkeypatch.setattr(mc, "run_campaign", fake_campaign)
-    rep = rp.reproduce(tmp_path / "rep", names, jobs=1, seeds=7)
+    monkeypatch.setattr(reproduction, "_execute", fake_execute)
+    monkeypatch.setattr(reproduction, "run_campaign", fake_campaign)
+    rep = reproduction.reproduce(tmp_path / "rep", names, jobs=1, seeds=7)
     assert started == [("thesis-tp4-min-time-kalman", 7)]  # the noise-free case has no campaign
     with (tmp_path / "rep" / "table.csv").open() as fh:
         rows = {r["case"]: r for r in csv.DictReader(fh)}

@@ -249,7 +249,7 @@ def test_curves_length_and_max_speed_shape_the_track() -> None:
 
 
 def test_pantograph_energy_in_metrics() -> None:
-    from railmpc.closed_loop import pantograph_kwh
+    from railmpc.train import pantograph_kwh
 
     train = make_train(load_scenario("beijing-yizhuang-journey").train)
     # 100 MJ of traction at 70 %, 50 MJ regenerated at 80 %: 100/0.7 - 0.8 * 50 = 102.86 MJ

@@ -9,8 +9,8 @@ The public API::
 """
 
 from railmpc.api import RunResult, run, trajectory_csv, write_outputs
-from railmpc.closed_loop import RunStatus, TripLog
 from railmpc.metrics import Metrics
+from railmpc.records import RunStatus, TripLog
 from railmpc.scenario import ScenarioError, ScenarioSpec, builtin_names, load_scenario, scenario_to_toml
 
 __all__ = [

@@ -315,7 +315,7 @@ def reproduce_thesis_cmd(
     Exit codes: 0 every row ran and meets its figures, 1 some row raised or missed
     them (everything is still written), 2 bad input (nothing is written).
     """
-    from railmpc.report.reproduce import ReproduceError, reproduce, thesis_cases
+    from railmpc.reproduction import ReproduceError, reproduce, thesis_cases
 
     try:
         names = thesis_cases(only)

@@ -3,17 +3,17 @@
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, field
-from enum import StrEnum
 from typing import Protocol
 
 import numpy as np
 from numpy.typing import NDArray
 
-from railmpc.controllers.algorithm1 import SolveRecord
 from railmpc.guard import OverspeedGuard
 from railmpc.plant import Command, Measurement, Plant
-from railmpc.train import Train
+from railmpc.records import RunStatus, SolveRecord, TripLog
+from railmpc.train import pantograph_kwh
+
+__all__ = ["Controller", "RunStatus", "TripLog", "pantograph_kwh", "simulate"]
 
 FloatArray = NDArray[np.float64]
 
@@ -49,46 +49,6 @@ class Controller(Protocol):
     def step(self, y: Measurement) -> Command: ...
 
     def applied(self, cmd: Command) -> None: ...  # what went out instead of the last command
-
-
-class RunStatus(StrEnum):
-    ARRIVED = "arrived"  # came to rest after departing
-    TIMEOUT = "timeout"  # still moving (or never left) at the time-out
-
-
-@dataclass
-class TripLog:
-    """Everything one closed-loop run produced, one row per control period."""
-
-    t_s: FloatArray
-    s_m: FloatArray
-    v_mps: FloatArray
-    a_mps2: FloatArray
-    traction_cmd_n: FloatArray
-    braking_cmd_n: FloatArray
-    traction_applied_n: FloatArray
-    braking_applied_n: FloatArray
-    speed_limit_mps: FloatArray
-    solves: list[SolveRecord]
-    status: RunStatus
-    final_t_s: float
-    final_s_m: float
-    energy_j: float
-    both_applied_s: float
-    max_overspeed_mps: float
-    extras: dict[str, float] = field(default_factory=dict)
-    # the controller's estimate at each period (s [m], v [m/s], mass [kg]); None without one
-    estimate: FloatArray | None = None
-    creeps: int = 0  # creeps on to the stop after stopping short
-    creep_failed: bool = False  # left short of the stop with no creep to take it there
-    regenerated_j: float = 0.0  # the electric brake's share of the braking work [J]
-    energy_kwh: float = 0.0  # at the pantograph: traction / eta_trk - eta_reg * regenerated
-    fallback: NDArray[np.bool_] | None = None  # per period: the safe stop drove (failed re-solves)
-    fallback_events: int = 0
-    measurements_lost: int = 0
-    guard: NDArray[np.bool_] | None = None  # per period: the overspeed guard overrode the command
-    guard_interventions: int = 0
-    interlock_cuts: int = 0  # commands the plant's interlock cut (traction and braking would overlap)
 
 
 def simulate(
@@ -167,8 +127,3 @@ def simulate(
         fallback_events=controller.fallback_events,
         measurements_lost=controller.measurements_lost,
     )
-
-
-def pantograph_kwh(train: Train, traction_j: float, regenerated_j: float) -> float:
-    """Energy at the pantograph [kWh]: ``traction / eta_trk - eta_reg * regenerated``."""
-    return (traction_j / train.traction_efficiency - train.regen_efficiency * regenerated_j) / 3.6e6

@@ -14,115 +14,19 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from railmpc.api import RunResult, run
-from railmpc.metrics import SAFETY_COUNTS
-from railmpc.plain import json_text, plain
+from railmpc.api import run
+from railmpc.plain import json_text
 from railmpc.planning.sections import Section, scenario_sections
 from railmpc.plant import Measurement
+from railmpc.results import ARRIVAL_TOLERANCE_S, JourneyResult, SectionRun
 from railmpc.scenario.loader import ScenarioError, scenario_from_dict
 from railmpc.scenario.schema import ScenarioSpec
 
-ARRIVAL_TOLERANCE_S = 1e-6
-
-
-@dataclass(frozen=True)
-class SectionRun:
-    """One section of a journey: its schedule, when it left, and its closed-loop run (in
-    the section's own time, 0 at departure)."""
-
-    index: int
-    section: Section
-    depart_s: float  # from the journey's start
-    result: RunResult
-    wall_s: float
-
-    @property
-    def arrival_s(self) -> float:
-        return self.depart_s + self.result.metrics.trip_time_s
-
-    @property
-    def on_time(self) -> bool:
-        sec = self.section
-        return sec.arrive_min_s - ARRIVAL_TOLERANCE_S <= self.arrival_s <= sec.arrive_max_s + ARRIVAL_TOLERANCE_S
-
-    def to_dict(self) -> dict[str, Any]:
-        m = self.result.metrics
-        sec = self.section
-        d = {
-            "index": self.index,
-            "from_m": sec.from_m,
-            "to_m": sec.to_m,
-            "started_at_m": self.result.log.s_m[0] if self.result.log.s_m.size else sec.from_m,
-            "depart_s": self.depart_s,
-            "arrival_s": self.arrival_s,
-            "window_s": [sec.arrive_min_s, sec.arrive_max_s if math.isfinite(sec.arrive_max_s) else None],
-            "on_time": self.on_time,
-            "running_time_s": m.trip_time_s,
-            "stop_error_m": m.stop_error_m,
-            "max_overspeed_mps": m.max_overspeed_mps,
-            "energy_j": m.energy_j,
-            "energy_kwh": m.energy_kwh,
-            "status": m.status,
-            "solves": m.solves,
-            "failed_solves": m.failed_solves,
-            "budget_exceeded": m.budget_exceeded,
-            "solve_time_median_s": m.solve_time_median_s,
-            "solve_time_max_s": m.solve_time_max_s,
-            "creeps": m.creeps,
-            "both_applied_s": m.both_applied_s,
-            **{k: getattr(m, k) for k in SAFETY_COUNTS},
-            "wall_s": self.wall_s,
-        }
-        out: dict[str, Any] = plain(d)
-        return out
-
-
-@dataclass(frozen=True)
-class JourneyResult:
-    spec: ScenarioSpec
-    sections: list[SectionRun]
-
-    @property
-    def arrived(self) -> bool:
-        return all(s.result.metrics.status == "arrived" for s in self.sections) and len(self.sections) == len(
-            scenario_sections(self.spec)
-        )
-
-    def to_json(self) -> dict[str, Any]:
-        """:meth:`to_dict` with every non-finite number as None (JSON has no NaN); the
-        contents of metrics.json."""
-        clean: dict[str, Any] = plain(self.to_dict(), finite=True)
-        return clean
-
-    def to_dict(self) -> dict[str, Any]:
-        secs = [s.to_dict() for s in self.sections]
-        errors = [abs(s["stop_error_m"]) for s in secs]
-        d = {
-            "scenario": self.spec.name,
-            "status": "arrived" if self.arrived else "timeout",
-            "sections_run": len(secs),
-            "final_position_m": self.sections[-1].result.metrics.final_position_m if secs else math.nan,
-            "arrival_s": self.sections[-1].arrival_s if secs else math.nan,
-            "max_abs_stop_error_m": max(errors) if errors else math.nan,
-            "stops_within_0_3_m": sum(e <= 0.3 for e in errors),
-            "arrivals_on_time": sum(s["on_time"] for s in secs),
-            "max_overspeed_mps": max(s["max_overspeed_mps"] for s in secs) if secs else math.nan,
-            "energy_j": sum(s["energy_j"] for s in secs),
-            "energy_kwh": sum(s["energy_kwh"] for s in secs),
-            "solves": sum(s["solves"] for s in secs),
-            "failed_solves": sum(s["failed_solves"] for s in secs),
-            "solve_time_max_s": max(s["solve_time_max_s"] for s in secs) if secs else math.nan,
-            **{k: sum(s[k] for s in secs) for k in SAFETY_COUNTS},
-            "wall_s": sum(s["wall_s"] for s in secs),
-            "sections": secs,
-        }
-        out: dict[str, Any] = plain(d)
-        return out
+__all__ = ["ARRIVAL_TOLERANCE_S", "JourneyResult", "SectionRun", "run_journey", "section_spec"]
 
 
 def section_spec(spec: ScenarioSpec, index: int, sec: Section, start_m: float, depart_s: float) -> ScenarioSpec:
@@ -259,7 +163,7 @@ def write_journey_outputs(result: JourneyResult, out_dir: Any, figures: bool = T
     solve_times.png. Each file is written under a temporary name, renamed when complete."""
     from pathlib import Path
 
-    from railmpc.api import staged, write_atomic
+    from railmpc.outputs import staged, write_atomic
     from railmpc.scenario import scenario_to_toml
 
     out = Path(out_dir)

@@ -7,9 +7,9 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from railmpc.closed_loop import TripLog
 from railmpc.formulations.base import NO_PLAN, SolveStatus
 from railmpc.plain import plain
+from railmpc.records import TripLog
 
 FAILED = NO_PLAN
 

@@ -23,9 +23,8 @@ from typing import Any
 
 import numpy as np
 
-from railmpc.api import write_atomic
 from railmpc.metrics import SAFETY_COUNTS
-from railmpc.outputs import record_outputs
+from railmpc.outputs import record_outputs, write_atomic
 from railmpc.plain import json_text
 from railmpc.scenario.loader import scenario_from_dict
 from railmpc.scenario.schema import ScenarioSpec

@@ -19,8 +19,10 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import tempfile
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 MANIFEST = ".railmpc-output.json"
@@ -112,3 +114,41 @@ def check_output_place(
             "railmpc; choose another folder or pass --force to replace"
             f" {'it' if len(clash) == 1 else 'them'}"
         )
+
+
+def write_atomic(path: Path, text: str) -> None:
+    """Write ``text`` to ``path`` under a temporary name, renamed when complete."""
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    with os.fdopen(fd, "w", encoding="utf-8") as fh:
+        fh.write(text)
+    os.chmod(tmp, 0o666 & ~current_umask())  # mkstemp makes it private; a result is an ordinary file
+    os.replace(tmp, path)
+
+
+def current_umask() -> int:
+    """The process's file-creation mask (read by setting it and setting it back)."""
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+@contextmanager
+def staged(out_dir: str | Path, command: str = "run") -> Iterator[tuple[Path, list[Path]]]:
+    """A private folder beside ``out_dir`` to write a result into, and the list to name the
+    files in: when the block ends, every file is moved into ``out_dir`` in one quick pass
+    (each by an atomic rename, ``metrics.json`` last), so the slow work (figures) never
+    leaves a half-replaced result behind; if the block raises, nothing is moved. Other
+    files already in ``out_dir`` are left alone; the moved ones are recorded in its manifest
+    as written by ``command`` (:mod:`railmpc.outputs`)."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    work = Path(tempfile.mkdtemp(prefix=f".{out.name}.partial-", dir=out.parent))
+    names: list[Path] = []
+    try:
+        yield work, names
+        for path in sorted(names, key=lambda p: p.name == "metrics.json"):
+            os.chmod(path, 0o666 & ~current_umask())
+            os.replace(path, out / path.name)
+        record_outputs(out, command, [p.name for p in names])
+    finally:
+        shutil.rmtree(work, ignore_errors=True)

@@ -244,3 +244,8 @@ class Train:
         net = self.max_traction(speeds) + grade_force_n - self.resistance(speeds)
         negative = np.nonzero(net <= 0.0)[0]
         return float(speeds[negative[0]]) if negative.size else v_cap
+
+
+def pantograph_kwh(train: Train, traction_j: float, regenerated_j: float) -> float:
+    """Energy at the pantograph [kWh]: ``traction / eta_trk - eta_reg * regenerated``."""
+    return (traction_j / train.traction_efficiency - train.regen_efficiency * regenerated_j) / 3.6e6

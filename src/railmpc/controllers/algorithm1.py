@@ -12,62 +12,20 @@ does not know about the delay would.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
-from enum import StrEnum
-from typing import Protocol
 
 import numpy as np
 
 from railmpc.controllers.base import ReplanningController
 from railmpc.controllers.final_approach import FinalApproach
+from railmpc.delays import DelayMode
 from railmpc.dynamics import KinematicState
 from railmpc.estimation import KalmanEstimator
 from railmpc.formulations.base import Formulation, Plan, SolveStatus
 from railmpc.plant import Command, Measurement
 from railmpc.predictor import Predictor
+from railmpc.records import SolveRecord
 
-
-class _Result(Protocol):
-    """What a re-solve reports (both formulations' results have these)."""
-
-    @property
-    def status(self) -> SolveStatus: ...
-    @property
-    def solve_time_s(self) -> float: ...
-    @property
-    def iterations(self) -> int: ...
-    @property
-    def relaxation_gap(self) -> float: ...
-
-
-class DelayMode(StrEnum):
-    COMPENSATE = "compensate"
-    IGNORE = "ignore"
-    EQUALIZE = "equalize"  # pad the shorter delay, then compensate (convex controller)
-
-
-@dataclass(frozen=True)
-class SolveRecord:
-    """One re-plan: when, from where, how it went."""
-
-    t_s: float  # measurement time
-    s_m: float  # measured position
-    t_pred_s: float  # predicted start of the plan
-    s_pred_m: float
-    v_pred_mps: float
-    status: SolveStatus
-    solve_time_s: float
-    iterations: int
-    relaxation_gap: float
-    nodes: int  # nodes in the re-solved problem (0 if none)
-    injected: bool = False  # made to fail by fault injection (controllers.fallback)
-
-    @classmethod
-    def of(cls, y: Measurement, pred: KinematicState, res: _Result, nodes: int) -> SolveRecord:
-        """The record of re-solve ``res`` made at measurement ``y`` from prediction ``pred``."""
-        return cls(
-            y.t, y.s, pred.t, pred.s, pred.v, res.status, res.solve_time_s, res.iterations, res.relaxation_gap, nodes
-        )
+__all__ = ["Algorithm1Controller", "DelayMode", "SolveRecord"]
 
 
 class Algorithm1Controller(ReplanningController):

@@ -16,14 +16,15 @@ import math
 
 import numpy as np
 
-from railmpc.controllers.algorithm1 import DelayMode, SolveRecord
 from railmpc.controllers.base import ReplanningController
 from railmpc.controllers.final_approach import FinalApproach
+from railmpc.delays import DelayMode
 from railmpc.estimation import KalmanEstimator
 from railmpc.formulations.base import SolveStatus
 from railmpc.formulations.nonconvex import NonconvexFormulation, TimePlan
 from railmpc.plant import Command, Measurement
 from railmpc.predictor import Predictor
+from railmpc.records import SolveRecord
 
 
 class Algorithm2Controller(ReplanningController):

@@ -39,9 +39,9 @@ from railmpc.controllers.final_approach import FinalApproach, left_plan
 from railmpc.dynamics import KinematicState
 from railmpc.formulations.base import NO_PLAN, SolveStatus
 from railmpc.plant import Command, Measurement
+from railmpc.records import SolveRecord
 
 if TYPE_CHECKING:
-    from railmpc.controllers.algorithm1 import SolveRecord
     from railmpc.estimation import KalmanEstimator
     from railmpc.predictor import Predictor
 
@@ -315,8 +315,6 @@ class ReplanningController:
         kind = None if self.faults is None else self.faults.draw()
         if kind is None:
             return False
-        from railmpc.controllers.algorithm1 import SolveRecord  # (it imports this module)
-
         assert self.faults is not None
         status = SolveStatus.TIMEOUT if kind == "timeout" else SolveStatus.FAILED
         spent = self.faults.budget_s if kind == "timeout" else 0.0

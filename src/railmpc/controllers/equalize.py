@@ -9,18 +9,20 @@ from __future__ import annotations
 
 from collections import deque
 
-from railmpc.controllers.algorithm1 import Algorithm1Controller, SolveRecord
+from railmpc.controllers.algorithm1 import Algorithm1Controller
+from railmpc.delays import ChannelName
 from railmpc.plant import Command, Measurement
+from railmpc.records import SolveRecord
 
 
 class EqualizingController:
     """Args:
     inner: Algorithm 1, with a model whose two delays both equal the longer delay.
     pad_periods: the artificial delay, in control periods, on the shorter channel.
-    padded_channel: "traction" or "braking", the channel that gets the padding.
+    padded_channel: the channel that gets the padding (the shorter-delay one).
     """
 
-    def __init__(self, inner: Algorithm1Controller, pad_periods: int, padded_channel: str) -> None:
+    def __init__(self, inner: Algorithm1Controller, pad_periods: int, padded_channel: ChannelName) -> None:
         self.inner = inner
         self.padded_channel = padded_channel
         self._line: deque[float] = deque([0.0] * pad_periods)
@@ -70,7 +72,7 @@ class EqualizingController:
         cmd = self.inner.step(y)
         if not self._line:
             return cmd
-        if self.padded_channel == "traction":
+        if self.padded_channel is ChannelName.TRACTION:
             self._line.append(cmd.traction_n)
             return Command(self._line.popleft(), cmd.braking_n)
         self._line.append(cmd.braking_n)

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from railmpc.api import staged, write_atomic
+from railmpc.outputs import staged, write_atomic
 from railmpc.plain import json_text
 from railmpc.planning.planner import Objective, PlannedSection, PlanRequest, plan
 from railmpc.planning.runtime import Envelope, max_effort

@@ -23,13 +23,12 @@ from enum import StrEnum
 import numpy as np
 from numpy.typing import NDArray
 
-from railmpc.closed_loop import pantograph_kwh
 from railmpc.formulations.base import SolveStatus
 from railmpc.formulations.nonconvex import NonconvexFormulation, NonconvexSettings
 from railmpc.planning.runtime import max_effort
 from railmpc.planning.socp import PassingPoint, plan_socp
 from railmpc.track import Track
-from railmpc.train import Train
+from railmpc.train import Train, pantograph_kwh
 
 FloatArray = NDArray[np.float64]
 

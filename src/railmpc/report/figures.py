@@ -16,9 +16,9 @@ import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.figure import Figure
 
-from railmpc.closed_loop import TripLog
 from railmpc.formulations.base import NO_PLAN, SolveStatus
 from railmpc.metrics import Metrics
+from railmpc.records import TripLog
 
 
 def _caption(m: Metrics) -> str:

@@ -15,6 +15,8 @@ import numpy as np
 from matplotlib.figure import Figure
 from numpy.typing import NDArray
 
+from railmpc.formulations.base import NO_PLAN, SolveStatus
+from railmpc.results import JourneyResult
 from railmpc.track import Track
 
 FloatArray = NDArray[np.float64]
@@ -130,16 +132,13 @@ def save_line_figure(fig: Figure, path: Path) -> Path:
     return path
 
 
-def journey_figures(result: object, out_dir: Path) -> list[Path]:
+def journey_figures(result: JourneyResult, out_dir: Path) -> list[Path]:
     """journey.png (speed against position with limits and gradient, force, time against the
     timetable's windows) and solve_times.png (every re-solve of the journey) of a
     :class:`railmpc.journey.JourneyResult`."""
-    from railmpc.formulations.base import NO_PLAN, SolveStatus
-    from railmpc.journey import JourneyResult
     from railmpc.report.figures import shade_periods
     from railmpc.scenario.build import make_track
 
-    assert isinstance(result, JourneyResult)
     spec = result.spec
     track = make_track(spec)
     profiles = []

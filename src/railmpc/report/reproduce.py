@@ -1,7 +1,7 @@
-"""``railmpc reproduce thesis``: every Chapter 8 case beside ours, in one folder and one page.
+"""The report of ``railmpc reproduce thesis``: every Chapter 8 case beside ours.
 
-Runs the thesis built-ins (``railmpc scenarios``), in parallel on the local cores, and
-writes into the output folder:
+:mod:`railmpc.reproduction` runs the thesis built-ins; this module judges and writes what
+they produced, into the output folder:
 
 - ``table.csv`` and ``table.md``: a row per case with the thesis figure, the thesis's
   final position, overshoot, trip time, trip delay and energy (its figure captions),
@@ -13,13 +13,6 @@ writes into the output folder:
   of it written from the numbers, and every figure;
 - ``kpis.json``: our KPIs per case, the source of the committed regression reference
   (``tests/data/thesis-kpis.json``).
-
-With ``seeds`` the disturbed cases also run as Monte Carlo campaigns
-(:mod:`railmpc.montecarlo`), and their p50/p95 stand beside the thesis's single run.
-
-The folder is built under a temporary name beside ``out_dir`` and renamed when
-complete: an interrupted reproduction leaves the previous result (or none), never half
-of one.
 """
 
 from __future__ import annotations
@@ -27,24 +20,18 @@ from __future__ import annotations
 import base64
 import csv
 import fnmatch
-import functools
 import html
 import io
 import math
 import os
 import re
-import shutil
-import tempfile
-import time
-from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from railmpc.api import current_umask, write_atomic
-from railmpc.outputs import check_output_place, record_outputs
+from railmpc.outputs import write_atomic
 from railmpc.plain import json_text
-from railmpc.scenario import ScenarioSpec, builtin_names, load_scenario
+from railmpc.scenario import ScenarioSpec, builtin_names
 
 STOP_WINDOW_M = 0.3  # stop within +-0.3 m of the mark
 LATE_NOMINAL_S = 0.5  # a min-energy row arrives by t_max + 0.5 s
@@ -213,46 +200,6 @@ def requirements(case: Case, kpi: dict[str, Any], campaign: dict[str, Any] | Non
     return "pass", ", ".join(checked)
 
 
-# ----------------------------------------------------------------------------- running
-def _run_case(name: str, fig_dir: str) -> dict[str, Any]:
-    """Run one case in a worker: its KPIs and its two figures (never raises)."""
-    t0 = time.perf_counter()
-    row: dict[str, Any] = {"name": name}
-    try:
-        import matplotlib.pyplot as plt
-
-        from railmpc.api import run
-        from railmpc.report.figures import response_figure, solve_time_figure
-
-        res = run(load_scenario(name))
-        m = res.metrics.to_dict()
-        row.update({k: m.get(k) for k in KPI_FIELDS})
-        for suffix, make in (("response", response_figure), ("solve-times", solve_time_figure)):
-            fig = make(res.log, res.metrics, name)
-            path = Path(fig_dir) / f"{name}-{suffix}.png"
-            tmp = path.with_name(f".{path.name}.tmp.png")  # whole or absent: renamed when complete
-            fig.savefig(tmp, dpi=90)
-            plt.close(fig)
-            tmp.replace(path)
-        row["error"] = ""
-    except Exception as exc:  # a case that raises is a row with its error
-        row.update({"status": "error", "error": f"{type(exc).__name__}: {exc}".replace("\n", " ")[:300]})
-    row["wall_s"] = time.perf_counter() - t0
-    return row
-
-
-def _expected_cost(name: str) -> float:
-    """Longest first, so the last case to finish is a short one."""
-    return (2.0 if "energy" in name else 1.0) * (0.6 if "equalize" in name or "tp1" in name else 1.0)
-
-
-def _execute(names: list[str], fig_dir: Path, jobs: int) -> Iterator[dict[str, Any]]:
-    from railmpc.montecarlo import pool_rows
-
-    order = sorted(names, key=_expected_cost, reverse=True)
-    return pool_rows(functools.partial(_run_case, fig_dir=str(fig_dir)), order, jobs, "name")
-
-
 @dataclass
 class Reproduction:
     """What a reproduction produced."""
@@ -265,68 +212,6 @@ class Reproduction:
 
     def verdicts(self) -> dict[str, tuple[str, str]]:
         return {c.name: requirements(c, self.kpis[c.name], self.campaigns.get(c.name)) for c in self.cases}
-
-
-def reproduce(
-    out_dir: Path,
-    names: list[str],
-    jobs: int | None = None,
-    seeds: int = 0,
-    on_case: Callable[[dict[str, Any]], None] | None = None,
-    on_campaign: Callable[[str, int], None] | None = None,
-    on_seed: Callable[[dict[str, Any]], None] | None = None,
-    force: bool = False,
-) -> Reproduction:
-    """Run ``names`` (thesis built-ins) on ``jobs`` processes and write the folder.
-
-    An existing ``out_dir`` is replaced whole if it is an earlier reproduction (or with
-    ``force``); any other non-empty folder, or a file, is refused before any case runs
-    (:func:`railmpc.outputs.check_output_place`).
-
-    ``on_case`` sees each finished case, ``on_campaign(name, seeds)`` each campaign as it
-    starts and ``on_seed`` each of its runs.
-    """
-    t0 = time.perf_counter()
-    check_output_place(out_dir, force=force, replaces_folder_of=REPRODUCE_COMMAND)
-    cases = [_case(load_scenario(n)) for n in names]
-    jobs = max(1, min(jobs or os.cpu_count() or 1, len(names)))
-    out_dir = Path(out_dir)
-    out_dir.parent.mkdir(parents=True, exist_ok=True)
-    work = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.partial-", dir=out_dir.parent))
-    work.chmod(0o777 & ~current_umask())  # mkdtemp makes it private; the result is an ordinary folder
-    try:
-        fig_dir = work / "figures"
-        fig_dir.mkdir()
-        kpis: dict[str, dict[str, Any]] = {}
-        for row in _execute(names, fig_dir, jobs):
-            kpis[row["name"]] = row
-            if on_case is not None:
-                on_case(row)
-        rep = Reproduction(cases, kpis, out_dir=out_dir)
-        if seeds > 0:
-            from railmpc.montecarlo import run_campaign
-
-            for c in cases:
-                if not c.noisy:
-                    continue
-                if on_campaign is not None:
-                    on_campaign(c.name, seeds)
-                camp = run_campaign(load_scenario(c.name), seeds, work / "montecarlo" / c.name, jobs, on_done=on_seed)
-                rep.campaigns[c.name] = camp.summary
-        rep.wall_s = time.perf_counter() - t0
-        write_report(rep, work)
-        record_outputs(work, REPRODUCE_COMMAND, [p.name for p in work.iterdir()])
-        if out_dir.exists():
-            old = out_dir.with_name(f".{out_dir.name}.old-{os.getpid()}")
-            out_dir.rename(old)
-            work.rename(out_dir)
-            shutil.rmtree(old, ignore_errors=True)
-        else:
-            work.rename(out_dir)
-    except BaseException:
-        shutil.rmtree(work, ignore_errors=True)
-        raise
-    return rep
 
 
 # ----------------------------------------------------------------------------- outputs

@@ -14,7 +14,7 @@ matplotlib.use("Agg")  # headless: figures are files
 import matplotlib.pyplot as plt
 import numpy as np
 
-from railmpc.api import write_atomic
+from railmpc.outputs import write_atomic
 from railmpc.report.line import save_line_figure
 
 # (column, label, transform) of the figures

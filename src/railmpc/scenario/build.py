@@ -7,10 +7,11 @@ from typing import Any
 
 import numpy as np
 
-from railmpc.controllers.algorithm1 import Algorithm1Controller, DelayMode
+from railmpc.controllers.algorithm1 import Algorithm1Controller
 from railmpc.controllers.algorithm2 import Algorithm2Controller
 from railmpc.controllers.equalize import EqualizingController
 from railmpc.controllers.fallback import FaultInjector, SafeStop
+from railmpc.delays import ChannelName, DelayMode, DelaySplit
 from railmpc.estimation import KalmanEstimator, KalmanSettings
 from railmpc.formulations.convex import ConvexFormulation, ConvexSettings, EnergyTerm
 from railmpc.formulations.envelope_fit import EnvelopeFit, fit_envelope
@@ -205,11 +206,10 @@ def build(spec: ScenarioSpec) -> Built:
         _fail_safe(spec, model, track, built.controller)
         built.guard = make_guard(spec, model, track)
         return built
-    d_long = max(model.traction_delay_s, model.braking_delay_s)
-    pad = round(abs(model.traction_delay_s - model.braking_delay_s) / sim.period_s)
+    delays = DelaySplit.of(model, sim.period_s)
     ctl_model = model
     if mode is DelayMode.EQUALIZE:  # the controller sees both channels after the longer delay
-        ctl_model = replace(model, traction_delay_s=d_long, braking_delay_s=d_long)
+        ctl_model = replace(model, traction_delay_s=delays.longer_s, braking_delay_s=delays.longer_s)
     nodes = np.linspace(sch.origin_m, sch.destination_m - ctl.aim_short_m, ctl.nodes)
     v_top = min(track.max_limit_mps, 1.25 * model.balancing_speed(v_cap=max(track.max_limit_mps, 1.0)) + 1.0)
     envelope = fit_envelope(model.traction, v_top, ctl.envelope_pieces)
@@ -241,9 +241,8 @@ def build(spec: ScenarioSpec) -> Built:
     )
     _fail_safe(spec, model, track, inner)
     controller: Algorithm1Controller | EqualizingController = inner
-    if mode is DelayMode.EQUALIZE and pad > 0:
-        shorter = "traction" if model.traction_delay_s < model.braking_delay_s else "braking"
-        controller = EqualizingController(inner, pad, shorter)
+    if mode is DelayMode.EQUALIZE and delays.difference_periods > 0:
+        controller = EqualizingController(inner, delays.difference_periods, delays.shorter)
     guard = make_guard(spec, model, track)
     return Built(spec, model, true_train, track, nodes, envelope, plant, controller, timeout, guard)
 
@@ -256,8 +255,8 @@ def _build_nonconvex(
     blind = mode is DelayMode.IGNORE
     if ctl.constant_delays or blind:  # the controller does not know that the delays depend on the mode
         model = replace(model, braking_delay_from_traction_s=None)
-    diff = model.braking_delay_s - model.traction_delay_s
-    n_cc = 0 if blind else round(abs(diff) / sim.period_s)
+    delays = DelaySplit.of(model, sim.period_s)
+    n_cc = 0 if blind else delays.difference_periods
     settings = NonconvexSettings(
         w_t=ctl.w_t,
         w_e=ctl.w_e,
@@ -272,7 +271,7 @@ def _build_nonconvex(
     )
     aim = sch.destination_m - ctl.aim_short_m
     formulation = NonconvexFormulation(
-        model, track, aim, sim.period_s, n_cc, "traction" if diff >= 0 else "braking", settings, origin_m=sch.origin_m
+        model, track, aim, sim.period_s, n_cc, delays.free_channel, settings, origin_m=sch.origin_m
     )
     mileposts = np.linspace(sch.origin_m, aim, ctl.mileposts)
     controller = Algorithm2Controller(
@@ -287,11 +286,16 @@ def _build_nonconvex(
         estimator=make_estimator(spec, model, track),
         stop_m=sch.destination_m,
     )
-    long = model.braking_delay_from_traction_s
-    if long is not None and long > model.braking_delay_s:  # the problem for braking from traction
-        n_long = round((long - model.traction_delay_s) / sim.period_s)
+    if delays.mode_dependent:  # the problem for braking from traction
         controller.from_traction = NonconvexFormulation(
-            model, track, aim, sim.period_s, n_long, "traction", settings, origin_m=sch.origin_m
+            model,
+            track,
+            aim,
+            sim.period_s,
+            delays.from_traction_periods,
+            ChannelName.TRACTION,
+            settings,
+            origin_m=sch.origin_m,
         )
     return Built(spec, model, true_train, track, mileposts, None, plant, controller, timeout)
 

@@ -11,6 +11,8 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, model_validator
 
+from railmpc.delays import DelaySplit
+
 Positive = Annotated[float, Field(gt=0)]
 NonNegative = Annotated[float, Field(ge=0)]
 
@@ -523,7 +525,8 @@ class ScenarioSpec(_Strict):
             )
         if ctl.aim_short_m >= 0.5 * trip:
             raise ValueError(f"controller.aim_short_m = {ctl.aim_short_m:g} m is not short of a {trip:g} m trip")
-        unequal = abs(t.traction_delay_s - t.braking_delay_s) > 1e-9
+        delays = DelaySplit(t.traction_delay_s, t.braking_delay_s, period, t.braking_delay_from_traction_s)
+        unequal = not delays.equal
         if closed_loop and ctl.delay_mode == "compensate" and ctl.formulation == "convex" and unequal:
             raise ValueError(
                 "train: the convex controller needs equal traction and braking delays "
@@ -554,8 +557,7 @@ class ScenarioSpec(_Strict):
                     'train.braking_delay_from_traction_s: mode-dependent delays need formulation = "nonconvex" '
                     "(Algorithm 2 chooses the time region of the mode it is in)"
                 )
-            steps = (long - t.traction_delay_s) / period
-            if closed_loop and (long < t.traction_delay_s or abs(steps - round(steps)) > 1e-6):
+            if closed_loop and not delays.from_traction_whole:
                 raise ValueError(
                     f"train.braking_delay_from_traction_s = {long:g} s must exceed traction_delay_s by a whole "
                     f"number of control periods (simulation.period_s = {period:g} s)"
@@ -565,8 +567,7 @@ class ScenarioSpec(_Strict):
         if ctl.delay_mode == "equalize" and ctl.formulation != "convex":
             raise ValueError('controller.delay_mode: "equalize" pads the shorter delay for the convex controller')
         if closed_loop and ctl.delay_mode in ("equalize", "compensate") and unequal:
-            steps = abs(t.traction_delay_s - t.braking_delay_s) / period
-            if abs(steps - round(steps)) > 1e-6:
+            if not delays.difference_whole:
                 raise ValueError(
                     f"train: the delay difference {abs(t.traction_delay_s - t.braking_delay_s):g} s must be a whole "
                     f"number of control periods (simulation.period_s = {period:g} s)"
