@@ -16,6 +16,7 @@ import statistics
 import time
 
 from railmpc import load_scenario, run
+from railmpc.formulations.base import PlanRequest
 from railmpc.formulations.convex import ConvexFormulation, ConvexSettings
 from railmpc.formulations.reference_cvxpy import solve_cvxpy
 from railmpc.scenario import build
@@ -31,24 +32,24 @@ def main() -> None:
     for label, w_e in (("min time (w_e = 0)", 0.0), ("min energy (w_e = 1e4)", 1e4)):
         settings = ConvexSettings(w_rho=1000.0, w_e=w_e, arrival_max_s=1000.0)
         f = ConvexFormulation(train, track, nodes, envelope, settings)
-        nominal = f.solve(0.0, 0.0, 0.0).plan
+        nominal = f.solve(PlanRequest(0.0, 0.0, 0.0)).plan
         assert nominal is not None
         states = list(zip(nominal.t_s[:-1], nominal.s_m[:-1], nominal.v_mps[:-1], strict=True))
         direct = []
         for st in states:
-            direct.append(f.solve(*st).solve_time_s)
+            direct.append(f.solve(PlanRequest(*st)).solve_time_s)
         subset = list(range(0, len(states), args.every))
         d_sub, c_sub, worst = [], [], 0.0
         for k in subset:
             # the reference has no stop-interval duration factor (kappa, learned from the
             # previous plan), so compare the direct formulation without it
             f.reset_stop_time_factor()
-            res = f.solve(*states[k])
+            res = f.solve(PlanRequest(*states[k]))
             obj, *_, wall = solve_cvxpy(train, track, nodes, f.envelope, settings, *states[k])
             d_sub.append(res.solve_time_s)
             c_sub.append(wall)
             worst = max(worst, abs(res.objective - obj) / abs(obj))
-        full_direct = min(f.solve(*states[0]).solve_time_s for _ in range(5))
+        full_direct = min(f.solve(PlanRequest(*states[0])).solve_time_s for _ in range(5))
         full_cvxpy = min(solve_cvxpy(train, track, nodes, f.envelope, settings, *states[0])[-1] for _ in range(3))
         rows.append(
             (

@@ -19,7 +19,7 @@ import subprocess
 import sys
 import time
 
-from railmpc.planning.planner import Objective, PlannedSection, PlanRequest, plan
+from railmpc.planning.planner import Objective, PlannedSection, SectionRequest, plan
 from railmpc.scenario import scenario_from_dict
 from railmpc.scenario.build import make_track, make_train
 
@@ -51,7 +51,7 @@ def _timed(formulation: str, intervals: int, repeat: int) -> tuple[float, Planne
     for _ in range(repeat):
         t0 = time.perf_counter()
         train, track = make_train(spec.train), make_track(spec)  # the model build counts
-        req = PlanRequest(0.0, LENGTH_M, Objective.MIN_ENERGY, RUNNING_TIME_S, intervals=intervals)
+        req = SectionRequest(0.0, LENGTH_M, Objective.MIN_ENERGY, RUNNING_TIME_S, intervals=intervals)
         p = plan(train, track, req, formulation)
         walls.append(time.perf_counter() - t0)
     return statistics.median(walls), p

@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from railmpc import load_scenario
+from railmpc.formulations.base import PlanRequest
 from railmpc.formulations.convex import ConvexFormulation, ConvexSettings
 from railmpc.formulations.nonconvex import NonconvexFormulation, NonconvexSettings
 from railmpc.formulations.reference_cvxpy import solve_cvxpy
@@ -45,11 +46,11 @@ def convex_times(sizes: tuple[int, ...], repeat: int) -> list[float]:
     for n in sizes:
         nodes = np.linspace(0.0, 10000.0, n)
         f = ConvexFormulation(tp1.model, tp1.track, nodes, tp1.envelope, ConvexSettings(arrival_max_s=1000.0))
-        plan = f.solve(0.0, 0.0, 0.0).plan
+        plan = f.solve(PlanRequest(0.0, 0.0, 0.0)).plan
         assert plan is not None
         i = plan.s_m.size // 4
         state = (float(plan.t_s[i]), float(plan.s_m[i]) + 1.0, float(plan.v_mps[i]))
-        out.append(_median_time(lambda f=f, state=state: f.solve(*state), repeat))
+        out.append(_median_time(lambda f=f, state=state: f.solve(PlanRequest(*state)), repeat))
     return out
 
 
@@ -64,13 +65,12 @@ def nonconvex_times(sizes: tuple[int, ...], repeat: int) -> tuple[list[float], l
             form.model, form.track, form.destination_m, form.period_s, form.n_cc, form.free_channel,
             NonconvexSettings(**{**form.settings.__dict__, "budget_s": 60.0}),
         )  # fmt: skip
-        fixed = np.zeros(form.n_cc)
-        f.solve(0.0, 0.0, 0.0, n - 1, fixed, 0.0)  # builds this size, leaves a warm start
-        warm.append(_median_time(lambda f=f, n=n, fixed=fixed: f.solve(0.0, 0.5, 0.5, n - 1, fixed, 0.0), repeat))
+        f.solve(PlanRequest(0.0, 0.0, 0.0, intervals_ahead=n - 1))  # builds this size, leaves a warm start
+        warm.append(_median_time(lambda f=f, n=n: f.solve(PlanRequest(0.0, 0.5, 0.5, intervals_ahead=n - 1)), repeat))
 
-        def cold_solve(f: NonconvexFormulation = f, n: int = n, fixed: np.ndarray = fixed) -> None:
+        def cold_solve(f: NonconvexFormulation = f, n: int = n) -> None:
             f.reset_warm_start()
-            f.solve(0.0, 0.5, 0.5, n - 1, fixed, 0.0)
+            f.solve(PlanRequest(0.0, 0.5, 0.5, intervals_ahead=n - 1))
 
         cold.append(_median_time(cold_solve, repeat))
     return warm, cold
@@ -81,9 +81,9 @@ def cvxpy_ratio(repeat: int) -> tuple[float, float]:
     tp1 = build(load_scenario("thesis-tp1-min-time-2.8"))
     settings = ConvexSettings(arrival_max_s=1000.0)
     f = ConvexFormulation(tp1.model, tp1.track, tp1.nodes_m, tp1.envelope, settings)
-    f.solve(0.0, 0.0, 0.0)
+    f.solve(PlanRequest(0.0, 0.0, 0.0))
     f.reset_stop_time_factor()
-    direct = _median_time(lambda: (f.reset_stop_time_factor(), f.solve(0.0, 0.0, 0.0)), repeat)
+    direct = _median_time(lambda: (f.reset_stop_time_factor(), f.solve(PlanRequest(0.0, 0.0, 0.0))), repeat)
     naive = _median_time(
         lambda: solve_cvxpy(tp1.model, tp1.track, tp1.nodes_m, tp1.envelope, settings, 0.0, 0.0, 0.0), repeat
     )

@@ -60,7 +60,7 @@ def test_failed_solves_keep_the_last_plan_and_are_counted() -> None:
     """Every third re-solve fails (injected): the controller keeps the last good plan, the
     failures are counted, and the compensated train still stops on the mark."""
     from railmpc.closed_loop import simulate
-    from railmpc.formulations.base import SolveResult, SolveStatus
+    from railmpc.formulations.base import PlanRequest, SolveResult, SolveStatus
     from railmpc.metrics import compute_metrics
     from railmpc.scenario import build
 
@@ -69,11 +69,14 @@ def test_failed_solves_keep_the_last_plan_and_are_counted() -> None:
     calls = {"n": 0}
 
     class Flaky:
-        def solve(self, t0: float, s0: float, v0: float, start_force_n: float = 0.0) -> SolveResult:
+        def solve(self, request: PlanRequest) -> SolveResult:
             calls["n"] += 1
-            if calls["n"] % 3 == 0 and s0 < 9900.0:
+            if calls["n"] % 3 == 0 and request.s_m < 9900.0:
                 return SolveResult(SolveStatus.FAILED, None, 0.0, 0.0, 0, float("nan"), float("nan"))
-            return real.solve(t0, s0, v0, start_force_n)
+            return real.solve(request)
+
+        def set_mass(self, mass_kg: float) -> None:
+            real.set_mass(mass_kg)
 
     built.controller.formulation = Flaky()
     log = simulate(built.plant, built.controller, built.timeout_s)

@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from railmpc.formulations.base import SolveStatus
+from railmpc.formulations.base import PlanRequest, SolveStatus
 from railmpc.formulations.convex import ConvexFormulation, ConvexSettings, EnergyTerm
 from railmpc.formulations.envelope_fit import fit_envelope
 from railmpc.formulations.reference_cvxpy import solve_cvxpy
@@ -33,7 +33,7 @@ def test_bang_bang_minimum_time_is_exact() -> None:
     Constant force makes the midpoint form exact, and the switch falls on a node.
     """
     f = _formulation(_frictionless(1.25, 1.25), flat_track(10000.0, 1000.0))
-    res = f.solve(0.0, 0.0, 0.0)
+    res = f.solve(PlanRequest(0.0, 0.0, 0.0))
     assert res.status is SolveStatus.OPTIMAL
     assert res.plan is not None
     assert res.plan.arrival_s == pytest.approx(2 * math.sqrt(10000.0 / 1.25), abs=1e-4)
@@ -43,7 +43,7 @@ def test_bang_bang_minimum_time_is_exact() -> None:
 def test_speed_limited_minimum_time_is_exact() -> None:
     """No resistance, a = b = 1, limit 10 m/s: T = L/v + v/(2a) + v/(2b) = 1010 s."""
     f = _formulation(_frictionless(1.0, 1.0), flat_track(10000.0, 10.0), arrival_max_s=2000.0)
-    res = f.solve(0.0, 0.0, 0.0)
+    res = f.solve(PlanRequest(0.0, 0.0, 0.0))
     assert res.plan is not None
     assert res.plan.arrival_s == pytest.approx(1010.0, abs=1e-4)
     assert res.plan.v_mps.max() <= 10.0 + 1e-6
@@ -59,7 +59,7 @@ def test_coasting_to_rest_uses_the_exact_mean_resistance() -> None:
     v0 = 1.5
     dist = v0**2 / (2 * 0.05)  # 22.5 m
     f = _formulation(tr, flat_track(10000.0, 100.0), w_e=1e4)
-    res = f.solve(0.0, 10000.0 - dist, v0)
+    res = f.solve(PlanRequest(0.0, 10000.0 - dist, v0))
     assert res.plan is not None and res.plan.force_n.size == 1
     assert res.plan.force_n[0] == pytest.approx(0.0, abs=1e-7)
     assert res.plan.arrival_s == pytest.approx(v0 / 0.05, abs=1e-5)
@@ -79,7 +79,7 @@ def test_direct_clarabel_matches_independent_cvxpy(
     train: Train, track: Track, w_e: float, energy_term: EnergyTerm, state: tuple[float, float, float]
 ) -> None:
     f = _formulation(train, track, w_e=w_e, energy_term=energy_term, regen_factor=0.6)
-    res = f.solve(*state)
+    res = f.solve(PlanRequest(*state))
     assert res.ok and res.plan is not None
     obj, s, t, v, _ = solve_cvxpy(train, track, NODES, f.envelope, f.settings, *state)
     assert res.objective == pytest.approx(obj, rel=1e-6)
@@ -98,7 +98,7 @@ def test_relaxation_is_tight_at_the_optimum(train: Train, track: Track) -> None:
     """rho * v_bar = 1 on every interval of the departure solves (min time and min energy)."""
     worst = 0.0
     for w_e in (0.0, 1e4):
-        res = _formulation(train, track, w_e=w_e).solve(0.0, 0.0, 0.0)
+        res = _formulation(train, track, w_e=w_e).solve(PlanRequest(0.0, 0.0, 0.0))
         assert res.status is SolveStatus.OPTIMAL
         worst = max(worst, res.relaxation_gap)
     assert worst < 1e-6, f"worst relaxation gap {worst:.2e}"
@@ -106,26 +106,26 @@ def test_relaxation_is_tight_at_the_optimum(train: Train, track: Track) -> None:
 
 def test_regenerative_term_lowers_the_energy_objective(train: Train, track: Track) -> None:
     """With sigma > 0 braking earns credit, so the optimum's energy term cannot be higher."""
-    plain = _formulation(train, track, w_e=1e4).solve(0.0, 0.0, 0.0)
+    plain = _formulation(train, track, w_e=1e4).solve(PlanRequest(0.0, 0.0, 0.0))
     regen = _formulation(train, track, w_e=1e4, energy_term=EnergyTerm.REGENERATIVE, regen_factor=0.6).solve(
-        0.0, 0.0, 0.0
+        PlanRequest(0.0, 0.0, 0.0)
     )
     assert regen.objective < plain.objective
 
 
 def test_arrival_window_is_met_and_lateness_is_reported(train: Train, track: Track) -> None:
-    res = _formulation(train, track, w_e=1e4, arrival_max_s=900.0).solve(0.0, 0.0, 0.0)
+    res = _formulation(train, track, w_e=1e4, arrival_max_s=900.0).solve(PlanRequest(0.0, 0.0, 0.0))
     assert res.plan is not None
     assert res.plan.arrival_s == pytest.approx(900.0, abs=1e-3)
     # an impossible window (faster than the minimum time, ~523 s) is soft: late, with the lateness reported
-    res = _formulation(train, track, arrival_max_s=400.0).solve(0.0, 0.0, 0.0)
+    res = _formulation(train, track, arrival_max_s=400.0).solve(PlanRequest(0.0, 0.0, 0.0))
     assert res.plan is not None
     assert res.plan.planned_lateness_s == pytest.approx(res.plan.arrival_s - 400.0, abs=1e-4)
     assert res.plan.arrival_s > 500.0
 
 
 def test_nothing_to_plan_at_the_stop(train: Train, track: Track) -> None:
-    assert _formulation(train, track).solve(0.0, 10000.0, 0.0).status is SolveStatus.NOTHING_TO_PLAN
+    assert _formulation(train, track).solve(PlanRequest(0.0, 10000.0, 0.0)).status is SolveStatus.NOTHING_TO_PLAN
 
 
 def test_field_weakening_fit_lies_under_the_curve() -> None:
@@ -158,9 +158,9 @@ def test_a_plan_into_the_stop_brakes_as_hard_as_the_stop_needs(v0: float) -> Non
         traction_rate_limit_n_per_s=0.2, braking_rate_limit_n_per_s=0.2,
     )  # fmt: skip
     f = _formulation(train, flat_track(10000.0, 100.0), rate_limit_n_per_s=0.2, braking_reserve=0.03)
-    assert f.solve(0.0, 0.0, 0.0).ok  # the first plan: the linearisation point
+    assert f.solve(PlanRequest(0.0, 0.0, 0.0)).ok  # the first plan: the linearisation point
     s0 = 9980.0
-    res = f.solve(600.0, s0, v0, start_force_n=-1.2)
+    res = f.solve(PlanRequest(600.0, s0, v0, braking_applied_n=1.2))
     assert res.ok and res.plan is not None
     assert res.plan.node_force_n is not None
     brake = -float(res.plan.node_force_n[-1])

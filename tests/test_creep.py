@@ -138,9 +138,9 @@ def test_an_arrival_allowance_must_leave_a_window() -> None:
 def test_a_train_left_short_with_no_creep_to_take_it_on_is_reported(monkeypatch: pytest.MonkeyPatch) -> None:
     """When no creep reaches the stop (here: the creep planner finds none), the run says so
     in its metrics instead of passing off the short stop as a finished trip."""
-    import railmpc.controllers.base as base
+    import railmpc.controllers.filters.creep as creep
 
-    monkeypatch.setattr(base, "plan_creep", lambda *args, **kwargs: None)
+    monkeypatch.setattr(creep, "plan_creep", lambda *args, **kwargs: None)
     data = short_tp3_data()
     data["controller"].update(estimate_mass=False, planning_mass_sigmas=0.0, aim_short_m=0.6)
     data["simulation"].update(sensor_position_var_m2=0.0, sensor_speed_var_m2ps2=0.0, process_accel_bound_mps2=0.0)

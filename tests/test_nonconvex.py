@@ -9,10 +9,10 @@ from scipy.integrate import solve_ivp
 from scipy.optimize import brentq
 
 from conftest import short_tp3_data
-from railmpc.formulations.base import SolveStatus
+from railmpc.formulations.base import PlanRequest, SolveStatus, TimePlan
 from railmpc.formulations.convex import ConvexFormulation, ConvexSettings
 from railmpc.formulations.envelope_fit import fit_envelope
-from railmpc.formulations.nonconvex import NonconvexFormulation, NonconvexSettings, TimePlan
+from railmpc.formulations.nonconvex import NonconvexFormulation, NonconvexSettings
 from railmpc.scenario.loader import ScenarioError, scenario_from_dict
 from railmpc.track import flat_track
 from railmpc.train import EnvelopeKind, TractionEnvelope, Train
@@ -58,7 +58,7 @@ def _bang_bang_time(U: float, B: float, mu: float, length: float, mu_brake: floa
 def test_min_time_matches_an_independent_bang_bang_with_rate_limits() -> None:
     U, B, mu, length = 1.0, 1.0, 0.5, 500.0
     train = Train(1.0, 0.0, 0.0, 0.0, TractionEnvelope(EnvelopeKind.CONSTANT, U), B, mu, mu)
-    res = _nlp(train, length).solve(0.0, 0.0, 0.0, 200, np.zeros(0), 0.0, (0.0, 0.0))
+    res = _nlp(train, length).solve(PlanRequest(0.0, 0.0, 0.0, intervals_ahead=200))
     assert res.status is SolveStatus.OPTIMAL and res.plan is not None
     expected = _bang_bang_time(U, B, mu, length)
     # trapezoidal dynamics with a first-order hold over 200 intervals: 0.1 % of the trip
@@ -81,7 +81,7 @@ def test_a_braking_rate_reserve_ramps_the_braking_slower_until_the_stop_needs_mo
     U, B, mu, length, r = 1.0, 1.0, 0.1, 500.0, 0.2
     train = Train(1.0, 0.0, 0.0, 0.0, TractionEnvelope(EnvelopeKind.CONSTANT, U), B, mu, mu)
     f = _nlp(train, length, braking_rate_reserve=r)
-    res = f.solve(0.0, 0.0, 0.0, 200, np.zeros(0), 0.0, (0.0, 0.0))
+    res = f.solve(PlanRequest(0.0, 0.0, 0.0, intervals_ahead=200))
     assert res.status is SolveStatus.OPTIMAL and res.plan is not None
     p = res.plan
     assert p.arrival_s == pytest.approx(_bang_bang_time(U, B, mu, length, (1 - r) * mu), rel=1e-3)
@@ -90,7 +90,7 @@ def test_a_braking_rate_reserve_ramps_the_braking_slower_until_the_stop_needs_mo
     # coasting at 4 m/s, 25 m from the stop: a braking ramp at 0.08 N/s needs 26.7 m, at
     # 0.1 N/s 23.9 m (ramping all the way to rest takes sqrt(2 v0 / mu) s over (2/3) v0 of that)
     assert (2 / 3) * 4.0 * np.sqrt(2 * 4.0 / ((1 - r) * mu)) > 25.0 > (2 / 3) * 4.0 * np.sqrt(2 * 4.0 / mu)
-    res = f.solve(100.0, length - 25.0, 4.0, 200, np.zeros(0), 0.0, (0.0, 0.0))
+    res = f.solve(PlanRequest(100.0, length - 25.0, 4.0, intervals_ahead=200))
     assert res.ok and res.plan is not None
     q = res.plan
     assert q.s_m[-1] == pytest.approx(length, abs=1e-3)
@@ -105,11 +105,11 @@ def test_tau_nlp_and_convex_agree_without_delays() -> None:
     track = flat_track(10000.0, 100.0)
     nodes = np.linspace(0.0, 10000.0, 401)
     convex = ConvexFormulation(train, track, nodes, fit_envelope(env, 40.0), ConvexSettings(arrival_max_s=1000.0))
-    cplan = convex.solve(0.0, 0.0, 0.0).plan
+    cplan = convex.solve(PlanRequest(0.0, 0.0, 0.0)).plan
     assert cplan is not None
     c_energy = float(np.sum(np.maximum(cplan.force_n, 0.0) * np.diff(cplan.s_m)))
     nlp = _nlp(train, 10000.0, w_t=1.0, arrival_max_s=1000.0)
-    res = nlp.solve(0.0, 0.0, 0.0, 400, np.zeros(0), 0.0, (0.0, 0.0))
+    res = nlp.solve(PlanRequest(0.0, 0.0, 0.0, intervals_ahead=400))
     assert res.plan is not None
     p = res.plan
     power = np.maximum(np.interp(p.t_nodes, p.knots_t, p.traction_n), 0.0) * p.v_mps
@@ -121,14 +121,14 @@ def test_tau_nlp_and_convex_agree_without_delays() -> None:
 
 def test_a_solve_past_the_stop_has_nothing_to_plan() -> None:
     train = Train(1.0, 0.1, 0.0, 0.0, TractionEnvelope(EnvelopeKind.CONSTANT, 1.0), 1.0)
-    res = _nlp(train, 1000.0).solve(0.0, 1000.2, 0.5, 25, np.zeros(0), 0.0, (0.0, 0.0))
+    res = _nlp(train, 1000.0).solve(PlanRequest(0.0, 1000.2, 0.5, intervals_ahead=25))
     assert res.status is SolveStatus.NOTHING_TO_PLAN
 
 
 def test_the_budget_stops_a_solve_and_is_reported() -> None:
     train = Train(1.0, 0.1, 0.01, 0.001, TractionEnvelope(EnvelopeKind.CONSTANT, 1.0), 1.0, 0.2, 0.2)
     f = _nlp(train, 10000.0, budget_s=1e-4)
-    res = f.solve(0.0, 0.0, 0.0, 200, np.zeros(0), 0.0, (0.0, 0.0))
+    res = f.solve(PlanRequest(0.0, 0.0, 0.0, intervals_ahead=200))
     assert not res.ok and res.budget_exceeded
 
 

@@ -15,7 +15,7 @@ from typer.testing import CliRunner
 
 from railmpc.cli import app
 from railmpc.dynamics import fast_model
-from railmpc.planning.planner import Objective, PlanRequest, plan
+from railmpc.planning.planner import Objective, SectionRequest, plan
 from railmpc.planning.runtime import max_effort
 from railmpc.scenario import load_scenario, scenario_from_dict
 from railmpc.scenario.build import make_track, make_train
@@ -64,14 +64,14 @@ def test_min_time_plans_meet_the_envelope_on_every_beijing_section() -> None:
     worst = 0.0
     for a, b in itertools.pairwise(stops):
         env = max_effort(train, track, a, b).running_time_s
-        p = plan(train, track, PlanRequest(a, b, intervals=300), "convex")
+        p = plan(train, track, SectionRequest(a, b, intervals=300), "convex")
         assert p.trip_time_s >= env * (1 - 1e-4), (a, b)  # never faster than the envelope
         worst = max(worst, p.trip_time_s / env - 1)
         assert p.relaxation_gap < 1e-4
     assert worst < 0.005
     for a, b in ((stops[1], stops[2]), (stops[4], stops[5])):  # the nonconvex planner on two
         env = max_effort(train, track, a, b).running_time_s
-        p = plan(train, track, PlanRequest(a, b, intervals=150), "nonconvex")
+        p = plan(train, track, SectionRequest(a, b, intervals=150), "nonconvex")
         assert env * (1 - 1e-3) <= p.trip_time_s < env * 1.005
 
 
@@ -94,7 +94,7 @@ def test_energy_optimal_profile_has_the_classic_phases() -> None:
     then coasting and braking."""
     train, track = _virm("00_reference", 13710.0, 48531.0)
     t_min = max_effort(train, track, 13710.0, 48531.0).running_time_s
-    p = plan(train, track, PlanRequest(13710.0, 48531.0, Objective.MIN_ENERGY, 1.2 * t_min, intervals=400), "convex")
+    p = plan(train, track, SectionRequest(13710.0, 48531.0, Objective.MIN_ENERGY, 1.2 * t_min, intervals=400), "convex")
     assert p.late_s == 0.0 and p.trip_time_s == pytest.approx(1.2 * t_min, rel=1e-6)
     f, v, s = p.force_n, p.v_mps, p.s_m
     vbar = 0.5 * (v[:-1] + v[1:])
@@ -127,7 +127,7 @@ def test_convex_and_nonconvex_planners_agree_on_energy(track: str, a: float, b: 
     above the SOCP on the 10 permille climb (474 kWh at 800 against 472 kWh)."""
     train, trk = _virm(track, a, b)
     t = factor * max_effort(train, trk, a, b).running_time_s
-    req = PlanRequest(a, b, Objective.MIN_ENERGY, t, intervals=800)
+    req = SectionRequest(a, b, Objective.MIN_ENERGY, t, intervals=800)
     c, n = plan(train, trk, req, "convex"), plan(train, trk, req, "nonconvex")
     assert c.late_s == 0.0 and n.late_s == 0.0
     assert n.energy_kwh == pytest.approx(c.energy_kwh, rel=0.01)
@@ -141,7 +141,7 @@ def test_convex_plan_replayed_in_the_plant() -> None:
     sensitive to a few centimetres)."""
     spec = load_scenario("beijing-yizhuang-journey")
     train, track = make_train(spec.train), make_track(spec)
-    p = plan(train, track, PlanRequest(2631.0, 3906.0, Objective.MIN_ENERGY, 110.0, intervals=300), "convex")
+    p = plan(train, track, SectionRequest(2631.0, 3906.0, Objective.MIN_ENERGY, 110.0, intervals=300), "convex")
     model = fast_model(train, track)
     e, t, s = 0.0, 0.0, p.s_m[0]
     h = 0.25
@@ -215,12 +215,12 @@ def test_passing_point_window_and_speed_bound_are_honoured() -> None:
 
     spec = load_scenario("beijing-yizhuang-journey")
     train, track = make_train(spec.train), make_track(spec)
-    free = plan(train, track, PlanRequest(2631.0, 3906.0, Objective.MIN_ENERGY, 110.0), "convex")
+    free = plan(train, track, SectionRequest(2631.0, 3906.0, Objective.MIN_ENERGY, 110.0), "convex")
     assert float(np.interp(3300.0, free.s_m, free.t_s)) > 46.0
     pp = PassingPoint(3300.0, 40.0, 45.0, 5.0, 50 / 3.6)
-    held = plan(train, track, PlanRequest(2631.0, 3906.0, Objective.MIN_ENERGY, 110.0, passing=(pp,)), "convex")
+    held = plan(train, track, SectionRequest(2631.0, 3906.0, Objective.MIN_ENERGY, 110.0, passing=(pp,)), "convex")
     assert 40.0 - 1e-6 <= float(np.interp(3300.0, held.s_m, held.t_s)) <= 45.0 + 1e-6
     assert float(np.interp(3300.0, held.s_m, held.v_mps)) <= 50 / 3.6 + 1e-6
     assert held.energy_kwh > free.energy_kwh and held.late_s == 0.0
     with pytest.raises(PlanError, match="convex planner only"):
-        plan(train, track, PlanRequest(2631.0, 3906.0, Objective.MIN_ENERGY, 110.0, passing=(pp,)), "nonconvex")
+        plan(train, track, SectionRequest(2631.0, 3906.0, Objective.MIN_ENERGY, 110.0, passing=(pp,)), "nonconvex")

@@ -16,6 +16,7 @@ import pytest
 from railmpc.closed_loop import simulate
 from railmpc.controllers.fallback import FaultInjector
 from railmpc.dynamics import Actuators, KinematicState, integrate
+from railmpc.events import Events
 from railmpc.metrics import Metrics, compute_metrics
 from railmpc.plant import Command, Measurement
 from railmpc.predictor import Predictor
@@ -38,10 +39,10 @@ def _short(formulation: str, noise: bool = False, **sections: dict[str, Any]) ->
 
 def _run(d: dict[str, Any], always_fail: bool = False) -> tuple[Metrics, Any]:
     b = build(scenario_from_dict(d, "test"))
-    inner = getattr(b.controller, "inner", b.controller)
     if always_fail:  # every re-solve fails: the safe stop must drive the whole trip
-        inner.faults = FaultInjector(0.5, "fail", 0, 2.0)
-        inner.faults.draw = lambda: "fail"  # type: ignore[method-assign]
+        faults = FaultInjector(0.5, "fail", 0, 2.0)
+        faults.draw = lambda: "fail"  # type: ignore[method-assign]
+        b.controller.faults = faults
     log = simulate(b.plant, b.controller, b.timeout_s, None, b.guard)
     sch = b.spec.schedule
     return compute_metrics(log, sch.destination_m, (sch.arrival_min_s, sch.arrival_max_s)), log
@@ -178,9 +179,9 @@ class _FullTraction:
     """Blind to delays and limits: full traction until ``brake_at_m``, then full braking."""
 
     solves: list[Any] = []  # noqa: RUF012
-    budget_exceeded = creeps = fallback_events = measurements_lost = 0
     estimates: list[Any] = []  # noqa: RUF012
-    creep_failed = in_fallback = False
+    events = Events()
+    in_fallback = False
 
     def __init__(self, traction_n: float, braking_n: float, brake_at_m: float) -> None:
         self.f, self.b, self.brake_at_m, self.finished = traction_n, braking_n, brake_at_m, False
@@ -190,6 +191,9 @@ class _FullTraction:
         return Command(0.0, self.b) if self.finished else Command(self.f, 0.0)
 
     def applied(self, cmd: Command) -> None:
+        pass
+
+    def close(self) -> None:
         pass
 
 

@@ -13,9 +13,10 @@ import pytest
 
 from railmpc import load_scenario, run
 from railmpc.closed_loop import simulate
-from railmpc.controllers.algorithm2 import Algorithm2Controller
-from railmpc.formulations.base import SolveStatus
-from railmpc.formulations.nonconvex import NonconvexFormulation, NonconvexSettings, TimePlan
+from railmpc.controllers.empc import EmpcController
+from railmpc.controllers.readers import ChannelReader
+from railmpc.formulations.base import PlanRequest, SolveStatus, TimePlan
+from railmpc.formulations.nonconvex import NonconvexFormulation, NonconvexSettings
 from railmpc.scenario.build import build
 from railmpc.scenario.loader import scenario_from_dict
 from railmpc.track import flat_track
@@ -40,7 +41,7 @@ def test_compensate_follows_its_own_plan() -> None:
     spec = _short_tp2("thesis-tp2-min-time-short", 2000.0, 400.0, 41)
     b = build(spec)
     ctl = b.controller
-    assert isinstance(ctl, Algorithm2Controller)
+    assert isinstance(ctl, EmpcController) and isinstance(ctl.reader, ChannelReader)
     plans: list[tuple[float, TimePlan]] = []
     replan = ctl._replan
 
@@ -140,7 +141,7 @@ def test_signed_force_split_has_the_complementarity_optimum() -> None:
     length = 500.0
     settings = NonconvexSettings(w_t=1.0, arrival_max_s=5000.0)
     nlp = NonconvexFormulation(train, flat_track(length, 1000.0), length, 0.07, 0, "traction", settings)
-    res = nlp.solve(0.0, 0.0, 0.0, 200, np.zeros(0), 0.0, (0.0, 0.0))
+    res = nlp.solve(PlanRequest(0.0, 0.0, 0.0, intervals_ahead=200))
     assert res.status is SolveStatus.OPTIMAL and res.plan is not None
     assert float(np.max(np.minimum(res.plan.traction_n, res.plan.braking_n))) == 0.0
     t_comp = _complementarity_min_time(train, length, 200)

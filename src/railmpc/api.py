@@ -48,9 +48,7 @@ def run(spec: ScenarioSpec, on_period: Callable[[Measurement], None] | None = No
     log = simulate(built.plant, built.controller, built.timeout_s, on_period, built.guard)
     sch = spec.schedule
     window = (sch.arrival_min_s, sch.arrival_max_s)
-    metrics = compute_metrics(
-        log, sch.destination_m, window, built.controller.budget_exceeded, built.true_train.mass_kg
-    )
+    metrics = compute_metrics(log, sch.destination_m, window, built.true_train.mass_kg)
     return RunResult(spec, log, metrics)
 
 

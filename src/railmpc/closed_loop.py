@@ -8,6 +8,7 @@ from typing import Protocol
 import numpy as np
 from numpy.typing import NDArray
 
+from railmpc.events import Events, merged
 from railmpc.guard import OverspeedGuard
 from railmpc.plant import Command, Measurement, Plant
 from railmpc.records import RunStatus, SolveRecord, TripLog
@@ -19,11 +20,10 @@ FloatArray = NDArray[np.float64]
 
 
 class Controller(Protocol):
-    @property
-    def solves(self) -> list[SolveRecord]: ...
+    """What the loop needs of a controller (:class:`railmpc.controllers.empc.EmpcController`)."""
 
     @property
-    def budget_exceeded(self) -> int: ...  # re-solves stopped by their wall-clock budget
+    def solves(self) -> list[SolveRecord]: ...
 
     @property
     def finished(self) -> bool: ...  # nothing left to plan: the controller holds the train
@@ -32,23 +32,16 @@ class Controller(Protocol):
     def estimates(self) -> list[tuple[float, float, float, float]]: ...  # (t, s, v, mass), per step
 
     @property
-    def creeps(self) -> int: ...  # creeps on to the stop after stopping short
-
-    @property
-    def creep_failed(self) -> bool: ...  # left short of the stop with no creep to take it there
-
-    @property
-    def fallback_events(self) -> int: ...  # times the safe stop took over from failed re-solves
+    def events(self) -> Events: ...  # what happened beside the plan (railmpc.events)
 
     @property
     def in_fallback(self) -> bool: ...  # the safe stop drove the last step
 
-    @property
-    def measurements_lost(self) -> int: ...  # NaN or missing readings bridged by the model
-
     def step(self, y: Measurement) -> Command: ...
 
     def applied(self, cmd: Command) -> None: ...  # what went out instead of the last command
+
+    def close(self) -> None: ...  # the run is over
 
 
 def simulate(
@@ -93,6 +86,7 @@ def simulate(
                 rec.braking_applied_n,
             )
         )
+    controller.close()
     arr = np.asarray(rows, dtype=float).reshape(-1, 8)
     st, mon = plant.state, plant.monitor
     arrived = plant.at_rest_after_departure and controller.finished
@@ -116,14 +110,9 @@ def simulate(
         both_applied_s=mon.both_applied_s,
         max_overspeed_mps=mon.max_overspeed_mps,
         estimate=estimate,
-        creeps=controller.creeps,
-        creep_failed=controller.creep_failed,
         regenerated_j=mon.regenerated_j,
         energy_kwh=pantograph_kwh(plant.train, mon.energy_j, mon.regenerated_j),
         fallback=np.asarray(fallback, dtype=bool),
         guard=np.asarray(guard.active if guard is not None else [], dtype=bool),
-        guard_interventions=guard.interventions if guard is not None else 0,
-        interlock_cuts=plant.interlock.cut,
-        fallback_events=controller.fallback_events,
-        measurements_lost=controller.measurements_lost,
+        events=merged(controller.events, guard.events if guard is not None else [], plant.interlock.events),
     )

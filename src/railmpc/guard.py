@@ -29,6 +29,7 @@ import scipy.linalg
 
 from railmpc.dynamics import KinematicState, ModeChannel, integrate
 from railmpc.estimation import KalmanEstimator, KalmanSettings
+from railmpc.events import EventKind, Events
 from railmpc.plant import Command, Measurement
 from railmpc.predictor import Predictor
 from railmpc.track import GRAVITY_MPS2, Track
@@ -138,7 +139,7 @@ class OverspeedGuard:
         v_top = max(track.max_limit_mps, 1.0)
         b_top = float(np.min(slow.max_braking(np.linspace(0.0, v_top, 20)))) / slow.inertial_mass_kg
         self._b_min = max(b_top / (1.0 + settings.mass_margin) - self._downhill - settings.accel_bound_mps2, 0.05)
-        self.interventions = 0  # distinct interventions
+        self.events = Events()  # its distinct interventions
         self.active: list[bool] = []  # per period: the guard overrode the command
         self.checks = 0  # roll-outs made (the cheap bound did not clear the command)
 
@@ -245,6 +246,10 @@ class OverspeedGuard:
             fm.extra_force_n = 0.0
         return self._braked(state.s, state.v)
 
+    @property
+    def interventions(self) -> int:
+        return len(self.events)
+
     def supervise(self, y: Measurement, cmd: Command) -> Command:
         """The command that goes to the plant: ``cmd`` if it keeps every limit, else the
         mildest of: traction off (the controller's braking kept), then service braking at
@@ -259,7 +264,7 @@ class OverspeedGuard:
             out = next((c for c in self._grades(cmd) if self._safe(t, s, v_check, c)), Command(0.0, self.brake_n))
         acted = out != cmd
         if acted and not held:
-            self.interventions += 1
+            self.events.add(y.t, EventKind.GUARD)
         self.active.append(acted)
         return out
 

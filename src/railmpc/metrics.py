@@ -7,6 +7,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from railmpc.events import EventKind
 from railmpc.formulations.base import NO_PLAN, SolveStatus
 from railmpc.plain import plain
 from railmpc.records import TripLog
@@ -102,7 +103,6 @@ def compute_metrics(
     log: TripLog,
     target_m: float,
     window_s: tuple[float, float],
-    budget_exceeded: int = 0,
     true_mass_kg: float = math.nan,
 ) -> Metrics:
     """KPIs of ``log`` for a stop at ``target_m`` [m] in the arrival ``window_s`` [s]."""
@@ -135,7 +135,7 @@ def compute_metrics(
         solve_time_first_s=float(times[0]),
         nodes_first=real[0].nodes if real else 0,
         relaxation_gap_max=max(gaps) if gaps else math.nan,
-        budget_exceeded=budget_exceeded,
+        budget_exceeded=log.events.number(EventKind.BUDGET_EXCEEDED),
         max_traction_cmd_rate_n_per_s=max_rate(log.traction_cmd_n),
         max_braking_cmd_rate_n_per_s=max_rate(log.braking_cmd_n),
         mass_estimate_kg=float(log.estimate[-1, 2]) if log.estimate is not None and len(log.estimate) else math.nan,
@@ -146,7 +146,7 @@ def compute_metrics(
         first_stop_error_m=_first_stop(log, target_m),
         energy_kwh=log.energy_kwh,
         regenerated_j=log.regenerated_j,
-        injected_faults=sum(r.injected for r in planned),
+        injected_faults=log.events.number(EventKind.INJECTED_FAULT),
         fallback_events=log.fallback_events,
         fallback_s=float(np.count_nonzero(log.fallback)) * period if log.fallback is not None else 0.0,
         measurements_lost=log.measurements_lost,

@@ -6,6 +6,7 @@ import math
 from dataclasses import dataclass
 
 from railmpc.dynamics import Actuators, KinematicState, StepMonitor, fast_model, integrate
+from railmpc.events import EventKind, Events
 from railmpc.streams import Stream, rng
 from railmpc.track import Track
 from railmpc.train import Train
@@ -59,7 +60,11 @@ class Interlock:
 
     def __init__(self, period_s: float, h_max: float) -> None:
         self.period_s, self.h_max = period_s, h_max
-        self.cut = 0  # commands it changed
+        self.events = Events()  # the commands it changed
+
+    @property
+    def cut(self) -> int:
+        return len(self.events)
 
     def _overlaps(self, actuators: Actuators, t: float, cmd: Command) -> bool:
         if not (cmd.traction_n > ON_N or actuators.traction.busy(ON_N)) or not (
@@ -89,9 +94,9 @@ class Interlock:
             return cmd
         for alone in (Command(0.0, cmd.braking_n), Command(cmd.traction_n, 0.0)):
             if max(alone.traction_n, alone.braking_n) > ON_N and not self._overlaps(actuators, t, alone):
-                self.cut += 1
+                self.events.add(t, EventKind.INTERLOCK_CUT)
                 return alone
-        self.cut += 1
+        self.events.add(t, EventKind.INTERLOCK_CUT)
         return Command(0.0, 0.0)
 
 

@@ -10,6 +10,7 @@ from typing import TYPE_CHECKING, Protocol
 import numpy as np
 from numpy.typing import NDArray
 
+from railmpc.events import EventKind, Events
 from railmpc.formulations.base import SolveStatus
 
 if TYPE_CHECKING:
@@ -84,13 +85,36 @@ class TripLog:
     extras: dict[str, float] = field(default_factory=dict)
     # the controller's estimate at each period (s [m], v [m/s], mass [kg]); None without one
     estimate: FloatArray | None = None
-    creeps: int = 0  # creeps on to the stop after stopping short
-    creep_failed: bool = False  # left short of the stop with no creep to take it there
     regenerated_j: float = 0.0  # the electric brake's share of the braking work [J]
     energy_kwh: float = 0.0  # at the pantograph: traction / eta_trk - eta_reg * regenerated
     fallback: NDArray[np.bool_] | None = None  # per period: the safe stop drove (failed re-solves)
-    fallback_events: int = 0
-    measurements_lost: int = 0
     guard: NDArray[np.bool_] | None = None  # per period: the overspeed guard overrode the command
-    guard_interventions: int = 0
-    interlock_cuts: int = 0  # commands the plant's interlock cut (traction and braking would overlap)
+    events: Events = field(default_factory=Events)  # in time order (:mod:`railmpc.events`)
+
+    @property
+    def creeps(self) -> int:
+        """Creeps on to the stop after stopping short."""
+        return self.events.number(EventKind.CREEP)
+
+    @property
+    def creep_failed(self) -> bool:
+        """Left short of the stop with no creep to take it there."""
+        return self.events.number(EventKind.CREEP_FAILED) > 0
+
+    @property
+    def fallback_events(self) -> int:
+        """Times the safe stop took over from failed re-solves."""
+        return self.events.number(EventKind.SAFE_STOP)
+
+    @property
+    def measurements_lost(self) -> int:
+        return self.events.number(EventKind.MEASUREMENT_LOST)
+
+    @property
+    def guard_interventions(self) -> int:
+        return self.events.number(EventKind.GUARD)
+
+    @property
+    def interlock_cuts(self) -> int:
+        """Commands the plant's interlock cut (traction and braking would overlap)."""
+        return self.events.number(EventKind.INTERLOCK_CUT)

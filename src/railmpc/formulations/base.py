@@ -1,13 +1,21 @@
-"""What every formulation returns, and the protocol a controller holds."""
+"""The one interface of the formulations: what a controller asks (:class:`PlanRequest`),
+what a formulation returns (:class:`SolveResult`), and the protocol it meets
+(:class:`Formulation`). Each formulation derives its own layout of variables and
+parameters from the request; nothing of it leaks out."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from enum import StrEnum
-from typing import Protocol
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
+
+from railmpc.plant import Command
+
+if TYPE_CHECKING:
+    from railmpc.dynamics import Actuators
 
 FloatArray = NDArray[np.float64]
 
@@ -42,6 +50,16 @@ class Plan:
     def arrival_s(self) -> float:
         return float(self.t_s[-1])
 
+    @property
+    def end_s(self) -> float:
+        """When the plan's forces end."""
+        return float(self.t_s[-1])
+
+    @property
+    def nodes(self) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """The state nodes (t [s], s [m], v [m/s])."""
+        return self.t_s, self.s_m, self.v_mps
+
     def mean_force(self, t0: float, t1: float, after_end_n: float) -> float:
         """Time-mean of the plan's force [N] over ``[t0, t1]``; ``after_end_n`` beyond the plan."""
         t = self.t_s
@@ -67,18 +85,90 @@ class Plan:
         return float(np.interp(t, self.t_s, self.node_force_n))
 
 
+@dataclass(frozen=True)
+class TimePlan:
+    """A plan in time: traction and braking [N] as piecewise-linear functions of time.
+
+    ``knots_t`` may repeat a time (a jump, e.g. between zero-order-hold steps).
+    """
+
+    knots_t: FloatArray
+    traction_n: FloatArray
+    braking_n: FloatArray
+    t_nodes: FloatArray  # state nodes
+    s_m: FloatArray
+    v_mps: FloatArray
+    planned_lateness_s: float = 0.0
+
+    @property
+    def arrival_s(self) -> float:
+        return float(self.t_nodes[-1])
+
+    @property
+    def end_s(self) -> float:
+        """When the plan's forces end."""
+        return float(self.knots_t[-1])
+
+    @property
+    def nodes(self) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """The state nodes (t [s], s [m], v [m/s])."""
+        return self.t_nodes, self.s_m, self.v_mps
+
+    def sample(self, t: float, channel: str) -> float:
+        """The channel's force at time ``t`` (right-continuous at jumps; 0 past the end for
+        traction, the final braking past the end for braking)."""
+        vals = self.traction_n if channel == "traction" else self.braking_n
+        if t >= self.knots_t[-1]:
+            return float(vals[-1])
+        if t <= self.knots_t[0]:
+            return float(vals[0])
+        i = int(np.searchsorted(self.knots_t, t, side="right")) - 1
+        t0, t1 = self.knots_t[i], self.knots_t[i + 1]
+        if t1 <= t0:
+            return float(vals[i + 1])
+        w = (t - t0) / (t1 - t0)
+        return float((1 - w) * vals[i] + w * vals[i + 1])
+
+
 NO_PLAN = (SolveStatus.INFEASIBLE, SolveStatus.FAILED, SolveStatus.TIMEOUT)  # a re-solve that gave nothing
+
+
+@dataclass(frozen=True)
+class PlanRequest:
+    """A re-plan from a predicted state.
+
+    ``t_s``, ``s_m``, ``v_mps``: the state the predictor expects when a command issued now
+    first acts. ``traction_applied_n``, ``braking_applied_n``: the actuator outputs then
+    (a rate-limited plan starts from them). ``last_command``: the last command issued (the
+    rate limits start from it). ``committed``: the delay lines as issued, whose commands
+    still to act are fixed over the nonconvex problem's time region (None: nothing is on
+    its way). ``intervals_ahead``: the nodes or mileposts still ahead of the train (the
+    nonconvex problem's tau intervals, above a floor). ``braking_delay_s``: the delay a
+    braking command issued now would have (with mode-dependent delays, it chooses the
+    problem).
+    """
+
+    t_s: float
+    s_m: float
+    v_mps: float
+    traction_applied_n: float = 0.0
+    braking_applied_n: float = 0.0
+    last_command: Command = field(default_factory=lambda: Command(0.0, 0.0))
+    committed: Actuators | None = None
+    intervals_ahead: int = 0
+    braking_delay_s: float = 0.0
 
 
 @dataclass(frozen=True)
 class SolveResult:
     status: SolveStatus
-    plan: Plan | None
+    plan: Plan | TimePlan | None
     solve_time_s: float  # wall time of the whole re-solve (assembly + solver)
     solver_time_s: float  # time inside the solver
     iterations: int
     objective: float
-    relaxation_gap: float  # max |rho * v_bar - 1| over the plan (convex); NaN if n/a
+    relaxation_gap: float = float("nan")  # max |rho * v_bar - 1| over the plan (convex); NaN if n/a
+    budget_exceeded: bool = False  # the solver was stopped by its wall-clock budget
 
     @property
     def ok(self) -> bool:
@@ -88,6 +178,6 @@ class SolveResult:
 class Formulation(Protocol):
     """Plans from a predicted state to the stop."""
 
-    def solve(self, t0: float, s0: float, v0: float, start_force_n: float = 0.0) -> SolveResult: ...
+    def solve(self, request: PlanRequest) -> SolveResult: ...
 
     def set_mass(self, mass_kg: float) -> None: ...

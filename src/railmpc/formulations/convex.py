@@ -32,7 +32,7 @@ import numpy as np
 import scipy.sparse as sp
 from numpy.typing import NDArray
 
-from railmpc.formulations.base import Plan, SolveResult, SolveStatus
+from railmpc.formulations.base import Plan, PlanRequest, SolveResult, SolveStatus
 from railmpc.formulations.envelope_fit import EnvelopeFit, braking_envelope
 from railmpc.track import Track
 from railmpc.train import Train
@@ -352,7 +352,15 @@ class ConvexFormulation:
         return st
 
     # --------------------------------------------------------------------- solve
-    def solve(self, t0: float, s0: float, v0: float, start_force_n: float = 0.0) -> SolveResult:
+    def solve(self, request: PlanRequest) -> SolveResult:
+        """Plan from the request's predicted state to the stop, a rate-limited plan from the
+        signed force the actuators apply then (the traction output capped at the envelope
+        at that speed: the train exerts no more, whatever its channel is at)."""
+        r = request
+        trk = min(r.traction_applied_n, float(self.model.traction.max_force(np.array([r.v_mps]))[0]))
+        return self._solve(r.t_s, r.s_m, r.v_mps, trk - r.braking_applied_n)
+
+    def _solve(self, t0: float, s0: float, v0: float, start_force_n: float) -> SolveResult:
         """Plan from the (predicted) state (t0 [s], s0 [m], v0 [m/s]) to the stop.
 
         ``start_force_n`` is the signed force the actuators apply at ``t0`` (traction > 0);

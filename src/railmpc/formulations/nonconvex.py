@@ -34,7 +34,8 @@ import casadi as ca
 import numpy as np
 from numpy.typing import NDArray
 
-from railmpc.formulations.base import SolveStatus
+from railmpc.delays import ChannelName
+from railmpc.formulations.base import PlanRequest, SolveResult, SolveStatus, TimePlan
 from railmpc.track import GRAVITY_MPS2, Track
 from railmpc.train import EnvelopeKind, Train
 
@@ -85,56 +86,6 @@ class NonconvexSettings:
     speed_margin_mps: float = 0.0  # the plans keep this far below every speed limit
 
 
-@dataclass(frozen=True)
-class TimePlan:
-    """A plan in time: traction and braking [N] as piecewise-linear functions of time.
-
-    ``knots_t`` may repeat a time (a jump, e.g. between zero-order-hold steps).
-    """
-
-    knots_t: FloatArray
-    traction_n: FloatArray
-    braking_n: FloatArray
-    t_nodes: FloatArray  # state nodes
-    s_m: FloatArray
-    v_mps: FloatArray
-    planned_lateness_s: float = 0.0
-
-    @property
-    def arrival_s(self) -> float:
-        return float(self.t_nodes[-1])
-
-    def sample(self, t: float, channel: str) -> float:
-        """The channel's force at time ``t`` (right-continuous at jumps; 0 past the end for
-        traction, the final braking past the end for braking)."""
-        vals = self.traction_n if channel == "traction" else self.braking_n
-        if t >= self.knots_t[-1]:
-            return float(vals[-1])
-        if t <= self.knots_t[0]:
-            return float(vals[0])
-        i = int(np.searchsorted(self.knots_t, t, side="right")) - 1
-        t0, t1 = self.knots_t[i], self.knots_t[i + 1]
-        if t1 <= t0:
-            return float(vals[i + 1])
-        w = (t - t0) / (t1 - t0)
-        return float((1 - w) * vals[i] + w * vals[i + 1])
-
-
-@dataclass(frozen=True)
-class NonconvexResult:
-    status: SolveStatus
-    plan: TimePlan | None
-    solve_time_s: float
-    iterations: int
-    objective: float
-    budget_exceeded: bool = False
-    relaxation_gap: float = float("nan")
-
-    @property
-    def ok(self) -> bool:
-        return self.status in (SolveStatus.OPTIMAL, SolveStatus.INACCURATE) and self.plan is not None
-
-
 @dataclass
 class _Solver:
     n_tau: int
@@ -167,9 +118,13 @@ class NonconvexFormulation:
         destination_m: the stop [m].
         period_s: T_S [s].
         n_cc: steps of the time region (longer minus shorter delay, in periods).
-        free_channel: the channel free in the time region ("traction" if braking has the
-            longer delay, else "braking").
+        free_channel: the channel free in the time region (traction if braking has the
+            longer delay, else braking).
         settings: weights, window and solver options.
+        min_tau_intervals: the floor on the number of tau intervals. The thesis uses one
+            per remaining milepost; near the stop that leaves a handful of first-order-hold
+            pieces for the whole braking manoeuvre, too coarse to represent ramp-off /
+            ramp-on / hold.
     """
 
     model: Train
@@ -177,12 +132,13 @@ class NonconvexFormulation:
     destination_m: float
     period_s: float
     n_cc: int
-    free_channel: str
+    free_channel: ChannelName
     settings: NonconvexSettings
     _solvers: dict[int, _Solver] = field(default_factory=dict)
     _warm: _Warm | None = None
     mass_ratio: float = 1.0  # planning mass / model mass (set_mass)
     origin_m: float = 0.0  # where the section starts (the grade and limits before it are left out)
+    min_tau_intervals: int = 25
     # the NLP works per kilogram of inertia (O(1) forces for IPOPT): forces in and out are
     # scaled by 1 / _m and _m
     _tr: Train = field(init=False)
@@ -191,6 +147,7 @@ class NonconvexFormulation:
     _limit_table: ca.Function | None = field(init=False, default=None)
 
     def __post_init__(self) -> None:
+        self.free_channel = ChannelName(self.free_channel)
         self._tr = self.model.per_unit_mass()
         self._m = self.model.inertial_mass_kg
 
@@ -390,7 +347,7 @@ class NonconvexFormulation:
         start_trk, start_brk = p[4 + n_cc + n_tau], p[5 + n_cc + n_tau]  # actuator outputs at t_pred
         ratio = p[6 + n_cc + n_tau]  # planning mass / model mass
         foh = self._mu is not None  # rate-limited actuators ramp between commands
-        sign = 1.0 if self.free_channel == "traction" else -1.0
+        sign = 1.0 if self.free_channel is ChannelName.TRACTION else -1.0
         eq: list[ca.SX] = []
         ineq: list[ca.SX] = []  # <= 0
         energy: Any = 0
@@ -399,8 +356,8 @@ class NonconvexFormulation:
         net_time = []
         prev_net, prev_trk = start_trk - start_brk, start_trk
         for j in range(n_cc):
-            fj = sign * u[j] + (-fixed[j] if self.free_channel == "traction" else fixed[j])
-            trk = u[j] if self.free_channel == "traction" else fixed[j]
+            fj = sign * u[j] + (-fixed[j] if self.free_channel is ChannelName.TRACTION else fixed[j])
+            trk = u[j] if self.free_channel is ChannelName.TRACTION else fixed[j]
             net_time.append(fj)
             f0, trk0 = (prev_net, prev_trk) if foh else (fj, trk)
             eq.append(s[j + 1] - s[j] - 0.5 * (v[j] + v[j + 1]) * T)
@@ -412,7 +369,7 @@ class NonconvexFormulation:
                 * T
             )
             for vv in (v[j + 1],) if foh else (v[j], v[j + 1]):
-                if self.free_channel == "traction":
+                if self.free_channel is ChannelName.TRACTION:
                     ineq += self._traction_cons(u[j], vv)
                 else:
                     ineq += self._braking_cons(u[j], vv)
@@ -523,7 +480,38 @@ class NonconvexFormulation:
         return self._solvers[tier]
 
     # --------------------------------------------------------------------- solve
-    def solve(
+    def solve(self, request: PlanRequest) -> SolveResult:
+        """Plan from the request's predicted state: over ``max(intervals_ahead,
+        min_tau_intervals)`` tau intervals, the slower channel's commands still on their
+        way fixed over the time region, the free channel's rate limit from its last
+        command, a rate-limited plan from the actuator outputs."""
+        r = request
+        n_tau = max(r.intervals_ahead, self.min_tau_intervals)
+        fixed = self._committed(r) if self.n_cc else np.zeros(0)
+        last = r.last_command
+        last_free = last.traction_n if self.free_channel is ChannelName.TRACTION else last.braking_n
+        start = (r.traction_applied_n, r.braking_applied_n)
+        return self._solve(r.t_s, r.s_m, r.v_mps, n_tau, fixed, last_free, start)
+
+    def _committed(self, request: PlanRequest) -> FloatArray:
+        """The slower channel's commands acting over the time region (each period's value
+        at its middle), from the delay lines as issued."""
+        acts = request.committed
+        out = np.zeros(self.n_cc)
+        if acts is None:
+            return out
+        ch = acts.braking if self.free_channel is ChannelName.TRACTION else acts.traction
+        pending = ch.pending()
+        for j in range(self.n_cc):
+            tj = request.t_s + (j + 0.5) * self.period_s
+            val = ch.target
+            for arrival, value in pending:
+                if arrival <= tj:
+                    val = value
+            out[j] = val
+        return out
+
+    def _solve(
         self,
         t0: float,
         s0: float,
@@ -531,24 +519,18 @@ class NonconvexFormulation:
         n_tau: int,
         fixed: FloatArray,
         last_free: float,
-        start_applied: tuple[float, float] = (0.0, 0.0),
-    ) -> NonconvexResult:
-        """Plan from the predicted state (t0 [s], s0 [m], v0 [m/s]).
-
-        Args:
-            n_tau: tau intervals wanted (the remaining mileposts).
-            fixed: the other channel's buffered commands over the time region [N] (n_cc).
-            last_free: the last command issued on the free channel [N] (rate limit).
-            start_applied: (traction, braking) actuator outputs at t0 [N], from the
-                predictor; with rate-limited actuators the plan starts from them.
-        """
+        start_applied: tuple[float, float],
+    ) -> SolveResult:
+        """Plan from (t0 [s], s0 [m], v0 [m/s]) over ``n_tau`` tau intervals; ``fixed``: the
+        slower channel's commands over the time region [N]; ``last_free``: the free
+        channel's last command [N]; ``start_applied``: the actuator outputs at t0 [N]."""
         wall0 = time.perf_counter()
         k = 1.0 / self._m  # forces per kilogram of inertia inside the NLP
         fixed = np.asarray(fixed, dtype=float) * k
         last_free *= k
         start_applied = (start_applied[0] * k, start_applied[1] * k)
         if self.destination_m - s0 < 0.05:  # at (or predicted past) the stop: hold the brake
-            return NonconvexResult(SolveStatus.NOTHING_TO_PLAN, None, 0.0, 0, math.nan)
+            return SolveResult(SolveStatus.NOTHING_TO_PLAN, None, 0.0, 0.0, 0, math.nan)
         n_tau = max(n_tau, 2)
         sol = self._solver_for(n_tau)
         # the actuators cannot deliver more than the envelope at the start speed
@@ -574,7 +556,8 @@ class NonconvexFormulation:
         try:
             res = sol.solver(x0=x0, p=p, lbx=lbx, ubx=ubx, lbg=sol.lbg, ubg=sol.ubg)
         except RuntimeError:  # IPOPT refused the problem (e.g. an evaluation error)
-            return NonconvexResult(SolveStatus.FAILED, None, time.perf_counter() - wall0, 0, math.nan)
+            wall = time.perf_counter() - wall0
+            return SolveResult(SolveStatus.FAILED, None, wall, wall, 0, math.nan)
         stats = sol.solver.stats()
         wall = time.perf_counter() - wall0
         rs = stats.get("return_status", "")
@@ -589,10 +572,10 @@ class NonconvexFormulation:
             status = SolveStatus.FAILED
         budget = rs in ("Maximum_WallTime_Exceeded", "Maximum_CpuTime_Exceeded")
         if status not in (SolveStatus.OPTIMAL, SolveStatus.INACCURATE):
-            return NonconvexResult(status, None, wall, iters, math.nan, budget_exceeded=budget)
+            return SolveResult(status, None, wall, wall, iters, math.nan, budget_exceeded=budget)
         xo = np.asarray(res["x"]).ravel()
         plan = self._plan(sol, xo, t0, fixed, dtau, start_applied)
-        return NonconvexResult(status, plan, wall, iters, float(res["f"]))
+        return SolveResult(status, plan, wall, wall, iters, float(res["f"]))
 
     def _bounds_and_guess(
         self, sol: _Solver, t0: float, s0: float, v0: float, fixed: FloatArray, dtau: FloatArray
@@ -610,7 +593,7 @@ class NonconvexFormulation:
         lbx[L["v"].stop - 1] = ubx[L["v"].stop - 1] = self.settings.final_speed_mps
         cap = tr.traction.max_force_n
         if n_cc:
-            hi = cap if self.free_channel == "traction" else tr.max_braking_force_n
+            hi = cap if self.free_channel is ChannelName.TRACTION else tr.max_braking_force_n
             ub_u = np.where(np.asarray(fixed) > 1e-9, 0.0, hi)  # never both channels at once
             lbx[L["u"]], ubx[L["u"]] = 0.0, ub_u
         lbx[L["F"]], ubx[L["F"]] = -tr.max_braking_force_n, cap
@@ -651,7 +634,11 @@ class NonconvexFormulation:
         x0[sS], x0[vS] = s0, v0
         x0[L["s"].stop - 1], x0[L["v"].stop - 1] = self.destination_m, self.settings.final_speed_mps
         if n_cc:
-            x0[L["u"]] = np.clip(x0[L["F"]][0], 0, None) * (ubx[L["u"]] > 0) if self.free_channel == "traction" else 0.0
+            x0[L["u"]] = (
+                np.clip(x0[L["F"]][0], 0, None) * (ubx[L["u"]] > 0)
+                if self.free_channel is ChannelName.TRACTION
+                else 0.0
+            )
         x0[L["e"]] = np.maximum(x0[L["F"]] * x0[L["v"]][n_cc:], 0.0) if L["e"].stop > L["e"].start else x0[L["e"]]
         return lbx, ubx, x0
 
@@ -686,8 +673,8 @@ class NonconvexFormulation:
         if foh:
             kt, ktrk, kbrk = [t0], [start_applied[0]], [start_applied[1]]
         for j in range(n_cc):
-            trk = u[j] if self.free_channel == "traction" else fixed[j]
-            brk = fixed[j] if self.free_channel == "traction" else u[j]
+            trk = u[j] if self.free_channel is ChannelName.TRACTION else fixed[j]
+            brk = fixed[j] if self.free_channel is ChannelName.TRACTION else u[j]
             if foh:  # the applied force reaches each command at the end of its period
                 kt.append(t0 + (j + 1) * T)
                 ktrk.append(trk)
@@ -738,3 +725,32 @@ class NonconvexFormulation:
         plan's guess, e.g. the max-effort envelope slowed down to the running time)."""
         t, s, v = (np.asarray(x, dtype=float) for x in (t_s, s_m, v_mps))
         self._warm = _Warm(t, s, v, t, np.zeros(t.size), float(t[-1] - t[0]), float(t[-1]))
+
+
+@dataclass
+class ByBrakingMode:
+    """Mode-dependent delays: the problem whose time region is the braking delay of the
+    mode the train is in, chosen at each re-solve (braking from traction takes longer than
+    braking from coasting)."""
+
+    from_coasting: NonconvexFormulation
+    from_traction: NonconvexFormulation
+
+    @property
+    def model(self) -> Train:
+        return self.from_coasting.model
+
+    @property
+    def first_order_hold(self) -> bool:
+        return self.from_coasting.first_order_hold
+
+    def chosen(self, request: PlanRequest) -> NonconvexFormulation:
+        long = request.braking_delay_s > self.from_coasting.model.braking_delay_s + 1e-9
+        return self.from_traction if long else self.from_coasting
+
+    def solve(self, request: PlanRequest) -> SolveResult:
+        return self.chosen(request).solve(request)
+
+    def set_mass(self, mass_kg: float) -> None:
+        self.from_coasting.set_mass(mass_kg)
+        self.from_traction.set_mass(mass_kg)

@@ -13,7 +13,7 @@ import numpy as np
 
 from railmpc.outputs import staged, write_atomic
 from railmpc.plain import json_text
-from railmpc.planning.planner import Objective, PlannedSection, PlanRequest, plan
+from railmpc.planning.planner import Objective, PlannedSection, SectionRequest, plan
 from railmpc.planning.runtime import Envelope, max_effort
 from railmpc.planning.sections import Section, scenario_sections
 from railmpc.planning.socp import PassingPoint
@@ -178,7 +178,7 @@ def plan_scenario(
             )
             for p in sec.passing
         )
-        req = PlanRequest(
+        req = SectionRequest(
             sec.from_m,
             sec.to_m,
             objective,

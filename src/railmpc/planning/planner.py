@@ -23,7 +23,8 @@ from enum import StrEnum
 import numpy as np
 from numpy.typing import NDArray
 
-from railmpc.formulations.base import SolveStatus
+from railmpc.delays import ChannelName
+from railmpc.formulations.base import PlanRequest, SolveStatus, TimePlan
 from railmpc.formulations.nonconvex import NonconvexFormulation, NonconvexSettings
 from railmpc.planning.runtime import max_effort
 from railmpc.planning.socp import PassingPoint, plan_socp
@@ -40,7 +41,7 @@ class Objective(StrEnum):
 
 
 @dataclass(frozen=True)
-class PlanRequest:
+class SectionRequest:
     """Args:
     from_m, to_m: the section [m].
     objective: what to minimise.
@@ -69,7 +70,7 @@ class PlannedSection:
     """One section's optimal trajectory; ``force_n[i]`` acts between nodes i and i + 1
     (convex), or is the force at node i (nonconvex, linear in time between nodes)."""
 
-    request: PlanRequest
+    request: SectionRequest
     formulation: str
     status: SolveStatus
     s_m: FloatArray
@@ -97,7 +98,7 @@ class PlanError(ValueError):
     """The planner could not produce a trajectory (the message says why)."""
 
 
-def plan_convex(train: Train, track: Track, req: PlanRequest) -> PlannedSection:
+def plan_convex(train: Train, track: Track, req: SectionRequest) -> PlannedSection:
     """The SOCP planner of :mod:`railmpc.planning.socp` (delays and rate limits play no part
     in an open-loop plan)."""
     build0 = time.perf_counter()
@@ -153,7 +154,7 @@ def plan_nodes(
     return nodes[~near]
 
 
-def plan_nonconvex(train: Train, track: Track, req: PlanRequest) -> PlannedSection:
+def plan_nonconvex(train: Train, track: Track, req: SectionRequest) -> PlannedSection:
     """The NLP planner on ``req.intervals`` equal time steps, solved by IPOPT from a
     trapezoid guess."""
     build0 = time.perf_counter()
@@ -174,12 +175,14 @@ def plan_nonconvex(train: Train, track: Track, req: PlanRequest) -> PlannedSecti
         energy_at="pantograph",
         final_speed_mps=req.v_end_mps,
     )
-    form = NonconvexFormulation(model, track, req.to_m, 1.0, 0, "traction", settings, origin_m=req.from_m)
+    form = NonconvexFormulation(
+        model, track, req.to_m, 1.0, 0, ChannelName.TRACTION, settings, origin_m=req.from_m, min_tau_intervals=2
+    )
     form._solver_for(req.intervals)  # the build (CasADi graph, IPOPT instance)
     form.set_initial_guess(*_envelope_guess(model, track, req, limit))
     build_s = time.perf_counter() - build0
-    res = form.solve(0.0, req.from_m, req.v_start_mps, req.intervals, np.zeros(0), 0.0)
-    if not res.ok or res.plan is None:
+    res = form.solve(PlanRequest(0.0, req.from_m, req.v_start_mps, intervals_ahead=req.intervals))
+    if not res.ok or not isinstance(res.plan, TimePlan):
         raise PlanError(f"the nonconvex planner failed on {req.from_m:g}-{req.to_m:g} m: {res.status.value}")
     p = res.plan
     force = p.traction_n - p.braking_n
@@ -200,7 +203,7 @@ def plan_nonconvex(train: Train, track: Track, req: PlanRequest) -> PlannedSecti
 
 
 def _envelope_guess(
-    train: Train, track: Track, req: PlanRequest, limit: float
+    train: Train, track: Track, req: SectionRequest, limit: float
 ) -> tuple[FloatArray, FloatArray, FloatArray]:
     """(t, s, v) of the max-effort envelope capped at the one cruising speed that meets the
     running time (found by bisection): the NLP's first guess, made without the convex
@@ -226,7 +229,7 @@ def _envelope_guess(
     return times(v), env.s_m, v
 
 
-def plan(train: Train, track: Track, req: PlanRequest, formulation: str = "convex") -> PlannedSection:
+def plan(train: Train, track: Track, req: SectionRequest, formulation: str = "convex") -> PlannedSection:
     """Plan one section with the ``formulation`` ("convex" or "nonconvex")."""
     if req.to_m <= req.from_m:
         raise PlanError(f"a section must run forwards ({req.from_m:g} -> {req.to_m:g} m)")

@@ -3,19 +3,20 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
-from typing import Any
 
 import numpy as np
 
-from railmpc.controllers.algorithm1 import Algorithm1Controller
-from railmpc.controllers.algorithm2 import Algorithm2Controller
-from railmpc.controllers.equalize import EqualizingController
+from railmpc.controllers.algorithm1 import algorithm1
+from railmpc.controllers.algorithm2 import algorithm2
+from railmpc.controllers.empc import EmpcController
 from railmpc.controllers.fallback import FaultInjector, SafeStop
+from railmpc.controllers.filters.padding import Padding
+from railmpc.controllers.filters.safe_stop import SafeStopFilter
 from railmpc.delays import ChannelName, DelayMode, DelaySplit
 from railmpc.estimation import KalmanEstimator, KalmanSettings
 from railmpc.formulations.convex import ConvexFormulation, ConvexSettings, EnergyTerm
 from railmpc.formulations.envelope_fit import EnvelopeFit, fit_envelope
-from railmpc.formulations.nonconvex import NonconvexFormulation, NonconvexSettings
+from railmpc.formulations.nonconvex import ByBrakingMode, NonconvexFormulation, NonconvexSettings
 from railmpc.guard import GuardSettings, OverspeedGuard, plan_margin_mps
 from railmpc.plant import Disturbance, Plant
 from railmpc.predictor import Predictor
@@ -159,7 +160,7 @@ class Built:
     nodes_m: np.ndarray  # convex nodes or nonconvex mileposts
     envelope: EnvelopeFit | None
     plant: Plant
-    controller: Algorithm1Controller | Algorithm2Controller | EqualizingController
+    controller: EmpcController
     timeout_s: float
     guard: OverspeedGuard | None = None
 
@@ -203,7 +204,6 @@ def build(spec: ScenarioSpec) -> Built:
     timeout = sim.timeout_s if sim.timeout_s is not None else sch.arrival_max_s + 600.0
     if ctl.formulation == "nonconvex":
         built = _build_nonconvex(spec, model, true_train, track, plant, timeout)
-        _fail_safe(spec, model, track, built.controller)
         built.guard = make_guard(spec, model, track)
         return built
     delays = DelaySplit.of(model, sim.period_s)
@@ -227,22 +227,21 @@ def build(spec: ScenarioSpec) -> Built:
     )
     formulation = ConvexFormulation(ctl_model, track, nodes, envelope, settings)
     predictor = Predictor(ctl_model, track, sim.period_s, sim.substeps)
-    inner = Algorithm1Controller(
+    pad = delays.difference_periods if mode is DelayMode.EQUALIZE else 0
+    controller = algorithm1(
         formulation,
         predictor,
-        delay_s=ctl_model.traction_delay_s,
-        nodes_m=nodes,
-        period_s=sim.period_s,
-        mode=DelayMode.IGNORE if mode is DelayMode.IGNORE else DelayMode.COMPENSATE,
-        hold_brake_n=model.max_braking_force_n,
+        nodes,
+        sim.period_s,
+        mode,
+        model.max_braking_force_n,
+        sch.destination_m,
         rate_limit_n_per_s=model.command_rate_limit_n_per_s,
         estimator=make_estimator(spec, ctl_model, track),
-        stop_m=sch.destination_m,
+        safe_stop=safe_stop_filter(spec, model, track),
+        faults=fault_injector(spec),
+        padding=Padding(pad, delays.shorter) if pad > 0 else None,
     )
-    _fail_safe(spec, model, track, inner)
-    controller: Algorithm1Controller | EqualizingController = inner
-    if mode is DelayMode.EQUALIZE and delays.difference_periods > 0:
-        controller = EqualizingController(inner, delays.difference_periods, delays.shorter)
     guard = make_guard(spec, model, track)
     return Built(spec, model, true_train, track, nodes, envelope, plant, controller, timeout, guard)
 
@@ -274,20 +273,9 @@ def _build_nonconvex(
         model, track, aim, sim.period_s, n_cc, delays.free_channel, settings, origin_m=sch.origin_m
     )
     mileposts = np.linspace(sch.origin_m, aim, ctl.mileposts)
-    controller = Algorithm2Controller(
-        formulation,
-        Predictor(model, track, sim.period_s, sim.substeps),
-        model.traction_delay_s,
-        model.braking_delay_s,
-        mileposts,
-        sim.period_s,
-        mode,
-        model.max_braking_force_n,
-        estimator=make_estimator(spec, model, track),
-        stop_m=sch.destination_m,
-    )
-    if delays.mode_dependent:  # the problem for braking from traction
-        controller.from_traction = NonconvexFormulation(
+    chosen: NonconvexFormulation | ByBrakingMode = formulation
+    if delays.mode_dependent:  # and the problem for braking from traction
+        long = NonconvexFormulation(
             model,
             track,
             aim,
@@ -297,6 +285,19 @@ def _build_nonconvex(
             settings,
             origin_m=sch.origin_m,
         )
+        chosen = ByBrakingMode(formulation, long)
+    controller = algorithm2(
+        chosen,
+        Predictor(model, track, sim.period_s, sim.substeps),
+        mileposts,
+        sim.period_s,
+        mode,
+        model.max_braking_force_n,
+        sch.destination_m,
+        estimator=make_estimator(spec, model, track),
+        safe_stop=safe_stop_filter(spec, model, track),
+        faults=fault_injector(spec),
+    )
     return Built(spec, model, true_train, track, mileposts, None, plant, controller, timeout)
 
 
@@ -330,20 +331,22 @@ def make_guard(spec: ScenarioSpec, model: Train, track: Track) -> OverspeedGuard
     return OverspeedGuard(model, track, sim.period_s, sim.substeps, guard_settings(spec), spec.schedule.origin_m)
 
 
-def _fail_safe(
-    spec: ScenarioSpec, model: Train, track: Track, controller: Algorithm1Controller | Algorithm2Controller | Any
-) -> None:
-    """Give a delay-aware controller the safe stop for when its re-solves fail, and the
-    fault injector if the scenario asks for one."""
-    sim, ctl = spec.simulation, spec.controller
-    if not isinstance(controller, (Algorithm1Controller, Algorithm2Controller)):
-        return
-    if ctl.delay_mode != "ignore":  # the thesis's delay-blind baselines stay as they were
-        controller.safe_stop = SafeStop(model, track, spec.schedule.destination_m, plan_speed_margin(spec))
-    if sim.solver_fault_rate > 0:
-        controller.faults = FaultInjector(
-            sim.solver_fault_rate, sim.solver_fault_kind, sim.seed, ctl.solve_budget_s, sim.section
-        )
+def safe_stop_filter(spec: ScenarioSpec, model: Train, track: Track) -> SafeStopFilter | None:
+    """The safe stop for when the re-solves fail (None for the thesis's delay-blind
+    baselines, which stay as they were)."""
+    if spec.controller.delay_mode == "ignore":
+        return None
+    return SafeStopFilter(SafeStop(model, track, spec.schedule.destination_m, plan_speed_margin(spec)))
+
+
+def fault_injector(spec: ScenarioSpec) -> FaultInjector | None:
+    """The fault injector the scenario asks for (None: no injected faults)."""
+    sim = spec.simulation
+    if sim.solver_fault_rate <= 0:
+        return None
+    return FaultInjector(
+        sim.solver_fault_rate, sim.solver_fault_kind, sim.seed, spec.controller.solve_budget_s, sim.section
+    )
 
 
 def make_estimator(spec: ScenarioSpec, model: Train, track: Track) -> KalmanEstimator | None:
