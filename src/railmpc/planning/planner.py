@@ -178,7 +178,7 @@ def plan_nonconvex(train: Train, track: Track, req: SectionRequest) -> PlannedSe
     form = NonconvexFormulation(
         model, track, req.to_m, 1.0, 0, ChannelName.TRACTION, settings, origin_m=req.from_m, min_tau_intervals=2
     )
-    form._solver_for(req.intervals)  # the build (CasADi graph, IPOPT instance)
+    form.prepare(req.intervals)  # the build (CasADi graph, IPOPT instance)
     form.set_initial_guess(*_envelope_guess(model, track, req, limit))
     build_s = time.perf_counter() - build0
     res = form.solve(PlanRequest(0.0, req.from_m, req.v_start_mps, intervals_ahead=req.intervals))

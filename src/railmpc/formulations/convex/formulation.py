@@ -1,0 +1,349 @@
+"""The convex position-domain EMPC of thesis Eq. (5.2.1) / Appendix A, solved by Clarabel.
+
+Discretisation (the "midpoint" form, see ``docs/thesis-interpretation.md``): speeds
+``v_k`` live on the nodes, the inverse speed ``rho_k``, the control ``gamma_k = rho_k F_k / m``
+and the energy epigraph ``e_k`` live on the intervals, and every interval term uses the
+mean node speed ``v_bar_k = (v_k + v_{k+1}) / 2``::
+
+    v_{k+1} - v_k = ds_k [gamma_k - (A/m - g_k) rho_k - B/m - (C/m) v_bar_k]   (5.2.1.9)
+    t_{k+1} - t_k = ds_k rho_k                                                  (5.2.1.8)
+    || (2, v_bar_k - rho_k) ||_2 <= v_bar_k + rho_k   (rho_k v_bar_k >= 1)      (5.2.1.10)
+    -B_max rho_k <= gamma_k <= U rho_k,  gamma_k <= a_j rho_k + b_j + c_j v_bar_k (5.2.1.15-17)
+
+With ``rho_k v_bar_k = 1`` the first line is the exact kinetic-energy balance
+``(v_{k+1}^2 - v_k^2)/2 = ds_k (F_k - C(v_bar_k) + m g_k)/m`` and the second is the exact
+travel time of a constant-force interval. Because only ``v_bar`` enters the cone, the
+nodes at the two stops may hold ``v = 0`` exactly: the v = 0 singularity of the thesis
+form never arises (an interval with both ends at rest is infeasible and is never built).
+
+The sparse problem for the whole node grid is assembled once. Each re-solve takes the
+trailing block of the intervals still ahead and rebuilds only the first interval, whose
+start is the predicted node q (thesis: "prepended with an additional node s[q]").
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import clarabel
+import numpy as np
+import scipy.sparse as sp
+
+from railmpc.formulations.base import Plan, PlanRequest, SolveResult, SolveStatus
+from railmpc.formulations.convex.layout import Columns
+from railmpc.formulations.convex.rows import _Rows
+from railmpc.formulations.convex.settings import LAST_RESERVE_WEIGHT, STOP_SLACK_WEIGHT
+from railmpc.formulations.convex.template import FloatArray
+
+_Hats = tuple[FloatArray, FloatArray, FloatArray, FloatArray]  # rho, v_bar, f_bar per interval; v per node
+
+
+@dataclass
+class _SubProblem:
+    """One re-solve's rows (as blocks to stack), cost and linearisation point."""
+
+    cols: Columns
+    ds: FloatArray  # interval lengths
+    grades: FloatArray  # grade force per unit mass, per interval
+    dt_per_rho: FloatArray  # interval durations per unit rho
+    eq_A: list[sp.csr_matrix]
+    eq_b: list[FloatArray]
+    in_A: list[sp.csr_matrix]
+    in_b: list[FloatArray]
+    soc_A: list[sp.csr_matrix]
+    soc_b: list[FloatArray]
+    n_soc: int
+    q: FloatArray
+    P: sp.csc_matrix
+    hats: _Hats  # the last plan's values, the linearisation point
+
+
+class ConvexFormulation(_Rows):
+    """Eq. (5.2.1) on a fixed node grid, re-solved from any predicted state.
+
+    Args:
+        model: the controller's model of the train.
+        track: the track.
+        nodes_m: position nodes, strictly increasing, from the origin to the stop.
+        envelope: the convex inner description of the traction envelope.
+        settings: weights, window and solver options.
+    """
+
+    def solve(self, request: PlanRequest) -> SolveResult:
+        """Plan from the request's predicted state to the stop, a rate-limited plan from the
+        signed force the actuators apply then (the traction output capped at the envelope
+        at that speed: the train exerts no more, whatever its channel is at)."""
+        r = request
+        trk = min(r.traction_applied_n, float(self.model.traction.max_force(np.array([r.v_mps]))[0]))
+        return self._solve(r.t_s, r.s_m, r.v_mps, trk - r.braking_applied_n)
+
+    def _solve(self, t0: float, s0: float, v0: float, start_force_n: float) -> SolveResult:
+        """Plan from the (predicted) state (t0 [s], s0 [m], v0 [m/s]) to the stop.
+
+        ``start_force_n`` is the signed force the actuators apply at ``t0`` (traction > 0);
+        it matters only with a rate limit (:meth:`_foh_rows`). Rate limits and secant rows
+        (:meth:`_secant_rows`) are linearised at the previous plan; a first plan, or one
+        whose inverse speeds moved more than 5 % from the linearisation point, is solved
+        again from its own (at most ``rate_iterations`` solves).
+        """
+        wall0 = time.perf_counter()
+        k0 = self._first_template_node(s0, v0)
+        if k0 is None:
+            return SolveResult(SolveStatus.NOTHING_TO_PLAN, None, time.perf_counter() - wall0, 0.0, 0, 0.0, np.nan)
+        sub = self._sub_problem(t0, s0, v0, k0)
+        status, sol, solver_time, iterations, hats = self._iterate(sub, start_force_n)
+        wall = time.perf_counter() - wall0
+        if status not in (SolveStatus.OPTIMAL, SolveStatus.INACCURATE):
+            return SolveResult(status, None, wall, solver_time, iterations, np.nan, np.nan)
+        x = np.asarray(sol.x)
+        if self._sequential:  # the next re-plan linearises at this plan
+            rho_hat, vbar_hat, fbar_hat, vnode_hat = hats
+            self._rho_hat[k0:], self._rho_hat[k0 - 1] = rho_hat[1:], rho_hat[0]
+            self._vbar_hat[k0:], self._vbar_hat[k0 - 1] = vbar_hat[1:], vbar_hat[0]
+            self._fbar_hat[k0:], self._fbar_hat[k0 - 1] = fbar_hat[1:], fbar_hat[0]
+            self._vnode_hat[k0:] = vnode_hat[1:]
+        cols = sub.cols
+        node_force = None if not cols.ng else x[cols.node_forces] * self._m
+        plan, gap = self._extract(x[: cols.ncols], t0, s0, k0, sub.ds, sub.dt_per_rho, node_force)
+        self._stop_hat = (float(plan.v_mps[-2]), float(plan.force_n[-1]) / self._m)
+        return SolveResult(status, plan, wall, solver_time, iterations, float(sol.obj_val) / self._qscale, gap)
+
+    def _first_template_node(self, s0: float, v0: float) -> int | None:
+        """The first template node ahead of ``s0`` (the sub-problem's second node); None
+        if nothing is left to plan."""
+        nodes = self.nodes
+        min_gap = 0.02 * self.ds_ref
+        k0 = int(np.searchsorted(nodes, s0 + min_gap, side="right"))
+        if k0 >= nodes.size and v0 > 1e-6 and nodes[-1] - s0 > 0.01:
+            k0 = nodes.size - 1  # still rolling into the stop: plan the last short interval
+        if k0 >= nodes.size or (k0 == nodes.size - 1 and v0 <= 1e-6 and nodes[-1] - s0 < min_gap):
+            return None
+        return k0
+
+    def _sub_problem(self, t0: float, s0: float, v0: float, k0: int) -> _SubProblem:
+        """The rows, cost and linearisation point of the re-solve from (t0, s0, v0): a fresh
+        first interval from ``s0`` to node ``k0``, then the template's intervals ahead."""
+        nodes, npr = self.nodes, self.n_per
+        ds0 = np.array([nodes[k0] - s0])
+        g0 = self.track.mean_grade_force(np.array([s0]), np.array([nodes[k0]]), 1.0) * self.model.gravity_share
+        # fresh first interval at the first group's columns (before them: the window's slacks)
+        fZ, fN, fS = self._blocks(
+            np.array([Columns.FIRST]),
+            ds0,
+            g0,
+            np.zeros(1),
+            first=True,
+            rest_start=np.array([v0 <= 0.0]),
+            rest_end=np.array([k0 == nodes.size - 1]),
+        )
+        ds_all = np.concatenate((ds0, self._ds[k0:]))
+        n_int = ds_all.size
+        rate = self.settings.rate_limit_n_per_s
+        ng = n_int + 1 if rate is not None else 0
+        cols = Columns(
+            n_per=npr,
+            n_int=n_int,
+            ng=ng,
+            nr=ng if self.settings.braking_reserve > 0 else 0,
+            nstop=1 if rate is not None and self._stop_cone else 0,
+        )
+        nx = cols.nx
+        shift = npr * k0 - (Columns.FIRST + npr)  # template column -> sub-problem column
+        tail = [self._tail(blk, k0, shift, nx) for blk in (self._Z, self._N, self._S)]
+        # duration of each interval per unit rho (ds, the last one corrected: see
+        # _stop_time_factor)
+        kappa = self._stop_time_factor()
+        dt_per_rho = ds_all.copy()
+        dt_per_rho[-1] *= kappa
+        pad = lambda blk: sp.csr_matrix((blk.A.data, blk.A.indices, blk.A.indptr), shape=(blk.A.shape[0], nx))  # noqa: E731
+        init = sp.csr_matrix(([1.0], ([0], [cols.v(0)])), shape=(1, nx))  # v_q = v0
+        win_A, win_b = self._window_rows(t0, dt_per_rho, cols)
+        sub = _SubProblem(
+            cols=cols,
+            ds=ds_all,
+            grades=np.concatenate((g0, self._grade[k0:])),
+            dt_per_rho=dt_per_rho,
+            eq_A=[init, pad(fZ), tail[0][0]],
+            eq_b=[np.array([v0]), fZ.b, tail[0][1]],
+            in_A=[win_A, pad(fN), tail[1][0]],
+            in_b=[win_b, fN.b, tail[1][1]],
+            soc_A=[pad(fS), tail[2][0]],
+            soc_b=[fS.b, tail[2][1]],
+            n_soc=(fS.A.shape[0] + tail[2][0].shape[0]) // 3,
+            q=self._sub_cost(ds0, k0, ds_all, kappa, cols),
+            P=self._sub_P(k0, nx) if not ng else self._sub_P(k0, nx) + self._node_smoothing(cols.ncols, ng, nx),
+            hats=(
+                np.concatenate((self._rho_hat[k0 - 1 : k0], self._rho_hat[k0:])),
+                np.concatenate((self._vbar_hat[k0 - 1 : k0], self._vbar_hat[k0:])),
+                np.concatenate((self._fbar_hat[k0 - 1 : k0], self._fbar_hat[k0:])),
+                np.concatenate(([v0], self._vnode_hat[k0:])),
+            ),
+        )
+        if cols.nstop:
+            stop_A, stop_b = self._stop_energy_cone(float(ds_all[-1]), float(sub.grades[-1]), n_int, cols.ncols, nx)
+            sub.soc_A.append(stop_A)
+            sub.soc_b.append(stop_b)
+            sub.n_soc += 1
+            sub.in_A.append(sp.csr_matrix(([-1.0], ([0], [cols.stop_slack])), shape=(1, nx)))  # sigma >= 0
+            sub.in_b.append(np.zeros(1))
+        return sub
+
+    def _window_rows(self, t0: float, dt_per_rho: FloatArray, cols: Columns) -> tuple[sp.csr_matrix, FloatArray]:
+        """The arrival window over all rho: t0 + sum ds rho - late <= t_max ; >= t_min - early
+        (and both slacks >= 0)."""
+        n = dt_per_rho.size
+        rho = cols.rho(np.arange(n))
+        late, early = Columns.LATE, Columns.EARLY
+        A = sp.csr_matrix(
+            (
+                np.concatenate((dt_per_rho, [-1.0], -dt_per_rho, [-1.0], [-1.0], [-1.0])),
+                (
+                    np.concatenate((np.zeros(n), [0], np.ones(n), [1], [2], [3])).astype(int),
+                    np.concatenate((rho, [late], rho, [early], [late], [early])).astype(int),
+                ),
+            ),
+            shape=(4, cols.nx),
+        )
+        s = self.settings
+        b = np.array([s.arrival_max_s - t0, -(s.arrival_min_s - t0), 0.0, 0.0])
+        if not np.isfinite(s.arrival_max_s):  # no limit: a bound far beyond any trip (1e9 made Clarabel
+            b[0] = 1e6  # report a feasible problem infeasible)
+        return A, b
+
+    def _sub_cost(self, ds0: FloatArray, k0: int, ds_all: FloatArray, kappa: float, cols: Columns) -> FloatArray:
+        """The linear cost of the sub-problem's columns."""
+        npr = self.n_per
+        late = self._late_w * self._qscale
+        stop_w = STOP_SLACK_WEIGHT * late / (2.0 * max(float(ds_all[-1]), 0.1 * self.ds_ref))
+        q = np.concatenate(
+            (
+                [late, late],
+                self._cost(ds0)[:npr],
+                self._q_template[npr * k0 :],
+                np.zeros(cols.ng),
+                np.full(cols.nr, late),
+                # sigma / (2 ds) is the braking it stands for (per unit mass); ds is floored
+                # (a few centimetres from the stop the weight would wreck the scaling:
+                # Clarabel then reports the problem infeasible)
+                np.full(cols.nstop, stop_w),
+            )
+        )
+        q[cols.rho(cols.n_int - 1)] *= kappa
+        if cols.nr:  # braking beyond the reserve costs more into the stop: correct early
+            q[cols.reserves][-2:] *= LAST_RESERVE_WEIGHT
+        return q
+
+    def _iterate(self, sub: _SubProblem, start_force_n: float) -> tuple[SolveStatus, Any, float, int, _Hats]:
+        """Solve, re-linearised at its own plan until consistent (sequential rows only):
+        (status, Clarabel's solution, time in the solver, iterations, the plan's hats)."""
+        s, cols, nx = self.settings, sub.cols, sub.cols.nx
+        rate = s.rate_limit_n_per_s
+        rho_hat, vbar_hat, fbar_hat, vnode_hat = sub.hats
+        solver_time, iterations = 0.0, 0
+        retried = False
+        for _ in range(max(1, s.rate_iterations) if self._sequential else 1):
+            lin = self._sequential and bool(np.all(np.isfinite(rho_hat)))
+            e_A, e_b, i_A, i_b = list(sub.eq_A), list(sub.eq_b), list(sub.in_A), list(sub.in_b)
+            if rate is not None:
+                hat = (rho_hat, fbar_hat, vnode_hat) if lin else None
+                foh = self._foh_rows(sub.ds, hat, rate, start_force_n, cols.ncols, nx)
+                e_A.append(foh[0])
+                e_b.append(foh[1])
+                i_A.append(foh[2])
+                i_b.append(foh[3])
+            s_A, s_b, n_s = list(sub.soc_A), list(sub.soc_b), sub.n_soc
+            if lin and cols.nstop:
+                br = self._braking_energy_cones(sub.ds, sub.grades, fbar_hat, vnode_hat, cols.ncols, nx)
+                if br is not None:
+                    s_A.append(br[0])
+                    s_b.append(br[1])
+                    n_s += br[0].shape[0] // 3
+            if lin and self._secants:
+                sec_A, sec_b = self._secant_rows(vbar_hat, nx)
+                i_A.append(sec_A)
+                i_b.append(sec_b)
+            status, sol, spent, iters = self._clarabel(sub.P, sub.q, e_A + i_A + s_A, e_b + i_b + s_b, e_A, i_A, n_s)
+            solver_time += spent
+            iterations += iters
+            if status not in (SolveStatus.OPTIMAL, SolveStatus.INACCURATE) and lin and not retried:
+                # the last plan may be a poor linearisation point (the train left it):
+                # solve once from scratch (no linearised rows), then re-linearise
+                retried = True
+                rho_hat = np.full_like(rho_hat, np.nan)
+                continue
+            if status not in (SolveStatus.OPTIMAL, SolveStatus.INACCURATE) or not self._sequential:
+                break
+            x = np.asarray(sol.x)
+            rho, v = x[cols.rhos], x[cols.speeds]
+            vbar = 0.5 * (v[:-1] + v[1:])
+            fbar_hat = x[cols.gammas] / rho
+            vnode_hat = v
+            # consistent: inverse speeds within 5 % of the linearisation point, and speeds
+            # inside the windows of the secants they were given
+            done = lin and float(np.max(np.abs(rho / rho_hat - 1.0))) <= 0.05
+            if done and self._secants:
+                v_moved = float(np.max(np.abs(vbar / np.maximum(vbar_hat, 1e-6) - 1.0)))
+                done = v_moved <= s.secant_halfwidth
+            rho_hat, vbar_hat = rho, vbar
+            if done:
+                break
+        return status, sol, solver_time, iterations, (rho_hat, vbar_hat, fbar_hat, vnode_hat)
+
+    def _clarabel(
+        self,
+        P: sp.csc_matrix,
+        q: FloatArray,
+        rows: list[sp.csr_matrix],
+        rhs: list[FloatArray],
+        eq_A: list[sp.csr_matrix],
+        in_A: list[sp.csr_matrix],
+        n_soc: int,
+    ) -> tuple[SolveStatus, Any, float, int]:
+        """One Clarabel solve of the stacked rows (equalities, inequalities, then 3-row
+        cones); a numerical failure on the fast path is retried with Clarabel's defaults."""
+        A = sp.vstack(rows, format="csc")
+        b = np.concatenate(rhs)
+        n_eq = sum(a.shape[0] for a in eq_A)
+        n_in = sum(a.shape[0] for a in in_A)
+        cones = [clarabel.ZeroConeT(n_eq), clarabel.NonnegativeConeT(n_in)] + [clarabel.SecondOrderConeT(3)] * n_soc
+        sol = clarabel.DefaultSolver(P, q, A, b, cones, self._clarabel_settings).solve()
+        status = _status(sol.status)
+        spent, iters = float(sol.solve_time), int(sol.iterations)
+        if status is SolveStatus.FAILED:  # numerical trouble on the fast path: retry robustly
+            sol = clarabel.DefaultSolver(P, q, A, b, cones, self._robust_settings).solve()
+            status = _status(sol.status)
+            spent += float(sol.solve_time)
+            iters += int(sol.iterations)
+        return status, sol, spent, iters
+
+    def _extract(
+        self,
+        x: FloatArray,
+        t0: float,
+        s0: float,
+        k0: int,
+        ds: FloatArray,
+        dt_per_rho: FloatArray,
+        node_force_n: FloatArray | None,
+    ) -> tuple[Plan, float]:
+        cols = Columns(self.n_per, ds.size)
+        v, rho, gam = x[cols.speeds], x[cols.rhos], x[cols.gammas]
+        s_nodes = np.concatenate(([s0], self.nodes[k0:]))
+        vbar = 0.5 * (v[:-1] + v[1:])
+        gap = float(np.max(np.abs(rho * vbar - 1.0)))
+        t_nodes = t0 + np.concatenate(([0.0], np.cumsum(dt_per_rho * rho)))
+        force = self._m * gam / rho
+        return Plan(s_nodes, t_nodes, np.maximum(v, 0.0), force, float(x[0]), node_force_n), gap
+
+
+def _status(st: object) -> SolveStatus:
+    name = str(st)
+    if name.endswith("AlmostSolved"):
+        return SolveStatus.INACCURATE
+    if name.endswith("Solved"):
+        return SolveStatus.OPTIMAL
+    if "Infeasible" in name:
+        return SolveStatus.INFEASIBLE
+    return SolveStatus.FAILED

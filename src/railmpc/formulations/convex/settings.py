@@ -1,0 +1,74 @@
+"""The convex problem's settings and weights."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import StrEnum
+
+# the cost of the stop cone's slack per N/kg of braking it stands for, in units of the
+# lateness weight: far above the braking reserve (LAST_RESERVE_WEIGHT on both node forces
+# of the interval), so that the plan spends all of its braking before it plans a stop it
+# cannot make
+STOP_SLACK_WEIGHT = 100.0
+# braking beyond the reserve in the interval into the stop costs this much more than
+# before it: a plan that finds itself short corrects early, where a small correction is
+# enough, instead of at the end, where the same error takes much more braking
+LAST_RESERVE_WEIGHT = 10.0
+
+
+class EnergyTerm(StrEnum):
+    TRACTION = "traction"  # w_e sum gamma^+ ds        (thesis Eq. 5.2.1.1)
+    REGENERATIVE = "regenerative"  # w_e sum max(gamma, sigma gamma) ds  (thesis Eq. 4.1.2.14)
+
+
+@dataclass(frozen=True)
+class ConvexSettings:
+    """Args:
+    w_rho: weight on sum(rho) (time); the thesis uses 1000.
+    w_e: weight on the energy term.
+    energy_term: which energy term.
+    regen_factor: sigma in [0, 1), the recovered share of braking (regenerative term).
+    arrival_min_s, arrival_max_s: the arrival window [s].
+    lateness_weight: cost per second outside the window (the window is soft, so a late
+        train still gets a plan, with its lateness reported); None = automatic (1000 times
+        the largest marginal value of a second).
+    smoothing: weight of sum (gamma_{k+1} - gamma_k)^2 against the normalised objective.
+        The midpoint scheme leaves node speeds free to alternate (odd-even mode) at no
+        cost where traction is positive; a small weight picks the smooth plan among
+        equally good ones, a larger one trades optimality for smoother control.
+    tol: Clarabel's gap and feasibility tolerances.
+    time_limit_s: Clarabel's time limit per solve (None = no limit).
+    rate_limit_n_per_s: if set, the plan's force moves at most this much per second
+        between neighbouring intervals and away from the force applied at the start
+        (sequential linearisation, see ``ConvexFormulation.solve``).
+    rate_iterations: at most this many solves per re-plan to make the linearisation
+        consistent (a re-plan after a consistent one normally needs one).
+    secant_widen: a traction piece counts as binding where the last plan's speed lies in
+        its window widened by this factor (``ConvexFormulation._secant_rows``).
+    secant_halfwidth: relative half-width of the speed window of the secant of 1/v.
+    speed_margin_mps: the plan's node speeds keep this far below the limits (between nodes,
+        and where the plant runs ahead of the plan, the train may be faster than at the nodes).
+    node_smoothing: weight of sum (g_{k+1} - g_k)^2 over the node forces per unit mass of
+        a rate-limited plan (``ConvexFormulation._node_smoothing``).
+    braking_reserve: with a rate limit, braking beyond (1 - reserve) B_max costs a slack
+        per node (weighted like lateness): the plan keeps that share in hand for the
+        re-plans (see ``NonconvexSettings.braking_reserve``).
+    """
+
+    w_rho: float = 1000.0
+    w_e: float = 0.0
+    energy_term: EnergyTerm = EnergyTerm.TRACTION
+    regen_factor: float = 0.0
+    arrival_min_s: float = 0.0
+    arrival_max_s: float = float("inf")
+    lateness_weight: float | None = None
+    smoothing: float = 1e-2
+    tol: float = 1e-8
+    time_limit_s: float | None = None
+    rate_limit_n_per_s: float | None = None
+    rate_iterations: int = 4
+    secant_widen: float = 1.1
+    node_smoothing: float = 1e-4
+    braking_reserve: float = 0.0
+    secant_halfwidth: float = 0.05
+    speed_margin_mps: float = 0.0

@@ -1,0 +1,8 @@
+"""The nonconvex time / tau-domain EMPC of thesis Eq. (7.2.1), solved by IPOPT via CasADi
+(:mod:`.formulation`: the re-solves; :mod:`.build`: the NLP; :mod:`.model`: the train and
+track as CasADi expressions; :mod:`.settings`)."""
+
+from railmpc.formulations.nonconvex.formulation import ByBrakingMode, NonconvexFormulation
+from railmpc.formulations.nonconvex.settings import NonconvexSettings
+
+__all__ = ["ByBrakingMode", "NonconvexFormulation", "NonconvexSettings"]

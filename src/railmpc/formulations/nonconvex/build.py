@@ -1,0 +1,286 @@
+"""The NLP of thesis Eq. (7.2.1) for one size: variables, parameters, constraints and
+objective, built once with CasADi and handed to IPOPT. Its layouts of variables and of
+parameters are named (:class:`Solver`); nothing outside this module indexes them."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from railmpc.delays import ChannelName
+from railmpc.formulations.nonconvex.model import NlpModel
+from railmpc.formulations.nonconvex.settings import FloatArray
+
+
+def named_layout(sizes: dict[str, int]) -> tuple[dict[str, slice], int]:
+    """Consecutive named slices of the given sizes, and their total size."""
+    layout: dict[str, slice] = {}
+    off = 0
+    for name, n in sizes.items():
+        layout[name] = slice(off, off + n)
+        off += n
+    return layout, off
+
+
+@dataclass
+class Solver:
+    """One built NLP: its IPOPT instance, the named layouts of its variables and its
+    parameters, and the bounds of its constraints (equalities first, then ``<= 0``)."""
+
+    n_tau: int
+    solver: ca.Function
+    layout: dict[str, slice]  # variables
+    params: dict[str, slice]  # parameters
+    nx: int
+    ng: int
+    lbg: FloatArray
+    ubg: FloatArray
+
+    def pack(self, **values: Any) -> FloatArray:
+        """The parameter vector of ``values`` by name (each a number or an array of its size)."""
+        p = np.zeros(max(s.stop for s in self.params.values()))
+        for name, where in self.params.items():
+            p[where] = values[name]
+        return p
+
+
+def build_nlp(nm: NlpModel, n_cc: int, period_s: float, free_channel: ChannelName, m: float, n_tau: int) -> Solver:
+    """The NLP with ``n_tau`` tau intervals after a time region of ``n_cc`` periods of
+    ``period_s``; ``free_channel`` is free in the time region; ``m`` the inertial mass (the
+    objective's energy and control terms are per kilogram inside)."""
+    b = _Nlp(nm, n_cc, period_s, free_channel, m, n_tau)
+    b.time_region()
+    b.tau_region()
+    b.speed_limits()
+    b.energy()
+    b.rate_limits()
+    b.control_change()
+    b.window_and_stop()
+    return b.solver()
+
+
+class _Nlp:
+    """The pieces of one NLP as they are added: constraints ``eq`` (= 0) and ``ineq`` (<= 0)."""
+
+    def __init__(self, nm: NlpModel, n_cc: int, period_s: float, free_channel: ChannelName, m: float, n_tau: int):
+        self.nm, self.n_cc, self.T, self.m, self.n_tau = nm, n_cc, period_s, m, n_tau
+        self.free_traction = free_channel is ChannelName.TRACTION
+        self.n_nodes = n_nodes = n_cc + n_tau + 1
+        st = self.st = nm.settings
+        self.use_e, self.use_d = st.w_e != 0.0, st.w_dctrl != 0.0
+        sizes = {
+            "h": 1,
+            "s": n_nodes,
+            "v": n_nodes,
+            "u": n_cc,
+            "F": n_tau + 1,
+            "e": (n_tau + 1) if self.use_e else 0,
+            "d": (n_tau + n_cc) if self.use_d else 0,
+            "late": 1,
+            "early": 1,
+            "over": 1,  # overshoot of the stop, when stopping on it is impossible
+            "under": 1,  # and stopping short, when the committed braking is too much
+            "vover": (n_cc + 2) if nm.limits_bind else 0,
+            "res": (n_tau + 1) if st.braking_reserve > 0 else 0,
+            "rres": n_tau if st.braking_rate_reserve > 0 and nm.mu is not None else 0,
+        }
+        self.layout, self.nx = named_layout(sizes)
+        x = self.x = ca.SX.sym("x", self.nx)
+        L = self.layout
+        self.h = x[L["h"]][0]
+        self.s, self.v, self.u, self.F = x[L["s"]], x[L["v"]], x[L["u"]], x[L["F"]]
+        # how far the committed nodes (the time region and the first tau node) exceed their
+        # limits (less the margin): zero unless the train starts above them (noise, a model
+        # error, a stale plan); as hard limits they made every such re-solve infeasible, and
+        # the stale plan ran the train 0.14 m/s over a limit. The nodes beyond stay hard: with
+        # slacks there too, the plans bought their way through a restriction at 0.6 m/s over
+        self.slack = x[L["vover"]] if nm.limits_bind else ca.SX.zeros(n_cc + 2)
+        self.vover = ca.vertcat(self.slack, ca.SX.zeros(max(n_nodes - n_cc - 2, 0)))
+        params = {
+            "t_pred": 1,  # when the plan starts (the predicted state's time)
+            "fixed": n_cc,  # the slower channel's commands over the time region
+            "last_free": 1,  # the free channel's last command
+            "dtau": n_tau,  # the tau intervals' shares of h (0: collapsed)
+            "t_min": 1,
+            "t_max": 1,
+            "start_trk": 1,  # the actuator outputs at t_pred
+            "start_brk": 1,
+            "ratio": 1,  # planning mass / model mass
+        }
+        self.params, n_p = named_layout(params)
+        self.p = p = ca.SX.sym("p", n_p)
+        self.par = {name: p[where] for name, where in self.params.items()}
+        self.foh = nm.mu is not None  # rate-limited actuators ramp between commands
+        self.sign = 1.0 if self.free_traction else -1.0
+        self.eq: list[ca.SX] = []
+        self.ineq: list[ca.SX] = []
+        self.energy_expr: Any = 0
+        self.net_time: list[ca.SX] = []
+        self.dctrl: Any = 0
+        self.arrival: Any = 0
+
+    def time_region(self) -> None:
+        """ZOH (instant actuators) or FOH (rate-limited actuators reach each command at the
+        end of its period, ramping from the previous one) over the time region."""
+        nm, s, v, u, T = self.nm, self.s, self.v, self.u, self.T
+        fixed, ratio = self.par["fixed"], self.par["ratio"][0]
+        start_trk, start_brk = self.par["start_trk"][0], self.par["start_brk"][0]
+        prev_net, prev_trk = start_trk - start_brk, start_trk
+        for j in range(self.n_cc):
+            fj = self.sign * u[j] + (-fixed[j] if self.free_traction else fixed[j])
+            trk = u[j] if self.free_traction else fixed[j]
+            self.net_time.append(fj)
+            f0, trk0 = (prev_net, prev_trk) if self.foh else (fj, trk)
+            self.eq.append(s[j + 1] - s[j] - 0.5 * (v[j] + v[j + 1]) * T)
+            self.eq.append(
+                v[j + 1]
+                - v[j]
+                - 0.5 * (nm.accel(v[j], s[j], f0, ratio, True) + nm.accel(v[j + 1], s[j + 1], fj, ratio, True)) * T
+            )
+            for vv in (v[j + 1],) if self.foh else (v[j], v[j + 1]):
+                self.ineq += nm.traction_cons(u[j], vv) if self.free_traction else nm.braking_cons(u[j], vv)
+            self.energy_expr = self.energy_expr + 0.5 * (trk0 * v[j] + trk * v[j + 1]) * T
+            prev_net, prev_trk = fj, trk
+
+    def tau_region(self) -> None:
+        """First-order hold on the signed force over the tau intervals."""
+        nm, s, v, F, h, n_cc = self.nm, self.s, self.v, self.F, self.h, self.n_cc
+        dtau, ratio = self.par["dtau"], self.par["ratio"][0]
+        for k in range(self.n_tau):
+            j = n_cc + k
+            dt = h * dtau[k]
+            self.eq.append(s[j + 1] - s[j] - 0.5 * (v[j] + v[j + 1]) * dt)
+            self.eq.append(
+                v[j + 1]
+                - v[j]
+                - 0.5 * (nm.accel(v[j], s[j], F[k], ratio) + nm.accel(v[j + 1], s[j + 1], F[k + 1], ratio)) * dt
+            )
+        for k in range(self.n_tau + 1):
+            self.ineq += nm.traction_cons(F[k], v[n_cc + k])
+            self.ineq += nm.braking_cons(-F[k], v[n_cc + k])
+
+    def speed_limits(self) -> None:
+        nm, s, v, vover = self.nm, self.s, self.v, self.vover
+        lim = [nm.limit(s[j]) - self.st.speed_margin_mps for j in range(self.n_nodes)]
+        for j in range(1, self.n_nodes):
+            self.ineq.append(v[j] - lim[j] - vover[j])
+            if nm.limit_changes:
+                # the train crosses a change of limit somewhere inside an interval: both of
+                # its node speeds keep both nodes' limits (a lower limit ahead holds from the
+                # interval's start, a higher one only from its end). The first tau interval
+                # was left out while the limits were hard (its start is committed); the plan
+                # then raised the speed 0.8 m/s across it before a limit ended
+                self.ineq += [v[j - 1] - lim[j] - vover[j], v[j] - lim[j - 1] - vover[j]]
+
+    def energy(self) -> None:
+        if not self.use_e:
+            return
+        e, F, v, n_cc, dtau = self.x[self.layout["e"]], self.F, self.v, self.n_cc, self.par["dtau"]
+        for k in range(self.n_tau + 1):
+            self.ineq += self.nm.energy_cons(F[k], v[n_cc + k], e[k])
+        for k in range(self.n_tau):
+            self.energy_expr = self.energy_expr + 0.5 * (e[k] + e[k + 1]) * self.h * dtau[k]
+
+    def rate_limits(self) -> None:
+        """The rate limits on the issued command sequences."""
+        mu = self.nm.mu
+        if mu is None:
+            return
+        u, F, T, h, dtau = self.u, self.F, self.T, self.h, self.par["dtau"]
+        last_free = self.par["last_free"][0]
+        if self.n_cc > 0:
+            self.ineq += [u[0] - last_free - mu * T, last_free - u[0] - mu * T]
+            for j in range(self.n_cc - 1):
+                self.ineq += [u[j + 1] - u[j] - mu * T, u[j] - u[j + 1] - mu * T]
+        # the tau region starts from the actuators' output at its first node
+        start = self.par["start_trk"][0] - self.par["start_brk"][0]
+        self.eq.append(F[0] - (self.net_time[-1] if self.n_cc > 0 else start))
+        for k in range(self.n_tau):
+            self.ineq += [F[k + 1] - F[k] - mu * h * dtau[k], F[k] - F[k + 1] - mu * h * dtau[k]]
+
+    def control_change(self) -> None:
+        """The change in control |dF/dt| (thesis Eq. 7.2.1.30)."""
+        if not self.use_d:
+            return
+        d, u, F, T, h, dtau, n_cc = (
+            self.x[self.layout["d"]],
+            self.u,
+            self.F,
+            self.T,
+            self.h,
+            self.par["dtau"],
+            self.n_cc,
+        )
+        sign = self.sign
+        for j in range(n_cc):
+            nxt = u[j + 1] if j + 1 < n_cc else sign * (F[0] - (self.net_time[j] - sign * u[j]))
+            self.ineq += [(nxt - u[j]) - d[j] * T, (u[j] - nxt) - d[j] * T]
+        for k in range(self.n_tau):
+            dk = d[n_cc + k] * h * dtau[k]
+            self.ineq += [(F[k + 1] - F[k]) - dk, (F[k] - F[k + 1]) - dk]
+        self.dctrl = ca.sum1(d)
+
+    def window_and_stop(self) -> None:
+        """The arrival window (soft), the stop (soft beyond what is possible) and the braking
+        reserves (slacks)."""
+        x, L, F, st, mu = self.x, self.layout, self.F, self.st, self.nm.mu
+        late, early = x[L["late"]][0], x[L["early"]][0]
+        self.arrival = self.par["t_pred"][0] + self.n_cc * self.T + self.h
+        self.ineq += [self.arrival - late - self.par["t_max"][0], self.par["t_min"][0] - self.arrival - early]
+        self.eq.append(self.s[self.n_nodes - 1] - self.nm.destination_m - x[L["over"]][0] + x[L["under"]][0])
+        res = x[L["res"]]
+        if st.braking_reserve > 0:  # braking beyond (1 - reserve) B_max goes into the slack
+            b_soft = (1.0 - st.braking_reserve) * self.nm.tr.max_braking_force_n
+            self.ineq += [-F[k] - b_soft - res[k] for k in range(self.n_tau + 1)]
+        rres = x[L["rres"]]
+        if rres.numel() > 0:  # braking rising faster than (1 - reserve) mu goes into the slack
+            assert mu is not None
+            eps = 1e-3 * self.nm.tr.max_braking_force_n
+            brk = [0.5 * (ca.sqrt(F[k] * F[k] + eps * eps) - F[k]) for k in range(self.n_tau + 1)]  # smooth max(-F, 0)
+            mu_soft = (1.0 - st.braking_rate_reserve) * mu
+            dtau = self.par["dtau"]
+            self.ineq += [brk[k + 1] - brk[k] - mu_soft * self.h * dtau[k] - rres[k] for k in range(self.n_tau)]
+
+    def objective(self) -> Any:
+        x, L, st, m = self.x, self.layout, self.st, self.m
+        w_late = st.lateness_weight
+        if w_late is None:
+            w_late = 1e3 * (st.w_t + st.w_e * m * self.nm.tr.traction.max_force_n * 30.0)
+        w_over = 1e3 * w_late  # a metre past the stop costs more than any lateness
+        obj = (
+            st.w_t * self.arrival
+            + st.w_e * m * self.energy_expr
+            + st.w_dctrl * m * self.dctrl
+            + w_late * (x[L["late"]][0] + x[L["early"]][0])
+            + w_over * (x[L["over"]][0] + x[L["under"]][0])
+            + w_over * ca.sum1(self.slack)  # (10 w_over: IPOPT's gradient scaling lost a stop by 0.3 m)
+        )
+        if st.braking_reserve > 0:
+            obj = obj + w_late * ca.sum1(x[L["res"]])
+        if x[L["rres"]].numel() > 0:
+            obj = obj + w_late * ca.sum1(x[L["rres"]])
+        return obj
+
+    def solver(self) -> Solver:
+        st = self.st
+        g = ca.vertcat(*self.eq, *self.ineq)
+        nlp = {"x": self.x, "p": self.p, "f": self.objective(), "g": g}
+        opts: dict[str, Any] = {
+            "ipopt.print_level": 0,
+            "print_time": False,
+            "ipopt.sb": "yes",
+            "ipopt.tol": st.tol,
+            "ipopt.acceptable_tol": 1e-4,
+            "ipopt.max_iter": st.max_iter,
+            "ipopt.max_wall_time": st.budget_s,
+            "ipopt.mu_strategy": "adaptive",
+            "ipopt.linear_solver": "mumps",
+            "ipopt.warm_start_init_point": "no",
+        }
+        solver = ca.nlpsol(f"train_nlp_{self.n_tau}", "ipopt", nlp, opts)
+        n_eq, n_in = len(self.eq), len(self.ineq)
+        lbg = np.concatenate((np.zeros(n_eq), np.full(n_in, -np.inf)))
+        return Solver(self.n_tau, solver, self.layout, self.params, self.nx, n_eq + n_in, lbg, np.zeros(n_eq + n_in))

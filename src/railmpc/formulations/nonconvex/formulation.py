@@ -1,0 +1,386 @@
+"""The nonconvex time / tau-domain EMPC of thesis Eq. (7.2.1), solved by IPOPT via CasADi.
+
+After prediction over the shorter delay, the horizon has two regions (thesis Fig. 7.1):
+
+* a **time region** of ``n_cc`` fixed steps of T_S, in which the longer-delay channel is
+  fixed to the commands already in its buffer and only the shorter-delay channel is free
+  (zero-order hold; trapezoidal dynamics, thesis Eqs. 8.2.1.1-2);
+* a **tau region** on [0, 1] with the free trip-time scale h: N intervals of h*dtau,
+  first-order hold on the force, trapezoidal dynamics (Eqs. 8.2.1.3-4).
+
+Traction and braking never act together. In the tau region the plan has a single signed
+force F (traction F > 0, braking F < 0), split after solving. The prototype found this
+the fastest and most reliable coupling; the exact complementarity u_trk u_brk = 0
+stalled IPOPT for up to 74 s in that prototype. In the time
+region the free channel's upper bound is 0 wherever the buffered command of the other
+channel is non-zero, so exclusivity is exact there too.
+
+Resistance uses a static-friction form ``A tanh(v / 0.05)`` so that a train at rest is
+not pulled backwards by the model. Grade and speed limits are smooth steps of position.
+The NLP is built once per size (number of tau intervals); a problem with fewer intervals
+than its size is solved with the spare intervals collapsed to zero length at the start
+of the tau region. Every re-solve is warm-started from the previous solution shifted in
+time (primal warm start).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from railmpc.delays import ChannelName
+from railmpc.formulations.base import PlanRequest, SolveResult, SolveStatus, TimePlan
+from railmpc.formulations.nonconvex.build import Solver, build_nlp
+from railmpc.formulations.nonconvex.model import NlpModel
+from railmpc.formulations.nonconvex.settings import SIZE_TIERS, FloatArray, NonconvexSettings
+from railmpc.track import Track
+from railmpc.train import Train
+
+
+@dataclass
+class _Warm:
+    t_nodes: FloatArray
+    s: FloatArray
+    v: FloatArray
+    force_t: FloatArray  # knots of the signed force
+    force: FloatArray
+    h: float
+    arrival: float
+
+
+@dataclass
+class NonconvexFormulation:
+    """Eq. (7.2.1) for one train, track, stop and delay split.
+
+    Args:
+        model: the controller's model of the train.
+        track: the track.
+        destination_m: the stop [m].
+        period_s: T_S [s].
+        n_cc: steps of the time region (longer minus shorter delay, in periods).
+        free_channel: the channel free in the time region (traction if braking has the
+            longer delay, else braking).
+        settings: weights, window and solver options.
+        min_tau_intervals: the floor on the number of tau intervals. The thesis uses one
+            per remaining milepost; near the stop that leaves a handful of first-order-hold
+            pieces for the whole braking manoeuvre, too coarse to represent ramp-off /
+            ramp-on / hold.
+    """
+
+    model: Train
+    track: Track
+    destination_m: float
+    period_s: float
+    n_cc: int
+    free_channel: ChannelName
+    settings: NonconvexSettings
+    _solvers: dict[int, Solver] = field(default_factory=dict)
+    _warm: _Warm | None = None
+    mass_ratio: float = 1.0  # planning mass / model mass (set_mass)
+    origin_m: float = 0.0  # where the section starts (the grade and limits before it are left out)
+    min_tau_intervals: int = 25
+    # the NLP works per kilogram of inertia (O(1) forces for IPOPT): forces in and out are
+    # scaled by 1 / _m and _m
+    _tr: Train = field(init=False)
+    _m: float = field(init=False)
+    _nm: NlpModel = field(init=False)
+
+    def __post_init__(self) -> None:
+        self.free_channel = ChannelName(self.free_channel)
+        self._tr = self.model.per_unit_mass()
+        self._m = self.model.inertial_mass_kg
+        self._nm = NlpModel(self._tr, self.track, self.origin_m, self.destination_m, self.settings)
+
+    def set_mass(self, mass_kg: float) -> None:
+        """Plan with this mass from now on (an online estimate): a parameter of the NLP."""
+        self.mass_ratio = mass_kg / self.model.mass_kg
+
+    def prepare(self, n_needed: int) -> Solver:
+        """The NLP for at least ``n_needed`` tau intervals (built on first use, per size tier)."""
+        tier = next((t for t in SIZE_TIERS if t >= n_needed), n_needed)
+        if tier not in self._solvers:
+            self._solvers[tier] = build_nlp(self._nm, self.n_cc, self.period_s, self.free_channel, self._m, tier)
+        return self._solvers[tier]
+
+    @property
+    def _mu(self) -> float | None:
+        return self._tr.command_rate_limit_n_per_s
+
+    # --------------------------------------------------------------------- solve
+    def solve(self, request: PlanRequest) -> SolveResult:
+        """Plan from the request's predicted state: over ``max(intervals_ahead,
+        min_tau_intervals)`` tau intervals, the slower channel's commands still on their
+        way fixed over the time region, the free channel's rate limit from its last
+        command, a rate-limited plan from the actuator outputs."""
+        r = request
+        n_tau = max(r.intervals_ahead, self.min_tau_intervals)
+        fixed = self._committed(r) if self.n_cc else np.zeros(0)
+        last = r.last_command
+        last_free = last.traction_n if self.free_channel is ChannelName.TRACTION else last.braking_n
+        start = (r.traction_applied_n, r.braking_applied_n)
+        return self._solve(r.t_s, r.s_m, r.v_mps, n_tau, fixed, last_free, start)
+
+    def _committed(self, request: PlanRequest) -> FloatArray:
+        """The slower channel's commands acting over the time region (each period's value
+        at its middle), from the delay lines as issued."""
+        acts = request.committed
+        out = np.zeros(self.n_cc)
+        if acts is None:
+            return out
+        ch = acts.braking if self.free_channel is ChannelName.TRACTION else acts.traction
+        pending = ch.pending()
+        for j in range(self.n_cc):
+            tj = request.t_s + (j + 0.5) * self.period_s
+            val = ch.target
+            for arrival, value in pending:
+                if arrival <= tj:
+                    val = value
+            out[j] = val
+        return out
+
+    def _solve(
+        self,
+        t0: float,
+        s0: float,
+        v0: float,
+        n_tau: int,
+        fixed: FloatArray,
+        last_free: float,
+        start_applied: tuple[float, float],
+    ) -> SolveResult:
+        """Plan from (t0 [s], s0 [m], v0 [m/s]) over ``n_tau`` tau intervals; ``fixed``: the
+        slower channel's commands over the time region [N]; ``last_free``: the free
+        channel's last command [N]; ``start_applied``: the actuator outputs at t0 [N]."""
+        wall0 = time.perf_counter()
+        k = 1.0 / self._m  # forces per kilogram of inertia inside the NLP
+        fixed = np.asarray(fixed, dtype=float) * k
+        last_free *= k
+        start_applied = (start_applied[0] * k, start_applied[1] * k)
+        if self.destination_m - s0 < 0.05:  # at (or predicted past) the stop: hold the brake
+            return SolveResult(SolveStatus.NOTHING_TO_PLAN, None, 0.0, 0.0, 0, math.nan)
+        n_tau = max(n_tau, 2)
+        sol = self.prepare(n_tau)
+        # the actuators cannot deliver more than the envelope at the start speed
+        cap0 = float(self._tr.max_traction(max(v0, 0.0))) * (1.0 - 1e-9)
+        start_applied = (min(start_applied[0], cap0), start_applied[1])
+        N = sol.n_tau
+        dtau = np.zeros(N)
+        dtau[N - n_tau :] = 1.0 / n_tau
+        st = self.settings
+        t_max = st.arrival_max_s if math.isfinite(st.arrival_max_s) else t0 + 1e6
+        p = sol.pack(
+            t_pred=t0,
+            fixed=fixed,
+            last_free=last_free,
+            dtau=dtau,
+            t_min=st.arrival_min_s,
+            t_max=t_max,
+            start_trk=start_applied[0],
+            start_brk=start_applied[1],
+            ratio=self.mass_ratio,
+        )
+        lbx, ubx, x0 = self._bounds_and_guess(sol, t0, s0, v0, fixed, dtau)
+        try:
+            res = sol.solver(x0=x0, p=p, lbx=lbx, ubx=ubx, lbg=sol.lbg, ubg=sol.ubg)
+        except RuntimeError:  # IPOPT refused the problem (e.g. an evaluation error)
+            wall = time.perf_counter() - wall0
+            return SolveResult(SolveStatus.FAILED, None, wall, wall, 0, math.nan)
+        stats = sol.solver.stats()
+        wall = time.perf_counter() - wall0
+        rs = stats.get("return_status", "")
+        iters = int(stats.get("iter_count", 0))
+        if rs in ("Solve_Succeeded",):
+            status = SolveStatus.OPTIMAL
+        elif rs in ("Solved_To_Acceptable_Level",):
+            status = SolveStatus.INACCURATE
+        elif "Infeasible" in rs:
+            status = SolveStatus.INFEASIBLE
+        else:
+            status = SolveStatus.FAILED
+        budget = rs in ("Maximum_WallTime_Exceeded", "Maximum_CpuTime_Exceeded")
+        if status not in (SolveStatus.OPTIMAL, SolveStatus.INACCURATE):
+            return SolveResult(status, None, wall, wall, iters, math.nan, budget_exceeded=budget)
+        xo = np.asarray(res["x"]).ravel()
+        plan = self._plan(sol, xo, t0, fixed, dtau, start_applied)
+        return SolveResult(status, plan, wall, wall, iters, float(res["f"]))
+
+    def _bounds_and_guess(
+        self, sol: Solver, t0: float, s0: float, v0: float, fixed: FloatArray, dtau: FloatArray
+    ) -> tuple[FloatArray, FloatArray, FloatArray]:
+        L, nx = sol.layout, sol.nx
+        n_cc, T, N = self.n_cc, self.period_s, sol.n_tau
+        tr = self._tr
+        lbx, ubx = np.full(nx, -np.inf), np.full(nx, np.inf)
+        lbx[L["h"]], ubx[L["h"]] = 1e-3, 1e5
+        lbx[L["s"]], ubx[L["s"]] = s0, self.destination_m + 1e3
+        lbx[L["v"]], ubx[L["v"]] = 0.0, np.inf
+        sS, vS = L["s"].start, L["v"].start
+        lbx[sS] = ubx[sS] = s0
+        lbx[vS] = ubx[vS] = v0
+        lbx[L["v"].stop - 1] = ubx[L["v"].stop - 1] = self.settings.final_speed_mps
+        cap = tr.traction.max_force_n
+        if n_cc:
+            hi = cap if self.free_channel is ChannelName.TRACTION else tr.max_braking_force_n
+            ub_u = np.where(np.asarray(fixed) > 1e-9, 0.0, hi)  # never both channels at once
+            lbx[L["u"]], ubx[L["u"]] = 0.0, ub_u
+        lbx[L["F"]], ubx[L["F"]] = -tr.max_braking_force_n, cap
+        lbx[L["e"]] = 0.0 if self.settings.energy_at != "pantograph" else -np.inf
+        lbx[L["d"]] = 0.0
+        lbx[L["late"]] = lbx[L["early"]] = lbx[L["over"]] = lbx[L["under"]] = lbx[L["vover"]] = 0.0
+        # the speed slacks are free only near a limit (within 0.5 m/s of the lowest one the
+        # train meets in the time region and 10 s after it); elsewhere they are fixed at 0 and
+        # IPOPT drops them: free everywhere they moved a planner's energy by 0.6 %
+        reach = s0 + v0 * (self.n_cc * self.period_s + 10.0)
+        low = float(self.track.speed_limit.minimum(np.array([s0]), np.array([reach]))[0])
+        if v0 < low - self.settings.speed_margin_mps - 0.5:
+            ubx[L["vover"]] = 0.0
+        lbx[L["res"]] = 0.0
+        lbx[L["rres"]] = 0.0
+        # --- initial guess: the previous plan shifted in time, or a trapezoid profile
+        t_nodes = np.concatenate((t0 + T * np.arange(n_cc + 1), np.zeros(N)))
+        w = self._warm
+        x0 = np.zeros(nx)
+        if w is not None and w.arrival > t0 + n_cc * T + 1.0:
+            h = w.arrival - (t0 + n_cc * T)
+        else:
+            h = max(1.5 * (self.destination_m - s0) / max(v0, 5.0) + 20.0, 10.0)
+            w = None
+        tq = t0 + n_cc * T
+        t_nodes[n_cc + 1 :] = tq + h * np.cumsum(dtau)
+        x0[L["h"]] = h
+        if w is not None:
+            x0[L["s"]] = np.interp(t_nodes, w.t_nodes, w.s)
+            x0[L["v"]] = np.interp(t_nodes, w.t_nodes, w.v)
+            x0[L["F"]] = np.interp(t_nodes[n_cc:], w.force_t, w.force)
+        else:
+            frac = (t_nodes - t0) / max(t_nodes[-1] - t0, 1e-9)
+            x0[L["s"]] = s0 + (self.destination_m - s0) * frac
+            vpk = 1.5 * (self.destination_m - s0) / h
+            x0[L["v"]] = np.minimum(vpk, np.minimum(v0 + 1.0 * (t_nodes - t0), 1.0 * (t_nodes[-1] - t_nodes)))
+            x0[L["F"]] = 0.0
+        x0[sS], x0[vS] = s0, v0
+        x0[L["s"].stop - 1], x0[L["v"].stop - 1] = self.destination_m, self.settings.final_speed_mps
+        if n_cc:
+            x0[L["u"]] = (
+                np.clip(x0[L["F"]][0], 0, None) * (ubx[L["u"]] > 0)
+                if self.free_channel is ChannelName.TRACTION
+                else 0.0
+            )
+        x0[L["e"]] = np.maximum(x0[L["F"]] * x0[L["v"]][n_cc:], 0.0) if L["e"].stop > L["e"].start else x0[L["e"]]
+        return lbx, ubx, x0
+
+    @property
+    def first_order_hold(self) -> bool:
+        """True when the actuators are rate-limited: the applied force ramps linearly from
+        one command to the next, reaching each at the end of its period."""
+        return self._mu is not None
+
+    def _plan(
+        self,
+        sol: Solver,
+        xo: FloatArray,
+        t0: float,
+        fixed: FloatArray,
+        dtau: FloatArray,
+        start_applied: tuple[float, float],
+    ) -> TimePlan:
+        L = sol.layout
+        n_cc, T = self.n_cc, self.period_s
+        h = float(xo[L["h"]][0])
+        s, v, F = xo[L["s"]], xo[L["v"]], xo[L["F"]]
+        u = xo[L["u"]]
+        tq = t0 + n_cc * T
+        t_tau = tq + h * np.concatenate(([0.0], np.cumsum(dtau)))
+        t_nodes = np.concatenate((t0 + T * np.arange(n_cc), t_tau))
+        # knots: ZOH steps in the time region (a jump at each step), then FOH in tau
+        kt: list[float] = []
+        ktrk: list[float] = []
+        kbrk: list[float] = []
+        foh = self.first_order_hold
+        if foh:
+            kt, ktrk, kbrk = [t0], [start_applied[0]], [start_applied[1]]
+        for j in range(n_cc):
+            trk = u[j] if self.free_channel is ChannelName.TRACTION else fixed[j]
+            brk = fixed[j] if self.free_channel is ChannelName.TRACTION else u[j]
+            if foh:  # the applied force reaches each command at the end of its period
+                kt.append(t0 + (j + 1) * T)
+                ktrk.append(trk)
+                kbrk.append(brk)
+            else:  # held over the period
+                kt += [t0 + j * T, t0 + (j + 1) * T]
+                ktrk += [trk, trk]
+                kbrk += [brk, brk]
+        keep = np.concatenate(([True], dtau > 0))  # drop collapsed tau nodes
+        if foh and kt:
+            keep[0] = False  # tau node 0 is the time region's last knot (continuity)
+        tk, fk = t_tau[keep], F[keep]
+        if foh:  # the signed force is linear between knots: a knot where it crosses zero
+            cross = np.flatnonzero(fk[:-1] * fk[1:] < 0.0)
+            tc = tk[cross] + (tk[cross + 1] - tk[cross]) * fk[cross] / (fk[cross] - fk[cross + 1])
+            tk = np.insert(tk, cross + 1, tc)
+            fk = np.insert(fk, cross + 1, 0.0)
+        kt += list(tk)
+        ktrk += list(np.maximum(fk, 0.0))
+        kbrk += list(np.maximum(-fk, 0.0))
+        keep[0] = True
+        self._warm = _Warm(
+            t_nodes=t_nodes[np.concatenate((np.ones(n_cc, bool), keep))],
+            s=s[np.concatenate((np.ones(n_cc, bool), keep))],
+            v=v[np.concatenate((np.ones(n_cc, bool), keep))],
+            force_t=t_tau[keep],
+            force=F[keep],
+            h=h,
+            arrival=float(t_tau[-1]),
+        )
+        late = float(xo[L["late"]][0])
+        m = self._m  # back to newtons
+        return TimePlan(
+            np.asarray(kt),
+            m * np.asarray(ktrk),
+            m * np.asarray(kbrk),
+            self._warm.t_nodes,
+            self._warm.s,
+            self._warm.v,
+            late,
+        )
+
+    def reset_warm_start(self) -> None:
+        self._warm = None
+
+    def set_initial_guess(self, t_s: FloatArray, s_m: FloatArray, v_mps: FloatArray) -> None:
+        """Start the next solve from this (t, s, v) trajectory with zero force (an open-loop
+        plan's guess, e.g. the max-effort envelope slowed down to the running time)."""
+        t, s, v = (np.asarray(x, dtype=float) for x in (t_s, s_m, v_mps))
+        self._warm = _Warm(t, s, v, t, np.zeros(t.size), float(t[-1] - t[0]), float(t[-1]))
+
+
+@dataclass
+class ByBrakingMode:
+    """Mode-dependent delays: the problem whose time region is the braking delay of the
+    mode the train is in, chosen at each re-solve (braking from traction takes longer than
+    braking from coasting)."""
+
+    from_coasting: NonconvexFormulation
+    from_traction: NonconvexFormulation
+
+    @property
+    def model(self) -> Train:
+        return self.from_coasting.model
+
+    @property
+    def first_order_hold(self) -> bool:
+        return self.from_coasting.first_order_hold
+
+    def chosen(self, request: PlanRequest) -> NonconvexFormulation:
+        long = request.braking_delay_s > self.from_coasting.model.braking_delay_s + 1e-9
+        return self.from_traction if long else self.from_coasting
+
+    def solve(self, request: PlanRequest) -> SolveResult:
+        return self.chosen(request).solve(request)
+
+    def set_mass(self, mass_kg: float) -> None:
+        self.from_coasting.set_mass(mass_kg)
+        self.from_traction.set_mass(mass_kg)

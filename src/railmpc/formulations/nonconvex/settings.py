@@ -1,0 +1,55 @@
+"""The nonconvex problem's settings and constants."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+FloatArray = NDArray[np.float64]
+
+STATIC_FRICTION_SPEED_MPS = 0.05
+BRAKE_FADE_SPEED_MPS = 0.005  # braking fades out below about this speed (cannot reverse a train)
+MANY_CHANGES = 12  # more gradient changes in a section than this: a table look-up, not tanh steps
+MANY_LIMIT_CHANGES = 60  # (the limit's kinks made IPOPT fail 24 of 216 re-solves on Fribourg-Bern)
+SIZE_TIERS = (3, 6, 10, 15, 25, 35, 50, 75, 100, 150, 200, 300, 400, 600, 800, 1200, 1600)
+
+
+@dataclass(frozen=True)
+class NonconvexSettings:
+    """Args:
+    w_t: weight on the arrival time [1/s] (thesis w_t).
+    w_e: weight on the traction energy at the wheel [1/J] (thesis w_e).
+    w_dctrl: weight on sum |dF/dt| over the plan (thesis w_dctrl, Eq. 7.2.1.29-30).
+    arrival_min_s, arrival_max_s: the arrival window [s] (soft, as in the convex case).
+    lateness_weight: cost per second outside the window; None = 1000 (w_t + w_e * P_max).
+    tol: IPOPT's tolerance.
+    budget_s: wall-clock limit of one solve [s] (IPOPT max_wall_time).
+    max_iter: IPOPT's iteration limit.
+    braking_reserve: a share of the braking limit the plan keeps in hand: braking beyond
+        (1 - reserve) B_max costs (a slack per tau node, weighted like lateness), so the
+        plan brakes short of the limit and the re-plans can brake harder when noise or a
+        model error leaves the train behind its plan. 0: the thesis's hard limit only.
+    braking_rate_reserve: the same for the braking rate limit: braking that rises faster
+        than (1 - reserve) times the rate limit costs (a slack per tau interval). With a
+        slow rate limit a plan's braking is mostly its ramp, so a reserve on the level
+        alone leaves the re-plans little to add; one on the ramp lets them brake harder
+        from the start of the braking. 0: the rate limit only.
+    """
+
+    w_t: float = 1.0
+    w_e: float = 0.0
+    w_dctrl: float = 0.0
+    arrival_min_s: float = 0.0
+    arrival_max_s: float = math.inf
+    lateness_weight: float | None = None
+    tol: float = 1e-6
+    budget_s: float = 2.0
+    max_iter: int = 500
+    braking_reserve: float = 0.0
+    braking_rate_reserve: float = 0.0
+    energy_at: str = "wheel"  # "pantograph": traction / eta_trk, regeneration credited at eta_reg
+    final_speed_mps: float = 0.0
+    speed_margin_mps: float = 0.0  # the plans keep this far below every speed limit
