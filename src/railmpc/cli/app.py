@@ -1,0 +1,86 @@
+"""The ``railmpc`` command's Typer app, its consoles and the helpers every command uses."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+from rich.console import Console
+from rich.markup import escape
+from rich.progress import (
+    BarColumn,
+    MofNCompleteColumn,
+    Progress,
+    TextColumn,
+    TimeElapsedColumn,
+    TimeRemainingColumn,
+)
+
+from railmpc.scenario import ScenarioError, load_scenario
+from railmpc.scenario.schema import ScenarioSpec
+
+app = typer.Typer(
+    add_completion=False,
+    no_args_is_help=True,
+    help="Delay-compensating economic MPC for commuter trains.",
+    pretty_exceptions_enable=False,
+    rich_markup_mode=None,  # help texts are plain: "[m/s]" and "[default: ...]" are text, not markup
+)
+err = Console(stderr=True)
+out = Console()
+
+
+def fail(message: str) -> typer.Exit:
+    err.print(f"[bold red]error:[/] {message}", highlight=False, soft_wrap=True)
+    return typer.Exit(code=2)
+
+
+def check_out(target: Path, writes: tuple[str, ...] = (), force: bool = False, whole: str | None = None) -> None:
+    """Refuse an output place that cannot or must not be written, before any work."""
+    from railmpc.outputs import OutputError, check_output_place
+
+    try:
+        check_output_place(target, writes, force=force, replaces_folder_of=whole)
+    except OutputError as e:
+        raise fail(str(e)) from None
+
+
+def counting_progress() -> Progress:
+    """A progress bar of counted work (runs, cases) with its rate of completion: done/total,
+    a free info field, elapsed and remaining time; on stderr, off when it is no terminal."""
+    return Progress(
+        TextColumn("[bold]{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TextColumn("{task.fields[info]}"),
+        TimeElapsedColumn(),
+        TimeRemainingColumn(),
+        console=err,
+        disable=not err.is_terminal,
+    )
+
+
+def load(scenario: str, closed_loop: bool = True) -> ScenarioSpec:
+    try:
+        spec = load_scenario(scenario, closed_loop=closed_loop)
+    except ScenarioError as e:
+        raise fail(str(e)) from None
+    model_notes(spec)
+    return spec
+
+
+def size_warnings(spec: ScenarioSpec) -> None:
+    from railmpc.scenario.loader import size_warnings
+
+    for w in size_warnings(spec):
+        err.print(f"[bold yellow]warning:[/] {escape(w)}", highlight=False, soft_wrap=True)
+
+
+def model_notes(spec: ScenarioSpec) -> None:
+    """Say what the scenario describes that the model leaves out."""
+    if spec.track.tunnels and spec.train.tunnel_resistance:
+        err.print(
+            f"[yellow]note:[/] the track has {len(spec.track.tunnels)} tunnels; their extra resistance "
+            "(the train's tunnel resistance) is not modelled",
+            highlight=False,
+        )

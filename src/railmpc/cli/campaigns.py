@@ -1,0 +1,165 @@
+"""``railmpc montecarlo`` and ``railmpc sweep``: many runs on the local cores or a Dask cluster."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.markup import escape
+from rich.table import Table
+
+from railmpc.cli.app import app, check_out, counting_progress, err, fail, out
+from railmpc.scenario import ScenarioError, load_scenario
+
+
+@app.command("montecarlo")
+def montecarlo_cmd(
+    scenario: Annotated[str, typer.Argument(help="A scenario TOML file or a built-in name.")],
+    seeds: Annotated[int, typer.Option("--seeds", min=1, max=100000, help="Number of seeds (runs).")] = 20,
+    out_dir: Annotated[
+        Path | None, typer.Option("--out", help="Output folder [default: railmpc-out/montecarlo/NAME].")
+    ] = None,
+    jobs: Annotated[int | None, typer.Option("--jobs", min=1, help="Worker processes [default: the cores].")] = None,
+    seed0: Annotated[int, typer.Option("--seed0", min=0, help="The first seed.")] = 0,
+    force: Annotated[
+        bool, typer.Option("--force", help="Replace files in the output folder that railmpc did not write.")
+    ] = False,
+) -> None:
+    """Run one scenario over many noise seeds in parallel; write runs.csv (a row per run,
+    errors included), summary.json (mean, median, p95, max of each metric; the share of
+    stops within +-0.3 / 0.5 / 1 m) and stop_errors.png.
+
+    Exit codes: 0 every run finished, 1 some run raised (its row has the error), 2 bad input.
+    """
+    from railmpc.montecarlo import run_campaign
+
+    if out_dir is not None:
+        check_out(out_dir)
+    try:
+        spec = load_scenario(scenario)
+    except ScenarioError as e:
+        raise fail(str(e)) from None
+    if spec.schedule.is_journey:
+        raise fail(f"{scenario}: montecarlo runs single trips; this schedule is a journey of several sections")
+    target = out_dir if out_dir is not None else Path("railmpc-out") / "montecarlo" / spec.name
+    from railmpc.montecarlo import MONTECARLO_FILES
+
+    check_out(target, MONTECARLO_FILES, force)
+    with counting_progress() as bar:
+        task = bar.add_task(spec.name, total=seeds, info="")
+        within = [0, 0]
+
+        def done(row: dict[str, object]) -> None:
+            e = row.get("stop_error_m")
+            if isinstance(e, float):
+                within[0] += abs(e) <= 0.3
+                within[1] += 1
+            bar.update(task, advance=1, info=f"{within[0]}/{within[1]} within ±0.3 m")
+
+        campaign = run_campaign(spec, seeds, target, jobs=jobs, seed0=seed0, on_done=done)
+    stats = campaign.summary["metrics"].get("stop_error_m", {})
+    table = Table(title=escape(f"{spec.name}: {seeds} seeds"), title_justify="left")
+    for col in ("metric", "mean", "median", "p95", "max"):
+        table.add_column(col, justify="left" if col == "metric" else "right")
+    for name, st in campaign.summary["metrics"].items():
+        table.add_row(escape(name), *(f"{st[k]:.4g}" for k in ("mean", "median", "p95", "max")))
+    out.print(table)
+    if stats:
+        out.print(
+            f"stops within ±0.3 m: {stats['within_0.3_m']:.0%}, ±0.5 m: {stats['within_0.5_m']:.0%}, "
+            f"±1 m: {stats['within_1.0_m']:.0%}; |stop error| p95 {stats['abs_p95']:.3f} m, "
+            f"max {stats['abs_max']:.3f} m",
+            highlight=False,
+        )
+    crept, first = campaign.summary["runs_that_crept"], campaign.summary["metrics"].get("first_stop_error_m", {})
+    if crept and first:
+        out.print(
+            f"{crept} of {seeds} runs crept on after stopping short (first stops within ±0.3 m: "
+            f"{first['within_0.3_m']:.0%})",
+            highlight=False,
+        )
+    out.print(f"wrote {target / 'runs.csv'}, {target / 'summary.json'}, {target / 'stop_errors.png'}", highlight=False)
+    gave_up = campaign.summary["runs_left_short"]
+    if gave_up:
+        seeds_short = ", ".join(str(s) for s in gave_up)
+        err.print(
+            f"[bold yellow]warning:[/] {len(gave_up)} run(s) left short with no creep to take them to the stop "
+            f"(seeds {seeds_short})",
+            highlight=False,
+        )
+    errors = campaign.summary["errors"]
+    if errors:
+        err.print(f"[bold yellow]warning:[/] {len(errors)} run(s) raised; see the error column of runs.csv")
+        raise typer.Exit(code=1)
+
+
+@app.command("sweep")
+def sweep_cmd(
+    sweep_file: Annotated[Path, typer.Argument(help="A sweep file (TOML): base scenario, grid, seeds.")],
+    out_dir: Annotated[
+        Path | None, typer.Option("--out", help="Output folder [default: railmpc-out/sweep/NAME].")
+    ] = None,
+    jobs: Annotated[int | None, typer.Option("--jobs", min=1, help="Worker processes [default: the cores].")] = None,
+    scheduler: Annotated[
+        str | None,
+        typer.Option("--scheduler", help="A Dask scheduler address (tcp://host:8786), or local:N for a LocalCluster."),
+    ] = None,
+    force: Annotated[
+        bool, typer.Option("--force", help="Replace files in the output folder that railmpc did not write.")
+    ] = False,
+) -> None:
+    """Run a parameter sweep: every combination of the grid, every seed; one row per run in
+    results.parquet, written as runs finish. Running it again skips the runs already done.
+    By default on a local process pool; with --scheduler on a Dask distributed cluster."""
+    from railmpc.sweep import SWEEP_FILES, check_scheduler, dask_rows, expand, load_sweep, run_sweep
+
+    if not sweep_file.is_file():
+        raise fail(f"{sweep_file}: no such file")
+    if out_dir is not None:
+        check_out(out_dir)
+    try:
+        sweep, base = load_sweep(sweep_file)
+        runs = expand(sweep, base, str(sweep_file))
+    except ScenarioError as e:
+        raise fail(str(e)) from None
+    target = out_dir if out_dir is not None else Path("railmpc-out") / "sweep" / sweep_file.stem
+    check_out(target, SWEEP_FILES, force)
+    try:
+        engine = None if scheduler is None else dask_rows(check_scheduler(scheduler))
+    except ScenarioError as e:
+        raise fail(str(e)) from None
+    with counting_progress() as bar:
+        task = bar.add_task(sweep_file.stem, total=len(runs), info="")
+        errors = 0
+
+        import time
+
+        t_start, finished = time.perf_counter(), 0
+
+        def done(row: dict[str, object]) -> None:
+            nonlocal errors, finished
+            errors += row.get("status") == "error"
+            finished += 1
+            rate = 60.0 * finished / max(time.perf_counter() - t_start, 1e-9)
+            bar.update(task, advance=1, info=f"{rate:.1f} runs/min" + (f", {errors} errors" if errors else ""))
+
+        def start(skipped: int) -> None:
+            # the bar counts this call's runs only: runs already done would make the rate, and
+            # so the time remaining, look far better than it is
+            bar.update(task, total=len(runs) - skipped, info=f"{skipped} already done" if skipped else "")
+
+        result = run_sweep(runs, target, jobs, on_done=done, rows_of=engine, on_start=start)
+        bar.update(task, completed=result.ran)
+    from railmpc.report.sweep import write_summary
+
+    paths = [target / "results.parquet", *write_summary(result.rows, sweep.grid, sweep_file.stem, target)]
+    out.print(
+        f"{len(runs)} runs ({result.ran} run now, {result.skipped} already done); "
+        f"wrote {', '.join(str(p) for p in paths)}",
+        highlight=False,
+    )
+    failed = [r for r in result.rows if r.get("status") == "error"]
+    if failed:
+        err.print(f"[bold yellow]warning:[/] {len(failed)} runs raised; their errors are in results.parquet")
+        raise typer.Exit(code=1)

@@ -1,0 +1,155 @@
+"""``railmpc runtime`` and ``railmpc plan``: open-loop work, no plant."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.markup import escape
+from rich.table import Table
+
+from railmpc.cli.app import app, check_out, err, fail, load, out
+from railmpc.plain import json_text
+
+
+@app.command("runtime")
+def runtime_cmd(
+    scenario: Annotated[str, typer.Argument(help="A scenario TOML file or a built-in name.")],
+    out_dir: Annotated[
+        Path | None, typer.Option("--out", help="Output folder [default: railmpc-out/NAME/runtime].")
+    ] = None,
+    as_json: Annotated[bool, typer.Option("--json", help="Print the result as JSON on stdout.")] = False,
+    no_figures: Annotated[bool, typer.Option("--no-figures", help="Skip the PNG figure.")] = False,
+    force: Annotated[
+        bool, typer.Option("--force", help="Replace files in the output folder that railmpc did not write.")
+    ] = False,
+) -> None:
+    """The minimum running time of every section by the max-effort envelope (full traction
+    forwards, full braking backwards from every stop and lower limit): no optimiser, the
+    calculation of running-time tools such as OSRD and TrainRuns.jl."""
+    from railmpc.planning.api import RUNTIME_FILES, min_running_times, write_runtime
+
+    if out_dir is not None:
+        check_out(out_dir)
+    spec = load(scenario, closed_loop=False)
+    target = out_dir or Path("railmpc-out") / spec.name / "runtime"
+    check_out(target, RUNTIME_FILES, force)
+    try:
+        report = min_running_times(spec)
+    except ValueError as e:
+        raise fail(f"{scenario}: {e}") from None
+    paths = write_runtime(report, target, figures=not no_figures)
+    if as_json:
+        out.print_json(json_text(report.to_dict()))
+        return
+    table = Table(title=f"{spec.name}: minimum running time (max-effort envelope)")
+    for col in ("section", "from [m]", "to [m]", "min running time [s]", "scheduled [s]", "top speed [km/h]"):
+        table.add_column(escape(col), justify="right")
+    for i, (sec, env) in enumerate(report.sections, start=1):
+        allowed = f"{sec.allowance_s:.1f}" if math.isfinite(sec.allowance_s) else "-"
+        table.add_row(
+            str(i), f"{sec.from_m:.1f}", f"{sec.to_m:.1f}", f"{env.running_time_s:.1f}", allowed,
+            f"{env.v_mps.max() * 3.6:.1f}",
+        )  # fmt: skip
+    table.add_row("total", "", "", f"{report.total_s:.1f}", "", "")
+    out.print(table)
+    out.print(f"wrote {', '.join(str(p) for p in paths)}", highlight=False, soft_wrap=True)
+
+
+@app.command("plan")
+def plan_cmd(
+    scenario: Annotated[str, typer.Argument(help="A scenario TOML file or a built-in name.")],
+    formulation: Annotated[str, typer.Option("--formulation", help="convex (SOCP) or nonconvex (NLP).")] = "convex",
+    objective: Annotated[
+        str | None,
+        typer.Option(
+            "--objective", help="min-time, min-energy or mixed [default: min-energy if the scenario's w_e > 0]."
+        ),
+    ] = None,
+    running_time: Annotated[
+        float | None,
+        typer.Option("--running-time", help="Running time of each section [s] [default: the schedule's]."),
+    ] = None,
+    energy_weight: Annotated[
+        float, typer.Option("--energy-weight", help="mixed: seconds one kWh at the pantograph is worth.")
+    ] = 60.0,
+    intervals: Annotated[int, typer.Option("--intervals", min=10, max=20000, help="N, intervals per section.")] = 300,
+    v_start: Annotated[float, typer.Option("--v-start", min=0.0, help="Speed at the start [m/s].")] = 0.0,
+    v_end: Annotated[float, typer.Option("--v-end", min=0.0, help="Speed at the end [m/s].")] = 0.0,
+    out_dir: Annotated[
+        Path | None, typer.Option("--out", help="Output folder [default: railmpc-out/NAME/plan].")
+    ] = None,
+    as_json: Annotated[bool, typer.Option("--json", help="Print the result as JSON on stdout.")] = False,
+    no_figures: Annotated[bool, typer.Option("--no-figures", help="Skip the PNG figure.")] = False,
+    force: Annotated[
+        bool, typer.Option("--force", help="Replace files in the output folder that railmpc did not write.")
+    ] = False,
+) -> None:
+    """The optimal open-loop trajectory of every section (no plant, no delays): profile CSV,
+    energy (wheel and pantograph), trip time and a figure of the line."""
+    from railmpc.planning.api import PLAN_FILES, plan_scenario, write_plan
+    from railmpc.planning.planner import Objective, PlanError
+
+    if out_dir is not None:
+        check_out(out_dir)
+    spec = load(scenario, closed_loop=False)
+    if formulation not in ("convex", "nonconvex"):
+        raise fail(f"--formulation: {formulation!r} is neither convex nor nonconvex")
+    choices = [o.value for o in Objective]
+    if objective is not None and objective not in choices:
+        raise fail(f"--objective: {objective!r} is none of {', '.join(choices)}")
+    obj = (
+        Objective(objective) if objective else (Objective.MIN_ENERGY if spec.controller.w_e > 0 else Objective.MIN_TIME)
+    )
+    if running_time is not None and running_time <= 0:
+        raise fail(f"--running-time: {running_time:g} s must be positive")
+    target = out_dir or Path("railmpc-out") / spec.name / "plan"
+    check_out(target, PLAN_FILES, force)
+    try:
+        report = plan_scenario(spec, formulation, obj, running_time, energy_weight, intervals, v_start, v_end)
+    except PlanError as e:
+        raise fail(f"{scenario}: {e}") from None
+    paths = write_plan(report, target, figures=not no_figures)
+    late = [p for p in report.sections if p.late_s > 0.05]
+    if as_json:
+        out.print_json(json_text(report.to_dict()))
+    else:
+        table = Table(title=f"{spec.name}: {formulation} plan, {obj.value}")
+        for col in (
+            "section",
+            "from [m]",
+            "to [m]",
+            "time [s]",
+            "limit [s]",
+            "wheel [MJ]",
+            "pantograph [kWh]",
+            "solve [s]",
+        ):
+            table.add_column(escape(col), justify="right")
+        for i, p in enumerate(report.sections, start=1):
+            lim = p.request.running_time_s
+            table.add_row(
+                str(i), f"{p.request.from_m:.1f}", f"{p.request.to_m:.1f}", f"{p.trip_time_s:.1f}",
+                "-" if lim is None or obj is Objective.MIN_TIME else f"{lim:.1f}", f"{p.energy_j / 1e6:.2f}",
+                f"{p.energy_kwh:.2f}", f"{p.build_s + p.solve_s:.2f}",
+            )  # fmt: skip
+        table.add_row(
+            "total",
+            "",
+            "",
+            f"{report.trip_time_s:.1f}",
+            "",
+            f"{report.energy_j / 1e6:.2f}",
+            f"{report.energy_kwh:.2f}",
+            "",
+        )
+        out.print(table)
+        out.print(f"wrote {', '.join(str(p) for p in paths)}", highlight=False, soft_wrap=True)
+    for p in late:
+        err.print(
+            f"[bold yellow]warning:[/] section {p.request.from_m:g}-{p.request.to_m:g} m cannot be run in "
+            f"{p.request.running_time_s:g} s: the plan is {p.late_s:.1f} s late",
+            highlight=False,
+        )
