@@ -85,7 +85,7 @@ def test_only_selects_by_pattern_and_an_empty_selection_is_refused(tmp_path: Pat
 def test_the_24_thesis_cases_carry_their_figures_and_numbers() -> None:
     """Every case the thesis ran (a built-in with a reference and not our variant) has its
     figure number; Figs. 8.1-8.47 in steps of two, one per closed-loop response."""
-    cases = [rp._case(load_scenario(n)) for n in rp.thesis_cases()]
+    cases = [rp.case_of(load_scenario(n)) for n in rp.thesis_cases()]
     thesis = [c for c in cases if not c.ours_only]
     assert len(thesis) == 24
     assert sorted(int(str(c.figure).split(".")[1]) for c in thesis) == list(range(1, 48, 2))
@@ -103,7 +103,7 @@ def _kpi(**kw: Any) -> dict[str, Any]:
 
 
 def test_the_row_checks_follow_the_figures_set_for_each_row() -> None:
-    cases = {n: rp._case(load_scenario(n)) for n in rp.thesis_cases()}
+    cases = {n: rp.case_of(load_scenario(n)) for n in rp.thesis_cases()}
     clean_energy = cases["thesis-tp2-min-energy-short"]
     assert rp.requirements(clean_energy, _kpi())[0] == "pass"
     assert rp.requirements(clean_energy, _kpi(stop_error_m=-0.31))[0] == "FAIL"

@@ -22,14 +22,14 @@ from typing import Any
 
 from railmpc.montecarlo import pool_rows, run_campaign
 from railmpc.outputs import check_output_place, current_umask, record_outputs
+from railmpc.report.page import write_report
 from railmpc.report.reproduce import (
     KPI_FIELDS,
     REPRODUCE_COMMAND,
     ReproduceError,
     Reproduction,
-    _case,
+    case_of,
     thesis_cases,
-    write_report,
 )
 from railmpc.scenario import load_scenario
 
@@ -94,7 +94,7 @@ def reproduce(
     """
     t0 = time.perf_counter()
     check_output_place(out_dir, force=force, replaces_folder_of=REPRODUCE_COMMAND)
-    cases = [_case(load_scenario(n)) for n in names]
+    cases = [case_of(load_scenario(n)) for n in names]
     jobs = max(1, min(jobs or os.cpu_count() or 1, len(names)))
     out_dir = Path(out_dir)
     out_dir.parent.mkdir(parents=True, exist_ok=True)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 import typer
 from rich.markup import escape
@@ -12,6 +12,10 @@ from rich.table import Table
 
 from railmpc.cli.app import app, check_out, err, fail, load, out
 from railmpc.plain import json_text
+
+if TYPE_CHECKING:
+    from railmpc.planning.api import PlanReport
+    from railmpc.planning.planner import Objective
 
 
 @app.command("runtime")
@@ -116,35 +120,7 @@ def plan_cmd(
     if as_json:
         out.print_json(json_text(report.to_dict()))
     else:
-        table = Table(title=f"{spec.name}: {formulation} plan, {obj.value}")
-        for col in (
-            "section",
-            "from [m]",
-            "to [m]",
-            "time [s]",
-            "limit [s]",
-            "wheel [MJ]",
-            "pantograph [kWh]",
-            "solve [s]",
-        ):
-            table.add_column(escape(col), justify="right")
-        for i, p in enumerate(report.sections, start=1):
-            lim = p.request.running_time_s
-            table.add_row(
-                str(i), f"{p.request.from_m:.1f}", f"{p.request.to_m:.1f}", f"{p.trip_time_s:.1f}",
-                "-" if lim is None or obj is Objective.MIN_TIME else f"{lim:.1f}", f"{p.energy_j / 1e6:.2f}",
-                f"{p.energy_kwh:.2f}", f"{p.build_s + p.solve_s:.2f}",
-            )  # fmt: skip
-        table.add_row(
-            "total",
-            "",
-            "",
-            f"{report.trip_time_s:.1f}",
-            "",
-            f"{report.energy_j / 1e6:.2f}",
-            f"{report.energy_kwh:.2f}",
-            "",
-        )
+        table = _plan_table(report, f"{spec.name}: {formulation} plan, {obj.value}", obj)
         out.print(table)
         out.print(f"wrote {', '.join(str(p) for p in paths)}", highlight=False, soft_wrap=True)
     for p in late:
@@ -153,3 +129,39 @@ def plan_cmd(
             f"{p.request.running_time_s:g} s: the plan is {p.late_s:.1f} s late",
             highlight=False,
         )
+
+
+def _plan_table(report: PlanReport, title: str, obj: Objective) -> Table:
+    """Time, energy and solve time of each planned section, and the totals."""
+    from railmpc.planning.planner import Objective
+
+    table = Table(title=title)
+    for col in (
+        "section",
+        "from [m]",
+        "to [m]",
+        "time [s]",
+        "limit [s]",
+        "wheel [MJ]",
+        "pantograph [kWh]",
+        "solve [s]",
+    ):
+        table.add_column(escape(col), justify="right")
+    for i, p in enumerate(report.sections, start=1):
+        lim = p.request.running_time_s
+        table.add_row(
+            str(i), f"{p.request.from_m:.1f}", f"{p.request.to_m:.1f}", f"{p.trip_time_s:.1f}",
+            "-" if lim is None or obj is Objective.MIN_TIME else f"{lim:.1f}", f"{p.energy_j / 1e6:.2f}",
+            f"{p.energy_kwh:.2f}", f"{p.build_s + p.solve_s:.2f}",
+        )  # fmt: skip
+    table.add_row(
+        "total",
+        "",
+        "",
+        f"{report.trip_time_s:.1f}",
+        "",
+        f"{report.energy_j / 1e6:.2f}",
+        f"{report.energy_kwh:.2f}",
+        "",
+    )
+    return table

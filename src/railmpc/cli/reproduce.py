@@ -10,6 +10,7 @@ from rich.markup import escape
 from rich.table import Table
 
 from railmpc.cli.app import app, check_out, counting_progress, err, fail, out
+from railmpc.report.reproduce import Reproduction
 
 reproduce_app = typer.Typer(
     no_args_is_help=True,
@@ -68,35 +69,7 @@ def reproduce_thesis_cmd(
 
         rep = reproduce(out_dir, names, jobs, seeds, case_done, campaign, seed_done, force=force)
     verdicts = rep.verdicts()
-    n = len(names)
-    title = f"thesis Chapter 8: {n} case{'s' if n != 1 else ''} in {rep.wall_s / 60:.1f} min"
-    table = Table(title=title, title_justify="left")
-    table.add_column("case", overflow="fold")
-    table.add_column("fig.", no_wrap=True)
-    for col in ("overshoot [m]", "trip time [s]", "energy [J]"):
-        table.add_column(escape(f"{col}\nthesis/ours"), justify="right", no_wrap=True)
-    table.add_column("ok", no_wrap=True)
-    for c in rep.cases:
-        k = rep.kpis[c.name]
-
-        def pair(theirs: float | None, ours: object, fmt: str) -> str:
-            a = "—" if theirs is None else fmt.format(theirs)
-            b = fmt.format(ours) if isinstance(ours, (int, float)) else "—"
-            return f"{a}/{b}"
-
-        final = k.get("final_position_m")
-        over = final - c.destination_m if isinstance(final, (int, float)) else None
-        verdict = verdicts[c.name][0]
-        style = {"FAIL": "[red]FAIL[/]", "pass": "[green]pass[/]"}.get(verdict, verdict)
-        table.add_row(
-            escape(c.name.removeprefix("thesis-")),
-            c.figure or "",
-            pair(c.thesis_overshoot_m, over, "{:+.2f}"),
-            pair(c.thesis_trip_s, k.get("trip_time_s"), "{:.1f}"),
-            pair(c.thesis_energy_j, k.get("energy_j"), "{:.0f}"),
-            style if k.get("status") != "error" else "[red]error[/]",
-        )
-    out.print(table)
+    out.print(_summary(rep, verdicts))
     out.print(
         f"wrote {out_dir / 'index.html'}, {out_dir / 'table.md'}, {out_dir / 'table.csv'}, "
         f"{out_dir / 'kpis.json'}, {out_dir / 'figures'}/",
@@ -115,3 +88,36 @@ def reproduce_thesis_cmd(
         )
     if errors or failed:
         raise typer.Exit(code=1)
+
+
+def _summary(rep: Reproduction, verdicts: dict[str, tuple[str, str]]) -> Table:
+    """The terminal's table: overshoot, trip time and energy, thesis beside ours, per case."""
+    n = len(rep.cases)
+    title = f"thesis Chapter 8: {n} case{'s' if n != 1 else ''} in {rep.wall_s / 60:.1f} min"
+    table = Table(title=title, title_justify="left")
+    table.add_column("case", overflow="fold")
+    table.add_column("fig.", no_wrap=True)
+    for col in ("overshoot [m]", "trip time [s]", "energy [J]"):
+        table.add_column(escape(f"{col}\nthesis/ours"), justify="right", no_wrap=True)
+    table.add_column("ok", no_wrap=True)
+
+    def pair(theirs: float | None, ours: object, fmt: str) -> str:
+        a = "—" if theirs is None else fmt.format(theirs)
+        b = fmt.format(ours) if isinstance(ours, (int, float)) else "—"
+        return f"{a}/{b}"
+
+    for c in rep.cases:
+        k = rep.kpis[c.name]
+        final = k.get("final_position_m")
+        over = final - c.destination_m if isinstance(final, (int, float)) else None
+        verdict = verdicts[c.name][0]
+        style = {"FAIL": "[red]FAIL[/]", "pass": "[green]pass[/]"}.get(verdict, verdict)
+        table.add_row(
+            escape(c.name.removeprefix("thesis-")),
+            c.figure or "",
+            pair(c.thesis_overshoot_m, over, "{:+.2f}"),
+            pair(c.thesis_trip_s, k.get("trip_time_s"), "{:.1f}"),
+            pair(c.thesis_energy_j, k.get("energy_j"), "{:.0f}"),
+            style if k.get("status") != "error" else "[red]error[/]",
+        )
+    return table

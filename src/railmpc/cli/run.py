@@ -20,6 +20,7 @@ from railmpc.api import RunResult, run, write_outputs
 from railmpc.cli.app import app, check_out, err, fail, model_notes, out, size_warnings
 from railmpc.metrics import Metrics
 from railmpc.plain import json_text
+from railmpc.plant import Measurement
 from railmpc.scenario import ScenarioError, builtin_names, load_scenario, scenario_to_toml
 from railmpc.scenario.builtins import DEFAULT_SCENARIO
 from railmpc.scenario.schema import ScenarioSpec
@@ -99,17 +100,7 @@ def run_cmd(
         raise fail(str(e)) from None
     size_warnings(spec)
     if check:
-        from railmpc.journey import section_spec
-        from railmpc.planning.sections import scenario_sections
-        from railmpc.scenario import build
-
-        sections = scenario_sections(spec)
-        if spec.schedule.is_journey:
-            for i, sec in enumerate(sections):
-                build(section_spec(spec, i, sec, sec.from_m, sec.depart_s))
-        else:
-            build(spec)
-        typer.echo(f"{scenario}: valid ({spec.name}, {len(sections)} section(s))")
+        _check_builds(scenario, spec)
         return
     model_notes(spec)
     target = out_dir if out_dir is not None else Path("railmpc-out") / spec.name
@@ -120,6 +111,34 @@ def run_cmd(
     if spec.schedule.is_journey:
         _run_journey(spec, target, as_json, no_figures)
         return
+    result = _run_with_progress(spec)
+    paths = write_outputs(result, target, figures=not no_figures)
+    m = result.metrics
+    if as_json:
+        out.print_json(json_text(m.to_dict()))
+    else:
+        out.print(_kpi_table(result))
+        out.print(f"wrote {', '.join(str(p) for p in paths)}", highlight=False, soft_wrap=True)
+    _warn_of(result)
+
+
+def _check_builds(scenario: str, spec: ScenarioSpec) -> None:
+    """``--check``: build the controller of every section; say the scenario is valid."""
+    from railmpc.journey import section_spec
+    from railmpc.planning.sections import scenario_sections
+    from railmpc.scenario import build
+
+    sections = scenario_sections(spec)
+    if spec.schedule.is_journey:
+        for i, sec in enumerate(sections):
+            build(section_spec(spec, i, sec, sec.from_m, sec.depart_s))
+    else:
+        build(spec)
+    typer.echo(f"{scenario}: valid ({spec.name}, {len(sections)} section(s))")
+
+
+def _run_with_progress(spec: ScenarioSpec) -> RunResult:
+    """The trip, with a progress bar of the distance run (on a terminal)."""
     dest = spec.schedule.destination_m - spec.schedule.origin_m
     with Progress(
         TextColumn("[bold]{task.description}"),
@@ -132,18 +151,15 @@ def run_cmd(
     ) as bar:
         task = bar.add_task(spec.name, total=dest, info="")
 
-        def tick(y: object) -> None:
-            s, t, v = y.s, y.t, y.v  # type: ignore[attr-defined]
-            bar.update(task, completed=s - spec.schedule.origin_m, info=f"t={t:7.1f} s  v={v:5.2f} m/s")
+        def tick(y: Measurement) -> None:
+            bar.update(task, completed=y.s - spec.schedule.origin_m, info=f"t={y.t:7.1f} s  v={y.v:5.2f} m/s")
 
-        result = run(spec, on_period=tick)
-    paths = write_outputs(result, target, figures=not no_figures)
+        return run(spec, on_period=tick)
+
+
+def _warn_of(result: RunResult) -> None:
+    """Failed re-solves, a train left short, a time-out (exit 1)."""
     m = result.metrics
-    if as_json:
-        out.print_json(json_text(m.to_dict()))
-    else:
-        out.print(_kpi_table(result))
-        out.print(f"wrote {', '.join(str(p) for p in paths)}", highlight=False, soft_wrap=True)
     if m.failed_solves:
         err.print(f"[yellow]note:[/] {m.failed_solves} of {m.solves} re-solves failed; the last good plan was kept")
     if m.creep_failed:

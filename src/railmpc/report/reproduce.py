@@ -17,20 +17,15 @@ they produced, into the output folder:
 
 from __future__ import annotations
 
-import base64
 import csv
 import fnmatch
-import html
 import io
 import math
-import os
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from railmpc.outputs import write_atomic
-from railmpc.plain import json_text
 from railmpc.scenario import ScenarioSpec, builtin_names
 
 STOP_WINDOW_M = 0.3  # stop within +-0.3 m of the mark
@@ -94,7 +89,7 @@ class Case:
         return self.thesis_trip_s - self.arrival_max_s
 
 
-def _case(spec: ScenarioSpec) -> Case:
+def case_of(spec: ScenarioSpec) -> Case:
     name = spec.name
     key = name.removeprefix("thesis-")
     kalman = key.endswith("-kalman")
@@ -215,16 +210,7 @@ class Reproduction:
 
 
 # ----------------------------------------------------------------------------- outputs
-def write_report(rep: Reproduction, folder: Path) -> None:
-    """kpis.json, table.csv, table.md and index.html of ``rep`` into ``folder`` (whose
-    ``figures/`` the runs filled)."""
-    write_atomic(folder / "kpis.json", json_text(_kpis_json(rep)))
-    write_atomic(folder / "table.csv", table_csv(rep))
-    write_atomic(folder / "table.md", table_md(rep))
-    write_atomic(folder / "index.html", index_html(rep, folder / "figures"))
-
-
-def _kpis_json(rep: Reproduction) -> dict[str, Any]:
+def kpis_json(rep: Reproduction) -> dict[str, Any]:
     return {
         "note": "railmpc's own KPIs per thesis case (railmpc reproduce thesis); not the thesis's numbers",
         "cases": {c.name: {k: rep.kpis[c.name].get(k) for k in KPI_FIELDS if k in rep.kpis[c.name]} for c in rep.cases},
@@ -264,17 +250,17 @@ CAMPAIGN_COLUMNS = (
 )
 
 
-def _num(x: Any) -> float | None:
+def num(x: Any) -> float | None:
     return float(x) if isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) else None
 
 
-def _rows(rep: Reproduction) -> list[dict[str, Any]]:
+def table_rows(rep: Reproduction) -> list[dict[str, Any]]:
     verdicts = rep.verdicts()
     out = []
     for c in rep.cases:
         k = rep.kpis[c.name]
-        final, trip, energy = _num(k.get("final_position_m")), _num(k.get("trip_time_s")), _num(k.get("energy_j"))
-        med, mx = _num(k.get("solve_time_median_s")), _num(k.get("solve_time_max_s"))
+        final, trip, energy = num(k.get("final_position_m")), num(k.get("trip_time_s")), num(k.get("energy_j"))
+        med, mx = num(k.get("solve_time_median_s")), num(k.get("solve_time_max_s"))
         verdict, why = verdicts[c.name]
         row: dict[str, Any] = {
             "case": c.name,
@@ -288,7 +274,7 @@ def _rows(rep: Reproduction) -> list[dict[str, Any]]:
             "trip_s": trip,
             "d_trip_s": None if trip is None or c.thesis_trip_s is None else trip - c.thesis_trip_s,
             "thesis_delay_s": c.thesis_delay_s,
-            "delay_s": _num(k.get("lateness_s")) if c.min_energy else None,
+            "delay_s": num(k.get("lateness_s")) if c.min_energy else None,
             "thesis_energy_j": c.thesis_energy_j,
             "energy_j": energy,
             "d_energy_pct": None
@@ -320,16 +306,16 @@ def _rows(rep: Reproduction) -> list[dict[str, Any]]:
     return out
 
 
-def _columns(rep: Reproduction) -> tuple[tuple[str, str], ...]:
+def table_columns(rep: Reproduction) -> tuple[tuple[str, str], ...]:
     return COLUMNS + (CAMPAIGN_COLUMNS if rep.campaigns else ())
 
 
 def table_csv(rep: Reproduction) -> str:
     buf = io.StringIO()
-    cols = [k for k, _ in _columns(rep)] + ["error"]
+    cols = [k for k, _ in table_columns(rep)] + ["error"]
     w = csv.DictWriter(buf, fieldnames=cols, extrasaction="ignore", lineterminator="\n")
     w.writeheader()
-    for row in _rows(rep):
+    for row in table_rows(rep):
         w.writerow({k: ("" if row.get(k) is None else row.get(k)) for k in cols})
     return buf.getvalue()
 
@@ -359,288 +345,10 @@ _FORMATS = {
 }
 
 
-def _cell(key: str, value: Any) -> str:
+def cell_text(key: str, value: Any) -> str:
     if value is None or value == "":
         return "N/A" if key in ("thesis_delay_s", "delay_s") else "—"
     fmt = _FORMATS.get(key)
     if fmt is not None and isinstance(value, (int, float)):
         return fmt.format(value)
     return str(value)
-
-
-def _markdown(paragraph: str) -> str:
-    """A reading paragraph (HTML) as markdown."""
-    text = re.sub(r"</?b>", "**", paragraph)
-    text = re.sub(r"</?code>", "`", text)
-    return re.sub(r'<a href="\{interp\}">(.*?)</a>', r"[\1](docs/thesis-interpretation.md)", text)
-
-
-def table_md(rep: Reproduction) -> str:
-    """The reading, then the table."""
-    cols = _columns(rep)
-    lines = ["# The thesis's Chapter 8, reproduced by railmpc", ""]
-    for p in reading(rep):
-        lines += [_markdown(p), ""]
-    lines += [
-        "| " + " | ".join(h for _, h in cols) + " |",
-        "|" + "|".join("---" for _ in cols) + "|",
-    ]
-    for row in _rows(rep):
-        cells = [_cell(k, row.get(k)).replace("|", "\\|") for k, _ in cols]
-        cells[0] = f"`{cells[0]}`"
-        lines.append("| " + " | ".join(cells) + " |")
-    return "\n".join(lines) + "\n"
-
-
-# ----------------------------------------------------------------------------- reading
-def _by_family(rep: Reproduction) -> dict[str, dict[str, dict[str, Any]]]:
-    fam: dict[str, dict[str, dict[str, Any]]] = {}
-    for c in rep.cases:
-        fam.setdefault(c.family, {})[c.variant] = rep.kpis[c.name]
-    return fam
-
-
-def _span(values: list[float], fmt: str = "{:.2f}") -> str:
-    if not values:
-        return "—"
-    lo, hi = min(values), max(values)
-    return fmt.format(lo) if lo == hi else f"{fmt.format(lo)} to {fmt.format(hi)}"
-
-
-def _err(kpi: dict[str, Any] | None) -> float | None:
-    return None if kpi is None else _num(kpi.get("stop_error_m"))
-
-
-def reading(rep: Reproduction) -> list[str]:
-    """A short reading of the table, each claim with its numbers (HTML paragraphs; the
-    link to docs/thesis-interpretation.md is the placeholder ``{interp}``)."""
-    out: list[str] = []
-    fam = _by_family(rep)
-    verdicts = rep.verdicts()
-
-    def twin_errors(noisy: bool) -> tuple[list[float], list[float], list[float]]:
-        ign, aware, thesis = [], [], []
-        for c in rep.cases:
-            if c.variant != "ignore" or c.noisy != noisy:
-                continue
-            variants = fam[c.family]
-            twin = variants.get("compensate") or variants.get("equalize")
-            ei, et = _err(rep.kpis[c.name]), _err(twin)
-            if ei is None or et is None:
-                continue
-            ign.append(ei)
-            aware.append(et)
-            if c.thesis_overshoot_m is not None:
-                thesis.append(c.thesis_overshoot_m)
-        return ign, aware, thesis
-
-    ign, aware, thesis = twin_errors(noisy=False)
-    if ign:
-        out.append(
-            f"<b>Ignoring the delays overshoots the stop by metres.</b> Without noise the {len(ign)} "
-            f"delay-blind rows stop {_span(ign, '{:+.1f}')} m from the mark (the thesis: "
-            f"{_span(thesis, '{:+.1f}')} m); their delay-aware twins stop {_span(aware, '{:+.2f}')} m from it."
-        )
-    ign, aware, thesis = twin_errors(noisy=True)
-    if ign:
-        out.append(
-            f"With the thesis's sensor and process noise, planning from the raw measurement as the thesis "
-            f"did, the {len(ign)} delay-blind rows stop {_span(ign, '{:+.1f}')} m from the mark (the thesis: "
-            f"{_span(thesis, '{:+.1f}')} m) and their delay-aware twins {_span(aware, '{:+.1f}')} m: "
-            "one noisy draw each, and the raw noise alone moves the stop by metres "
-            "(<code>docs/robustness.md</code>)."
-        )
-    clean = [c for c in rep.cases if not c.noisy and c.variant in ("compensate", "equalize")]
-    errs = [abs(e) for c in clean if (e := _err(rep.kpis[c.name])) is not None]
-    if errs:
-        late = [x for c in clean if c.min_energy and (x := _num(rep.kpis[c.name].get("lateness_s"))) is not None]
-        t_over = [abs(x) for c in clean if not c.ours_only and (x := c.thesis_overshoot_m) is not None]
-        t_late = [x for c in clean if not c.ours_only and (x := c.thesis_delay_s) is not None]
-        text = (
-            f"<b>Compensating removes the overshoot.</b> The {len(errs)} noise-free delay-aware rows stop "
-            f"within {max(errs):.2f} m of the mark (the thesis: {_span(t_over)} m off)"
-        )
-        if late:
-            text += f", and the minimum-energy ones are at most {max(late):.2f} s late (the thesis: {_span(t_late)} s)"
-        out.append(text + ".")
-    eq, speed = [], []
-    for c in rep.cases:
-        if c.variant != "equalize":
-            continue
-        a, b = fam[c.family].get("compensate"), rep.kpis[c.name]
-        if a is None:
-            continue
-        ks = ("trip_time_s", "energy_j", "solve_time_median_s", "solve_time_max_s", "failed_solves")
-        va, vb = [_num(a.get(k)) for k in ks], [_num(b.get(k)) for k in ks]
-        if any(v is None for v in va + vb) or not all(va[:4]) or not all(vb[:4]):
-            continue
-        ta, ja, ma, xa, fa = (float(v) for v in va if v is not None)
-        tb, jb, mb, xb, fb = (float(v) for v in vb if v is not None)
-        speed.append((ma / mb, xa / xb, 1e3 * ma, 1e3 * mb, fa, fb))
-        if not c.noisy:
-            eq.append((100 * (tb / ta - 1), 100 * (jb / ja - 1)))
-    if speed:
-        med, worst = [s[0] for s in speed], [s[1] for s in speed]
-        faster = "faster" if min(med) >= 1 else ("faster at worst" if min(worst) >= 1 else "not always faster")
-        text = f"<b>Equalising the delays to use the convex controller costs little, and solves {faster}.</b> "
-        if eq:
-            text += (
-                f"Over the {len(eq)} noise-free pairs, against compensating the unequal delays with the nonconvex "
-                f"controller, the trip time changes by {_span([e[0] for e in eq], '{:+.1f}')} % and the energy by "
-                f"{_span([e[1] for e in eq], '{:+.1f}')} %. "
-            )
-        text += (
-            f"Over all {len(speed)} pairs the convex median re-solve takes {_span([s[3] for s in speed], '{:.0f}')} "
-            f"ms against the nonconvex {_span([s[2] for s in speed], '{:.0f}')} ms ({_span(med, '{:.1f}')} times as "
-            f"fast), and its slowest re-solve is {_span(worst, '{:.1f}')} times as fast. The convex controller "
-            f"failed {int(sum(s[5] for s in speed))} re-solves, the nonconvex {int(sum(s[4] for s in speed))}. "
-        )
-        if min(med) < 10:
-            text += (
-                "That is not the one to three orders of magnitude the thesis reports (Sec. 8.2.3): our "
-                "warm-started nonconvex re-solves (IPOPT on a CasADi NLP with exact sparse derivatives) take tens "
-                "of milliseconds at the median, and the gain is in the worst case and in robustness."
-            )
-        out.append(text)
-    kal = [c for c in rep.cases if "kalman" in c.variant]
-    t_kal = [x for c in kal if (x := c.thesis_overshoot_m) is not None]
-    if kal and rep.campaigns:
-        within = [
-            rep.campaigns[c.name]["metrics"]["stop_error_m"]["within_0.3_m"]
-            for c in kal
-            if "stop_error_m" in rep.campaigns.get(c.name, {}).get("metrics", {})
-        ]
-        out.append(
-            f"<b>With noise and a wrong mass, estimation stops on the mark.</b> The {len(kal)} "
-            f"<code>-kalman</code> rows put {_span(within, '{:.0%}')} of their stops within ±0.3 m over their "
-            f"campaigns, where the thesis's single raw runs ended {_span(t_kal, '{:+.2f}')} m from it."
-        )
-    elif kal:
-        errs = [e for c in kal if (e := _err(rep.kpis[c.name])) is not None]
-        out.append(
-            f"<b>With noise and a wrong mass, estimation stops on the mark.</b> One seed of each of the "
-            f"{len(kal)} <code>-kalman</code> rows stops {_span(errs, '{:+.2f}')} m from it, where the "
-            f"thesis's single raw runs ended {_span(t_kal, '{:+.2f}')} m from it (one seed is one draw: "
-            "<code>--seeds N</code> gives the statistics)."
-        )
-
-    def trip_gap(prefix: tuple[str, ...]) -> list[float]:
-        return [
-            float(rep.kpis[c.name]["trip_time_s"]) - c.thesis_trip_s
-            for c in rep.cases
-            if c.family.startswith(prefix)
-            and not c.ours_only
-            and not c.min_energy
-            and c.variant != "ignore"
-            and c.thesis_trip_s is not None
-            and _num(rep.kpis[c.name].get("trip_time_s")) is not None
-        ]
-
-    tp1, tp2 = trip_gap(("tp1",)), trip_gap(("tp2", "tp3", "tp4", "tp5"))
-    if tp1 or tp2:
-        parts = []
-        if tp1:
-            parts.append(
-                f"{_span(tp1, '{:+.1f}')} s in Test Problem 1, whose stated quadratic envelope lies above the "
-                "field-weakening curve it is said to bound, so our train runs faster"
-            )
-        if tp2:
-            parts.append(
-                f"{_span(tp2, '{:+.1f}')} s in Test Problems 2-5, where the stated field-weakening curve caps "
-                "the speed at 16.83 m/s: 615 s is the fastest trip it allows, and the thesis's 568.5 s would "
-                "need an average of 17.6 m/s"
-            )
-        out.append(
-            "<b>Where we differ.</b> Our minimum-time trips differ from the thesis's by "
-            + "; and by ".join(parts)
-            + ". Our delay-blind rows overshoot more than the thesis's: with the stated delays and 0.2 N/s "
-            "braking ramps the braking cannot start in time. "
-            '<a href="{interp}">docs/thesis-interpretation.md</a> gives the evidence for each, and every '
-            "other place where we read the thesis's equations one way."
-        )
-    failed = [n for n, (v, _) in verdicts.items() if v == "FAIL"]
-    errors = [c.name for c in rep.cases if rep.kpis[c.name].get("status") == "error"]
-    text = "<b>Figures.</b> " + (
-        "Every delay-aware row meets the stop, lateness and safety figures set for it."
-        if not failed
-        else f"{len(failed)} row(s) miss their figures: " + ", ".join(f"<code>{n}</code>" for n in failed) + "."
-    )
-    if errors:
-        text += f" {len(errors)} case(s) raised: " + ", ".join(f"<code>{n}</code>" for n in errors) + "."
-    out.append(text + f" {len(rep.cases)} cases ran in {rep.wall_s / 60:.1f} min on {os.cpu_count()} cores.")
-    return out
-
-
-def _interpretation_link() -> str:
-    doc = Path(__file__).resolve().parents[3] / "docs" / "thesis-interpretation.md"
-    return doc.as_uri() if doc.exists() else "docs/thesis-interpretation.md"
-
-
-def _img(path: Path, alt: str) -> str:
-    if not path.exists():
-        return f"<p><em>{html.escape(alt)}: no figure (the case failed)</em></p>"
-    data = base64.b64encode(path.read_bytes()).decode("ascii")
-    return f'<img alt="{html.escape(alt)}" src="data:image/png;base64,{data}">'
-
-
-def index_html(rep: Reproduction, fig_dir: Path) -> str:
-    """One self-contained page: the table, its reading and every figure (embedded)."""
-    cols = _columns(rep)
-    head = "".join(f"<th>{html.escape(h)}</th>" for _, h in cols)
-    body = []
-    for row in _rows(rep):
-        cls = ' class="fail"' if str(row.get("meets", "")).startswith("FAIL") else ""
-        cells = []
-        for k, _ in cols:
-            text = html.escape(_cell(k, row.get(k)))
-            if k == "case":
-                text = f'<a href="#{html.escape(row["case"])}">{text}</a>'
-            cells.append(f"<td>{text}</td>")
-        body.append(f"<tr{cls}>{''.join(cells)}</tr>")
-    link = _interpretation_link()
-    paras = "".join(f"<p>{p.replace('{interp}', html.escape(link))}</p>" for p in reading(rep))
-    figs = []
-    for c in rep.cases:
-        kpi = rep.kpis[c.name]
-        title = f"{c.name}" + (f" (thesis Fig. {c.figure})" if c.figure else "")
-        err = f"<p class='fail'>error: {html.escape(str(kpi.get('error')))}</p>" if kpi.get("error") else ""
-        figs.append(
-            f'<section id="{html.escape(c.name)}"><h3>{html.escape(title)}</h3>{err}'
-            f"{_img(fig_dir / f'{c.name}-response.png', c.name + ' closed-loop response')}"
-            f"{_img(fig_dir / f'{c.name}-solve-times.png', c.name + ' computation times')}"
-            + (
-                _img(fig_dir.parent / "montecarlo" / c.name / "stop_errors.png", c.name + " stop errors over the seeds")
-                if c.name in rep.campaigns
-                else ""
-            )
-            + "</section>"
-        )
-    return f"""<!DOCTYPE html>
-<html lang="en"><head><meta charset="utf-8">
-<title>railmpc: the thesis's Chapter 8 reproduced</title>
-<style>
-body {{ font-family: system-ui, sans-serif; margin: 1.5em; max-width: 1800px; }}
-table {{ border-collapse: collapse; font-size: 12px; }}
-th, td {{ border: 1px solid #ccc; padding: 2px 5px; text-align: right; }}
-td:nth-child(1), td:nth-child(3), td:last-child {{ text-align: left; }}
-th {{ background: #f0f0f0; position: sticky; top: 0; }}
-tr.fail td {{ background: #fde2e2; }}
-p.fail {{ color: #a00; }}
-section img {{ max-width: 49%; vertical-align: top; }}
-</style></head><body>
-<h1>The thesis's Chapter 8, reproduced by railmpc</h1>
-<p>Each row is a built-in scenario (<code>railmpc scenarios</code>). The thesis columns are from its
-figure captions. Variants the thesis did not run have none, except the <code>-kalman</code> rows, which
-show the thesis's single raw-measurement run of their case. A positive overshoot is past the stop.
-Trip delay is past the window's end (min-energy cases; the thesis reports N/A for its min-time ones).
-Solve times are this machine's.</p>
-{paras}
-<table><thead><tr>{head}</tr></thead><tbody>
-{"".join(body)}
-</tbody></table>
-<h2>Figures</h2>
-<p>For each case, the two figures the thesis shows: the closed-loop response and the computation time
-of each solve.</p>
-{"".join(figs)}
-</body></html>
-"""
