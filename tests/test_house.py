@@ -119,3 +119,27 @@ def test_no_tracked_file_points_outside_the_repository() -> None:
             continue
         hits += [f"{path.relative_to(ROOT)}: {p}" for p in outside if p in text]
     assert hits == []
+
+
+MAX_FILE_LINES = 500
+MAX_FUNCTION_LINES = 80
+
+
+def test_no_source_file_is_over_500_lines() -> None:
+    long = {str(p.relative_to(SRC)): n for p, n in _line_counts() if n > MAX_FILE_LINES}
+    assert long == {}
+
+
+def _line_counts() -> list[tuple[Path, int]]:
+    return [(p, len(p.read_text().splitlines())) for p in (SRC / "railmpc").rglob("*.py")]
+
+
+def test_no_function_is_over_80_lines() -> None:
+    long = []
+    for path in (SRC / "railmpc").rglob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)) and node.end_lineno is not None:
+                n = node.end_lineno - node.lineno + 1
+                if n > MAX_FUNCTION_LINES:
+                    long.append(f"{path.relative_to(SRC)}:{node.lineno} {node.name} ({n} lines)")
+    assert long == []

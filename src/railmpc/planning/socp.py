@@ -68,6 +68,50 @@ class SocpResult:
     late_s: float
 
 
+@dataclass(frozen=True)
+class _Columns:
+    """The planner's named columns over n intervals: per node the squared speed b and the
+    speed sigma; per interval the traction f, the braking u, its electric share r (per unit
+    mass) and the inverse speed rho; and the lateness."""
+
+    n: int
+
+    @property
+    def b(self) -> int:
+        return 0
+
+    @property
+    def sigma(self) -> int:
+        return self.n + 1
+
+    @property
+    def f(self) -> int:
+        return 2 * (self.n + 1)
+
+    @property
+    def u(self) -> int:
+        return 2 * (self.n + 1) + self.n
+
+    @property
+    def r(self) -> int:
+        return 2 * (self.n + 1) + 2 * self.n
+
+    @property
+    def rho(self) -> int:
+        return 2 * (self.n + 1) + 3 * self.n
+
+    @property
+    def late(self) -> int:
+        return 2 * (self.n + 1) + 4 * self.n
+
+    @property
+    def nx(self) -> int:
+        return self.late + 1
+
+
+_Rows = list[tuple[NDArray[np.int64], NDArray[np.int64], FloatArray, FloatArray]]
+
+
 def plan_socp(
     train: Train,
     track: Track,
@@ -94,143 +138,28 @@ def plan_socp(
     n = nodes.size - 1
     m = train.inertial_mass_kg
     ds = np.diff(nodes)
-    a0, a1, a2 = train.davis_a_n / m, train.davis_b_n_per_mps / m, train.davis_c_n_per_mps2 / m
-    grade = track.mean_grade_force(nodes[:-1], nodes[1:], 1.0) * train.gravity_share
     lo = np.concatenate(([nodes[0]], nodes[:-1]))
     hi = np.concatenate((nodes[1:], [nodes[-1]]))
     vmax = track.speed_limit.minimum(lo, hi)
     if v_start > vmax[0] + 1e-9 or v_end > vmax[-1] + 1e-9:
         raise ValueError("the start or end speed is above the speed limit there")
-    f_cap = env.max_force_n / m
-    power = None if env.kind is EnvelopeKind.CONSTANT or env.power_w is None else env.power_w / m
-    b_cap = train.max_braking_force_n / m
-    regen = train.regen_max_force_n is not None and train.regen_efficiency > 0.0
-    pn = train.pneumatic_max_force_n / m
-    # columns
-    ib, isg = 0, n + 1
-    i_f, i_u, i_r, i_rho = 2 * (n + 1), 2 * (n + 1) + n, 2 * (n + 1) + 2 * n, 2 * (n + 1) + 3 * n
-    i_late = 2 * (n + 1) + 4 * n
-    nx = i_late + 1
-    k = np.arange(n)
-    # cost: seconds and joules as weighted, then scaled so that the largest entry is 1
-    q = np.zeros(nx)
-    q[i_rho + k] = (w_time + 1e-9) * ds
-    if w_energy > 0:
-        q[i_f + k] = w_energy * m * ds / train.traction_efficiency
-        if regen:
-            q[i_r + k] = -w_energy * m * ds * train.regen_efficiency
-    q /= float(np.max(np.abs(q)))
-    q[i_late] = 1e3 * float(np.sum(np.abs(q)))  # a late plan only when no plan is on time
-    P = sp.csc_matrix((nx, nx))
-    # rows that do not change between solves
-    rows_in: list[tuple[NDArray[np.int64], NDArray[np.int64], FloatArray, FloatArray]] = []
-
-    def ineq(
-        cols: list[NDArray[np.int64]], vals: list[FloatArray | float], rhs: FloatArray | float, count: int
-    ) -> None:
-        r = np.arange(count)
-        rr = np.concatenate([r] * len(cols))
-        cc = np.concatenate(cols)
-        vv = np.concatenate([np.broadcast_to(np.asarray(v, dtype=float), (count,)) for v in vals])
-        rows_in.append((rr, cc, vv, np.broadcast_to(np.asarray(rhs, dtype=float), (count,)).copy()))
-
-    ineq([i_f + k], [-1.0], 0.0, n)  # f >= 0
-    ineq([i_f + k], [1.0], f_cap, n)
-    if power is not None:
-        ineq([i_f + k, i_rho + k], [1.0, -power], 0.0, n)  # f <= P rho
-    ineq([i_u + k], [1.0], b_cap, n)
-    ineq([i_r + k], [-1.0], 0.0, n)  # r >= 0
-    ineq([i_r + k, i_u + k], [1.0, -1.0], 0.0, n)  # r <= u
-    if regen:
-        assert train.regen_max_force_n is not None
-        ineq([i_u + k, i_r + k], [1.0, -1.0], pn, n)  # the pneumatic share
-        ineq([i_r + k], [1.0], train.regen_max_force_n / m, n)
-        if train.regen_power_w is not None:
-            ineq([i_r + k, i_rho + k], [1.0, -train.regen_power_w / m], 0.0, n)
-    else:
-        ineq([i_r + k], [1.0], 0.0, n)  # no electric brake: r = 0
-    node = np.arange(n + 1)
-    ineq([ib + node], [1.0], vmax**2, n + 1)
-    ineq([ib + node], [-1.0], 0.0, n + 1)
-    ineq([isg + node], [-1.0], 0.0, n + 1)
-    ineq([i_late + np.zeros(1, dtype=np.int64)], [-1.0], 0.0, 1)
-    limit = running_time_s if math.isfinite(running_time_s) else 1e6
-    rows_in.append(
-        (
-            np.zeros(n + 1, dtype=np.int64),
-            np.concatenate((i_rho + k, [i_late])),
-            np.concatenate((ds, [-1.0])),
-            np.array([limit]),
-        )
-    )
-    for pp in passing:  # time window and speed bounds at a passing point (a node)
-        j = int(np.argmin(np.abs(nodes - pp.position_m)))
-        if abs(nodes[j] - pp.position_m) > 1e-6 or not 0 < j < n:
-            raise ValueError(f"passing point at {pp.position_m:g} m is not inside the section")
-        before = np.arange(j)
-        if pp.latest_s is not None:  # sum_{k < j} ds_k rho_k <= latest
-            rows_in.append((np.zeros(j, dtype=np.int64), i_rho + before, ds[:j].copy(), np.array([pp.latest_s])))
-        if pp.earliest_s is not None:
-            rows_in.append((np.zeros(j, dtype=np.int64), i_rho + before, -ds[:j], np.array([-pp.earliest_s])))
-        if pp.max_speed_mps is not None:
-            ineq([ib + np.array([j])], [1.0], pp.max_speed_mps**2, 1)
-        if pp.min_speed_mps is not None and pp.min_speed_mps > 0:
-            ineq([ib + np.array([j])], [-1.0], -(pp.min_speed_mps**2), 1)
-    # cones: sigma_k^2 <= b_k  ->  (b_k + 1, 2 sigma_k, b_k - 1) in SOC
-    cr, cc, cv, cb = [], [], [], []
-    for j in range(n + 1):
-        base = 3 * j
-        cr += [base, base + 1, base + 2]
-        cc += [ib + j, isg + j, ib + j]
-        cv += [-1.0, -2.0, -1.0]
-        cb += [1.0, 0.0, -1.0]
-    # rho_k (sigma_k + sigma_{k+1}) >= 2  ->  (rho + sig, 2 sqrt 2, rho - sig) in SOC
-    off = 3 * (n + 1)
-    for j in range(n):
-        base = off + 3 * j
-        cr += [base, base, base, base + 2, base + 2, base + 2]
-        cc += [i_rho + j, isg + j, isg + j + 1, i_rho + j, isg + j, isg + j + 1]
-        cv += [-1.0, -1.0, -1.0, -1.0, 1.0, 1.0]
-        cb += [0.0, 2.0 * math.sqrt(2.0), 0.0]
-    n_cone = (n + 1) + n
-    cone_A = sp.csr_matrix((cv, (cr, cc)), shape=(3 * n_cone, nx))
-    cone_b = np.array(cb)
-    r_all, c_all, v_all, b_all = [], [], [], []
-    row = 0
-    for rr, ccol, vv, bb in rows_in:
-        r_all.append(rr + row)
-        c_all.append(ccol)
-        v_all.append(vv)
-        b_all.append(bb)
-        row += bb.size
-    in_A = sp.csr_matrix((np.concatenate(v_all), (np.concatenate(r_all), np.concatenate(c_all))), shape=(row, nx))
-    in_b = np.concatenate(b_all)
+    cols = _Columns(n)
+    q = _cost(train, ds, w_time, w_energy, cols)
+    rows_in = _limit_rows(train, vmax, cols)
+    rows_in += _time_rows(nodes, ds, running_time_s, passing, cols)
+    cone_A, cone_b, n_cone = _cones(cols)
+    in_A, in_b = _stack(rows_in, cols.nx)
     settings = clarabel.DefaultSettings()
     settings.verbose = False
     settings.tol_gap_abs = settings.tol_gap_rel = settings.tol_feas = 1e-8
+    P = sp.csc_matrix((cols.nx, cols.nx))
     e_lin = np.maximum(np.asarray(e_hat, dtype=float), 1.0)
     solve_s, solves = 0.0, 0
-    x = np.zeros(nx)
+    x = np.zeros(cols.nx)
     status = ""
+    ib = cols.b
     for _ in range(MAX_SOLVES):
-        # equalities: boundary speeds and the dynamics with a1 v at its tangent
-        root = np.sqrt(e_lin)
-        c1 = 0.5 / root  # d sqrt(E) / dE
-        c0 = 0.5 * root  # sqrt(E) - E c1
-        er = [0, 1, 2, 3]
-        ec = [ib, ib + n, isg, isg + n]
-        ev = [1.0, 1.0, 1.0, 1.0]
-        eb = [v_start**2, v_end**2, v_start, v_end]
-        rows = 4 + k
-        half = 0.5 * (a2 + a1 * c1)
-        er_k = np.concatenate([rows] * 4)
-        ec_k = np.concatenate((ib + k + 1, ib + k, i_f + k, i_u + k))
-        ev_k = np.concatenate((1.0 / (2 * ds) + half, -1.0 / (2 * ds) + half, -np.ones(n), np.ones(n)))
-        eb_k = -a0 - a1 * c0 + grade
-        eq_A = sp.csr_matrix(
-            (np.concatenate((ev, ev_k)), (np.concatenate((er, er_k)), np.concatenate((ec, ec_k)))), shape=(4 + n, nx)
-        )
-        eq_b = np.concatenate((eb, eb_k))
+        eq_A, eq_b = _dynamics_rows(train, track, nodes, v_start, v_end, e_lin, cols)
         A = sp.vstack((eq_A, in_A, cone_A), format="csc")
         b = np.concatenate((eq_b, in_b, cone_b))
         cones = [
@@ -254,11 +183,168 @@ def plan_socp(
             break
     ok = status.endswith("Solved")
     v = np.sqrt(np.maximum(x[ib : ib + n + 1], 0.0))
-    rho = x[i_rho : i_rho + n]
-    force = m * (x[i_f : i_f + n] - x[i_u : i_u + n])
+    rho = x[cols.rho : cols.rho + n]
+    force = m * (x[cols.f : cols.f + n] - x[cols.u : cols.u + n])
     t = np.concatenate(([0.0], np.cumsum(ds * rho)))
     vbar = 0.5 * (v[:-1] + v[1:])
     gap = float(np.max(np.abs(rho * vbar - 1.0))) if ok else math.nan
-    return SocpResult(
-        ok, status, nodes.copy(), v, t, force, m * x[i_r : i_r + n], solve_s, solves, gap, float(x[i_late])
+    regen = m * x[cols.r : cols.r + n]
+    return SocpResult(ok, status, nodes.copy(), v, t, force, regen, solve_s, solves, gap, float(x[cols.late]))
+
+
+def _cost(train: Train, ds: FloatArray, w_time: float, w_energy: float, cols: _Columns) -> FloatArray:
+    """Seconds and joules as weighted, then scaled so that the largest entry is 1."""
+    n, m = ds.size, train.inertial_mass_kg
+    k = np.arange(n)
+    regen = train.regen_max_force_n is not None and train.regen_efficiency > 0.0
+    q = np.zeros(cols.nx)
+    q[cols.rho + k] = (w_time + 1e-9) * ds
+    if w_energy > 0:
+        q[cols.f + k] = w_energy * m * ds / train.traction_efficiency
+        if regen:
+            q[cols.r + k] = -w_energy * m * ds * train.regen_efficiency
+    q /= float(np.max(np.abs(q)))
+    q[cols.late] = 1e3 * float(np.sum(np.abs(q)))  # a late plan only when no plan is on time
+    return q
+
+
+def _ineq(
+    rows: _Rows, cols: list[NDArray[np.int64]], vals: list[FloatArray | float], rhs: FloatArray | float, count: int
+) -> None:
+    """Append ``count`` rows ``sum_j vals[j] x[cols[j]] <= rhs``."""
+    r = np.arange(count)
+    rr = np.concatenate([r] * len(cols))
+    cc = np.concatenate(cols)
+    vv = np.concatenate([np.broadcast_to(np.asarray(v, dtype=float), (count,)) for v in vals])
+    rows.append((rr, cc, vv, np.broadcast_to(np.asarray(rhs, dtype=float), (count,)).copy()))
+
+
+def _limit_rows(train: Train, vmax: FloatArray, cols: _Columns) -> _Rows:
+    """The traction envelope, the braking limits (electric and pneumatic), the speed limits
+    and the signs, which do not change between solves."""
+    env, m, n = train.traction, train.inertial_mass_kg, cols.n
+    power = None if env.kind is EnvelopeKind.CONSTANT or env.power_w is None else env.power_w / m
+    regen = train.regen_max_force_n is not None and train.regen_efficiency > 0.0
+    k, node = np.arange(n), np.arange(n + 1)
+    i_f, i_u, i_r, i_rho = cols.f, cols.u, cols.r, cols.rho
+    rows: _Rows = []
+    _ineq(rows, [i_f + k], [-1.0], 0.0, n)  # f >= 0
+    _ineq(rows, [i_f + k], [1.0], env.max_force_n / m, n)
+    if power is not None:
+        _ineq(rows, [i_f + k, i_rho + k], [1.0, -power], 0.0, n)  # f <= P rho
+    _ineq(rows, [i_u + k], [1.0], train.max_braking_force_n / m, n)
+    _ineq(rows, [i_r + k], [-1.0], 0.0, n)  # r >= 0
+    _ineq(rows, [i_r + k, i_u + k], [1.0, -1.0], 0.0, n)  # r <= u
+    if regen:
+        assert train.regen_max_force_n is not None
+        _ineq(rows, [i_u + k, i_r + k], [1.0, -1.0], train.pneumatic_max_force_n / m, n)  # the pneumatic share
+        _ineq(rows, [i_r + k], [1.0], train.regen_max_force_n / m, n)
+        if train.regen_power_w is not None:
+            _ineq(rows, [i_r + k, i_rho + k], [1.0, -train.regen_power_w / m], 0.0, n)
+    else:
+        _ineq(rows, [i_r + k], [1.0], 0.0, n)  # no electric brake: r = 0
+    _ineq(rows, [cols.b + node], [1.0], vmax**2, n + 1)
+    _ineq(rows, [cols.b + node], [-1.0], 0.0, n + 1)
+    _ineq(rows, [cols.sigma + node], [-1.0], 0.0, n + 1)
+    _ineq(rows, [cols.late + np.zeros(1, dtype=np.int64)], [-1.0], 0.0, 1)
+    return rows
+
+
+def _time_rows(
+    nodes: FloatArray, ds: FloatArray, running_time_s: float, passing: tuple[PassingPoint, ...], cols: _Columns
+) -> _Rows:
+    """The running time (soft: the lateness) and the passing points' time windows and speed
+    bounds (hard)."""
+    n, k, i_rho, ib = cols.n, np.arange(cols.n), cols.rho, cols.b
+    limit = running_time_s if math.isfinite(running_time_s) else 1e6
+    rows: _Rows = [
+        (
+            np.zeros(n + 1, dtype=np.int64),
+            np.concatenate((i_rho + k, [cols.late])),
+            np.concatenate((ds, [-1.0])),
+            np.array([limit]),
+        )
+    ]
+    for pp in passing:  # time window and speed bounds at a passing point (a node)
+        j = int(np.argmin(np.abs(nodes - pp.position_m)))
+        if abs(nodes[j] - pp.position_m) > 1e-6 or not 0 < j < n:
+            raise ValueError(f"passing point at {pp.position_m:g} m is not inside the section")
+        before = np.arange(j)
+        if pp.latest_s is not None:  # sum_{k < j} ds_k rho_k <= latest
+            rows.append((np.zeros(j, dtype=np.int64), i_rho + before, ds[:j].copy(), np.array([pp.latest_s])))
+        if pp.earliest_s is not None:
+            rows.append((np.zeros(j, dtype=np.int64), i_rho + before, -ds[:j], np.array([-pp.earliest_s])))
+        if pp.max_speed_mps is not None:
+            _ineq(rows, [ib + np.array([j])], [1.0], pp.max_speed_mps**2, 1)
+        if pp.min_speed_mps is not None and pp.min_speed_mps > 0:
+            _ineq(rows, [ib + np.array([j])], [-1.0], -(pp.min_speed_mps**2), 1)
+    return rows
+
+
+def _cones(cols: _Columns) -> tuple[sp.csr_matrix, FloatArray, int]:
+    """sigma_k^2 <= b_k, and rho_k (sigma_k + sigma_k+1) >= 2, as second-order cones."""
+    n, ib, isg, i_rho = cols.n, cols.b, cols.sigma, cols.rho
+    cr, cc, cv, cb = [], [], [], []
+    for j in range(n + 1):  # (b_k + 1, 2 sigma_k, b_k - 1) in SOC
+        base = 3 * j
+        cr += [base, base + 1, base + 2]
+        cc += [ib + j, isg + j, ib + j]
+        cv += [-1.0, -2.0, -1.0]
+        cb += [1.0, 0.0, -1.0]
+    off = 3 * (n + 1)
+    for j in range(n):  # (rho + sig, 2 sqrt 2, rho - sig) in SOC
+        base = off + 3 * j
+        cr += [base, base, base, base + 2, base + 2, base + 2]
+        cc += [i_rho + j, isg + j, isg + j + 1, i_rho + j, isg + j, isg + j + 1]
+        cv += [-1.0, -1.0, -1.0, -1.0, 1.0, 1.0]
+        cb += [0.0, 2.0 * math.sqrt(2.0), 0.0]
+    n_cone = (n + 1) + n
+    return sp.csr_matrix((cv, (cr, cc)), shape=(3 * n_cone, cols.nx)), np.array(cb), n_cone
+
+
+def _stack(rows: _Rows, nx: int) -> tuple[sp.csr_matrix, FloatArray]:
+    r_all, c_all, v_all, b_all = [], [], [], []
+    row = 0
+    for rr, ccol, vv, bb in rows:
+        r_all.append(rr + row)
+        c_all.append(ccol)
+        v_all.append(vv)
+        b_all.append(bb)
+        row += bb.size
+    A = sp.csr_matrix((np.concatenate(v_all), (np.concatenate(r_all), np.concatenate(c_all))), shape=(row, nx))
+    return A, np.concatenate(b_all)
+
+
+def _dynamics_rows(
+    train: Train,
+    track: Track,
+    nodes: FloatArray,
+    v_start: float,
+    v_end: float,
+    e_lin: FloatArray,
+    cols: _Columns,
+) -> tuple[sp.csr_matrix, FloatArray]:
+    """The equalities: the boundary speeds and the dynamics, with the Davis a1 v term at its
+    tangent in the interval's mean v^2 ``e_lin``."""
+    n, m = cols.n, train.inertial_mass_kg
+    ds, k = np.diff(nodes), np.arange(n)
+    a0, a1, a2 = train.davis_a_n / m, train.davis_b_n_per_mps / m, train.davis_c_n_per_mps2 / m
+    grade = track.mean_grade_force(nodes[:-1], nodes[1:], 1.0) * train.gravity_share
+    ib, isg = cols.b, cols.sigma
+    root = np.sqrt(e_lin)
+    c1 = 0.5 / root  # d sqrt(E) / dE
+    c0 = 0.5 * root  # sqrt(E) - E c1
+    er = [0, 1, 2, 3]
+    ec = [ib, ib + n, isg, isg + n]
+    ev = [1.0, 1.0, 1.0, 1.0]
+    eb = [v_start**2, v_end**2, v_start, v_end]
+    rows = 4 + k
+    half = 0.5 * (a2 + a1 * c1)
+    er_k = np.concatenate([rows] * 4)
+    ec_k = np.concatenate((ib + k + 1, ib + k, cols.f + k, cols.u + k))
+    ev_k = np.concatenate((1.0 / (2 * ds) + half, -1.0 / (2 * ds) + half, -np.ones(n), np.ones(n)))
+    eb_k = -a0 - a1 * c0 + grade
+    eq_A = sp.csr_matrix(
+        (np.concatenate((ev, ev_k)), (np.concatenate((er, er_k)), np.concatenate((ec, ec_k)))), shape=(4 + n, cols.nx)
     )
+    return eq_A, np.concatenate((eb, eb_k))
