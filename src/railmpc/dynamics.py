@@ -205,8 +205,13 @@ class StepMonitor:
     braking_impulse: float = 0.0
 
 
-class _FastModel:
-    """Scalar (pure-Python float) evaluation of forces: the integrator's hot path."""
+class ForceModel:
+    """The train's forces on its track, evaluated on floats: the envelope, the blended
+    brake, the Davis resistance, the grade and the speed limits. The plant, the predictor,
+    the estimator, the guard and the creep integrate it (:func:`integrate`); it is the
+    same physics as the vectorised :class:`railmpc.train.Train` and the nonconvex
+    problem's CasADi expressions (:class:`railmpc.formulations.nonconvex.model.NlpModel`),
+    and ``tests/test_force_model.py`` checks that they agree."""
 
     def __init__(self, train: Train, track: Track) -> None:
         self.train = train
@@ -247,7 +252,7 @@ class _FastModel:
         if kind is EnvelopeKind.TABLE:
             return float(self.env.max_force(v))
         out = cap if v <= 0 else min(cap, self.power / v)
-        if kind is EnvelopeKind.FIELD_WEAKENING and v > 0:
+        if kind is EnvelopeKind.FIELD_WEAKENING and v * v > 0.0:  # (v * v underflows below 1e-154)
             out = min(out, self.fw / (v * v))
         return out
 
@@ -296,7 +301,7 @@ class _FastModel:
 
 
 def integrate(
-    model: _FastModel,
+    model: ForceModel,
     state: KinematicState,
     actuators: Actuators,
     duration: float,
@@ -355,9 +360,9 @@ def integrate(
         state.s, state.v, state.t = s_new, v_new, t_start + h
 
 
-def fast_model(train: Train, track: Track) -> _FastModel:
+def fast_model(train: Train, track: Track) -> ForceModel:
     """The scalar force model of ``train`` on ``track`` used by :func:`integrate`."""
-    return _FastModel(train, track)
+    return ForceModel(train, track)
 
 
 def actuator_steps(actuators: Actuators, t0: float, duration: float, h_max: float) -> Iterator[tuple[float, float]]:

@@ -171,7 +171,7 @@ class OverspeedGuard:
     def _within(self, s0: float, v0: float, s1: float, v1: float) -> bool:
         """The speed, linear in position from (s0, v0) to (s1, v1), stays ``tolerance_mps``
         under every limit on the way (the plant's own check,
-        :meth:`railmpc.dynamics._FastModel.overspeed`: a check of the higher end speed
+        :meth:`railmpc.dynamics.ForceModel.overspeed`: a check of the higher end speed
         against the lowest limit on the way made the guard brake a minimum-time plan's
         approach to a restriction early)."""
         return self.predictor.fast.overspeed(s0, v0, s1, v1) <= -self.settings.tolerance_mps

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 
-from railmpc.dynamics import Actuators, KinematicState, _FastModel, advance_actuators, fast_model, integrate
+from railmpc.dynamics import Actuators, ForceModel, KinematicState, advance_actuators, fast_model, integrate
 from railmpc.plant import Command, Measurement
 from railmpc.track import Track
 from railmpc.train import Train
@@ -35,7 +35,7 @@ class Predictor:
         self._before_last: tuple[Actuators, Command] | None = None  # the actuators then, the command
 
     @property
-    def fast(self) -> _FastModel:
+    def fast(self) -> ForceModel:
         """The model the predictor integrates (with the mass it was last given)."""
         return self._model
 

@@ -143,7 +143,7 @@ class Train:
             return np.zeros_like(speed)
         out = np.full_like(speed, self.regen_max_force_n)
         if self.regen_power_w is not None:
-            with np.errstate(divide="ignore"):
+            with np.errstate(divide="ignore", over="ignore"):
                 out = np.minimum(out, np.where(speed > 0, self.regen_power_w / speed, np.inf))
         return out
 
