@@ -17,6 +17,7 @@ from railmpc.closed_loop import simulate
 from railmpc.controllers.fallback import FaultInjector
 from railmpc.dynamics import Actuators, KinematicState, integrate
 from railmpc.events import Events
+from railmpc.history import CommandHistory
 from railmpc.metrics import Metrics, compute_metrics
 from railmpc.plant import Command, Measurement
 from railmpc.predictor import Predictor
@@ -186,12 +187,9 @@ class _FullTraction:
     def __init__(self, traction_n: float, braking_n: float, brake_at_m: float) -> None:
         self.f, self.b, self.brake_at_m, self.finished = traction_n, braking_n, brake_at_m, False
 
-    def step(self, y: Measurement) -> Command:
+    def step(self, y: Measurement, history: CommandHistory) -> Command:
         self.finished = y.s >= self.brake_at_m
         return Command(0.0, self.b) if self.finished else Command(self.f, 0.0)
-
-    def applied(self, cmd: Command) -> None:
-        pass
 
     def close(self) -> None:
         pass
@@ -227,16 +225,18 @@ def test_the_guard_brakes_no_harder_than_it_must() -> None:
     train, track, sim = make_train(spec.train), make_track(spec), spec.simulation
     full = Command(train.traction.max_force_n, 0.0)
 
-    def guard_after_a_second_of_traction() -> OverspeedGuard:
-        guard = OverspeedGuard(train, track, sim.period_s, sim.substeps, GuardSettings(), 0.0)
-        for k in range(10):
-            guard.record(k * sim.period_s, full)
-        return guard
+    history = CommandHistory()
+    for k in range(10):
+        history.append(k * sim.period_s, full, full)
 
-    assert guard_after_a_second_of_traction().supervise(Measurement(1.0, 780.0, 13.5), full) == Command(0.0, 0.0)
-    braked = guard_after_a_second_of_traction().supervise(Measurement(1.0, 780.0, 13.9), full)
+    def guard_after_a_second_of_traction(y: Measurement) -> Command:
+        guard = OverspeedGuard(train, track, sim.period_s, sim.substeps, GuardSettings(), 0.0)
+        return guard.supervise(y, full, history)
+
+    assert guard_after_a_second_of_traction(Measurement(1.0, 780.0, 13.5)) == Command(0.0, 0.0)
+    braked = guard_after_a_second_of_traction(Measurement(1.0, 780.0, 13.9))
     assert braked.traction_n == 0.0 and braked.braking_n > 0.0
-    assert guard_after_a_second_of_traction().supervise(Measurement(1.0, 100.0, 5.0), full) == full
+    assert guard_after_a_second_of_traction(Measurement(1.0, 100.0, 5.0)) == full
 
 
 def test_the_guard_leaves_a_noisy_run_on_its_plan_alone() -> None:

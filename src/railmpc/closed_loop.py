@@ -10,6 +10,7 @@ from numpy.typing import NDArray
 
 from railmpc.events import Events, merged
 from railmpc.guard import OverspeedGuard
+from railmpc.history import CommandHistory
 from railmpc.plant import Command, Measurement, Plant
 from railmpc.records import RunStatus, SolveRecord, TripLog
 from railmpc.train import pantograph_kwh
@@ -37,9 +38,7 @@ class Controller(Protocol):
     @property
     def in_fallback(self) -> bool: ...  # the safe stop drove the last step
 
-    def step(self, y: Measurement) -> Command: ...
-
-    def applied(self, cmd: Command) -> None: ...  # what went out instead of the last command
+    def step(self, y: Measurement, history: CommandHistory) -> Command: ...  # history: what went out so far
 
     def close(self) -> None: ...  # the run is over
 
@@ -60,20 +59,18 @@ def simulate(
     """
     rows: list[tuple[float, ...]] = []
     fallback: list[bool] = []
+    history = CommandHistory()
     while True:
         y = plant.measure()
         if (plant.at_rest_after_departure and controller.finished) or y.t >= timeout_s - 1e-9:
             break
         if on_period is not None:
             on_period(y)
-        asked = controller.step(y)
-        cmd = guard.supervise(y, asked) if guard is not None else asked
+        asked = controller.step(y, history)
+        cmd = guard.supervise(y, asked, history) if guard is not None else asked
         fallback.append(controller.in_fallback)
         rec = plant.advance(cmd)  # through the interlock
-        if guard is not None:
-            guard.record(rec.t_start, rec.command)
-        if rec.command != asked:  # the controller is told what went out, as over a train bus
-            controller.applied(rec.command)
+        history.append(rec.t_start, asked, rec.command)  # what went out, as over a train bus
         rows.append(
             (
                 rec.t_start,

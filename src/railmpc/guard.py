@@ -30,6 +30,7 @@ import scipy.linalg
 from railmpc.dynamics import KinematicState, ModeChannel, integrate
 from railmpc.estimation import KalmanEstimator, KalmanSettings
 from railmpc.events import EventKind, Events
+from railmpc.history import CommandHistory
 from railmpc.plant import Command, Measurement
 from railmpc.predictor import Predictor
 from railmpc.track import GRAVITY_MPS2, Track
@@ -140,6 +141,7 @@ class OverspeedGuard:
         b_top = float(np.min(slow.max_braking(np.linspace(0.0, v_top, 20)))) / slow.inertial_mass_kg
         self._b_min = max(b_top / (1.0 + settings.mass_margin) - self._downhill - settings.accel_bound_mps2, 0.05)
         self.events = Events()  # its distinct interventions
+        self._read = 0  # the entries of the command history it has followed
         self.active: list[bool] = []  # per period: the guard overrode the command
         self.checks = 0  # roll-outs made (the cheap bound did not clear the command)
 
@@ -250,10 +252,11 @@ class OverspeedGuard:
     def interventions(self) -> int:
         return len(self.events)
 
-    def supervise(self, y: Measurement, cmd: Command) -> Command:
+    def supervise(self, y: Measurement, cmd: Command, history: CommandHistory) -> Command:
         """The command that goes to the plant: ``cmd`` if it keeps every limit, else the
         mildest of: traction off (the controller's braking kept), then service braking at
         a quarter, half and three quarters of full, then full braking, that does."""
+        self.follow(history)
         t, s, v = self._state(y)
         # once it has intervened it lets go, and grades its braking, only with some speed in
         # hand, so that it does not chatter at the edge of its check
@@ -277,8 +280,10 @@ class OverspeedGuard:
                 out.append(Command(0.0, brake))
         return out
 
-    def record(self, t: float, cmd: Command) -> None:
-        """What went to the plant at ``t`` (after the interlock): its mirror follows it."""
-        self.predictor.record(t, cmd)
-        if self.estimator is not None:
-            self.estimator.record(t, cmd)
+    def follow(self, history: CommandHistory) -> None:
+        """Its mirror and its filter follow what reached the plant since it last looked."""
+        for entry in history.since(self._read):
+            self.predictor.record(entry.t_s, entry.sent)
+            if self.estimator is not None:
+                self.estimator.record(entry.t_s, entry.sent)
+        self._read = len(history)

@@ -5,8 +5,9 @@ reading is bridged by the model), re-plans when a trigger says so (a node or mil
 passed, the final approach, a retry while the safe stop drives), reads the plan at the
 times a command issued now will act (a :mod:`plan reader <railmpc.controllers.readers>`),
 and passes the command through its filters in order: the safe stop, the rate limit, the
-creep. The predictor and the estimator follow each command at the next step (or what
-the loop says went out instead); an equalising padding, part of the equalised actuator
+creep. The predictor and the estimator follow each command at the next step, from the
+loop's command history (:mod:`railmpc.history`: what went out instead, when the guard or
+the interlock changed it); an equalising padding, part of the equalised actuator
 the model describes, comes after that.
 
 A re-plan asks the formulation for a plan from the state the predictor expects when a
@@ -33,6 +34,7 @@ from railmpc.dynamics import KinematicState
 from railmpc.estimation import KalmanEstimator
 from railmpc.events import EventKind, Events, merged
 from railmpc.formulations.base import NO_PLAN, Formulation, Plan, PlanRequest, SolveStatus, TimePlan
+from railmpc.history import CommandHistory
 from railmpc.plant import Command, Measurement
 from railmpc.predictor import Predictor
 from railmpc.records import SolveRecord
@@ -100,7 +102,8 @@ class EmpcController:
         self._next_trigger = -np.inf
         self._t_last = -np.inf
         self._y_last: Measurement | None = None
-        self._pending: tuple[float, Command] | None = None  # the command issued last, not yet followed
+        self._issued: tuple[float, Command] | None = None  # the command issued last (before any padding)
+        self._read = 0  # the entries of the command history it has followed
 
     # --- the delays it assumes
     @property
@@ -164,8 +167,10 @@ class EmpcController:
             self.creep.events.add(self._t_last, EventKind.CREEP_FAILED)
 
     # --- each period
-    def step(self, y: Measurement) -> Command:
-        """The command to issue at the measurement's time."""
+    def step(self, y: Measurement, history: CommandHistory) -> Command:
+        """The command to issue at the measurement's time, ``history`` saying what went out
+        so far."""
+        self._follow(history)
         y = self._observe(y)
         if self.plan is None or self.plan_over:
             cmd = Command(0.0, self.hold_brake_n)
@@ -178,21 +183,12 @@ class EmpcController:
             cmd = self.rate_limit.apply(cmd, self.last)
         cmd = self.creep.apply(y.t, cmd, self.last)  # creeping on to the stop after stopping short
         self.last = cmd
-        self._issued(y.t, cmd)
+        self._issued = (y.t, cmd)
         return cmd if self.padding is None else self.padding.apply(cmd)
-
-    def applied(self, cmd: Command) -> None:
-        """What went to the actuators instead of the last command (the overspeed guard or
-        the interlock overrode it): the predictor, the estimator and the rate limits follow
-        this one (with a padding, approximately for the padded channel)."""
-        if self._pending is not None:
-            self._pending = (self._pending[0], cmd)
-        self.last = cmd
 
     def _observe(self, y: Measurement) -> Measurement:
         """Take measurement ``y`` (through the estimator), re-plan if due; the state the
         controller works from."""
-        self._flush()
         self._t_last = y.t
         if not (math.isfinite(y.s) and math.isfinite(y.v)):
             # a lost or NaN reading: the estimator predicts without a correction; without one,
@@ -335,20 +331,22 @@ class EmpcController:
         return cmd
 
     # --- what the predictor and the estimator follow
-    def _issued(self, t: float, cmd: Command) -> None:
-        """``cmd`` was issued at ``t``: the predictor and the estimator follow it at the next
-        step (or what :meth:`applied` says went out instead)."""
-        self._flush()
-        self._pending = (t, cmd)
-
-    def _flush(self) -> None:
-        if self._pending is None:
-            return
-        t, cmd = self._pending
-        self._pending = None
-        self.predictor.record(t, cmd)
-        if self.estimator is not None:
-            self.estimator.record(t, cmd)
+    def _follow(self, history: CommandHistory) -> None:
+        """The predictor and the estimator follow the command issued last, or what went out
+        instead when the guard or the interlock changed it (then the rate limits start from
+        that too; with a padding, that is approximate for the padded channel: the model's
+        equalised actuator sees it as issued now)."""
+        for entry in history.since(self._read):
+            if self._issued is None:
+                continue
+            t, cmd = self._issued
+            self._issued = None
+            if entry.overridden:
+                cmd = self.last = entry.sent
+            self.predictor.record(t, cmd)
+            if self.estimator is not None:
+                self.estimator.record(t, cmd)
+        self._read = len(history)
 
     def _dead_reckoned(self, t: float) -> Measurement:
         """The state at ``t`` rolled on from the last one used (the origin at rest before any)."""
