@@ -15,6 +15,7 @@ from railmpc import load_scenario, run
 from railmpc.closed_loop import simulate
 from railmpc.controllers.empc import EmpcController
 from railmpc.controllers.readers import ChannelReader
+from railmpc.delays import ChannelName
 from railmpc.formulations.base import PlanRequest, SolveStatus, TimePlan
 from railmpc.formulations.nonconvex import NonconvexFormulation, NonconvexSettings
 from railmpc.scenario.build import build
@@ -81,7 +82,9 @@ def test_compensate_follows_its_own_plan() -> None:
         span = t_seg[-1] - t_seg[0]
         hold = mu * T * span**2 / (16.0 * tr.mass_kg)
         ramp_ends = t_start + tr.traction.max_force_n / mu + span
-        final_ramp = plan.sample(t_seg[0], "traction") > 0 and plan.sample(ramp_ends, "traction") == 0.0
+        final_ramp = (
+            plan.sample(t_seg[0], ChannelName.TRACTION) > 0 and plan.sample(ramp_ends, ChannelName.TRACTION) == 0.0
+        )
         early = mu * T * span**2 / (2.0 * tr.mass_kg) if final_ramp else 0.0
         bound = 1e-6 + trapezoid + hold + early
         realised = np.interp(t_seg, log.t_s, log.s_m)

@@ -23,7 +23,7 @@ import math
 
 import numpy as np
 
-from railmpc.controllers.fallback import PLAN_POSITION_TOL_M, PLAN_SPEED_TOL_MPS, FaultInjector
+from railmpc.controllers.fallback import PLAN_POSITION_TOL_M, PLAN_SPEED_TOL_MPS, FaultInjector, FaultKind
 from railmpc.controllers.filters.creep import CreepFilter
 from railmpc.controllers.filters.padding import Padding
 from railmpc.controllers.filters.rate_limit import RateLimit
@@ -266,8 +266,9 @@ class EmpcController:
         if kind is None:
             return False
         assert self.faults is not None
-        status = SolveStatus.TIMEOUT if kind == "timeout" else SolveStatus.FAILED
-        spent = self.faults.budget_s if kind == "timeout" else 0.0
+        timeout = kind == FaultKind.TIMEOUT
+        status = SolveStatus.TIMEOUT if timeout else SolveStatus.FAILED
+        spent = self.faults.budget_s if timeout else 0.0
         self.solves.append(SolveRecord(y.t, y.s, pred.t, pred.s, pred.v, status, spent, 0, math.nan, 0, True))
         self._events.add(y.t, EventKind.INJECTED_FAULT)
         self._solved(False)

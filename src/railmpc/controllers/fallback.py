@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from enum import StrEnum
 
 import numpy as np
 
@@ -30,6 +31,12 @@ from railmpc.train import Train
 RETRY_S = 1.0  # while the safe stop drives, a re-solve is tried this often [s]
 PLAN_POSITION_TOL_M = 3.0  # a plan is valid while the predicted state is this close to it
 PLAN_SPEED_TOL_MPS = 0.5
+
+
+class FaultKind(StrEnum):
+    FAIL = "fail"  # the solver reports failure
+    TIMEOUT = "timeout"  # it runs out of its budget
+    MIXED = "mixed"  # each fault either, with equal chance
 
 
 class FaultInjector:
@@ -47,18 +54,18 @@ class FaultInjector:
     def __init__(self, rate: float, kind: str, seed: int, budget_s: float, section: int | None = None) -> None:
         if not 0.0 <= rate < 1.0:
             raise ValueError(f"fault rate {rate} is not in [0, 1)")
-        if kind not in ("fail", "timeout", "mixed"):
+        if kind not in tuple(FaultKind):
             raise ValueError(f"fault kind {kind!r} is not fail, timeout or mixed")
-        self.rate, self.kind, self.budget_s = rate, kind, budget_s
+        self.rate, self.kind, self.budget_s = rate, FaultKind(kind), budget_s
         self._rng = rng(seed, Stream.FAULTS, section)
 
-    def draw(self) -> str | None:
-        """``fail``, ``timeout`` or None (this re-solve runs)."""
+    def draw(self) -> FaultKind | None:
+        """``FAIL``, ``TIMEOUT`` or None (this re-solve runs)."""
         u, w = self._rng.random(2)
         if u >= self.rate:
             return None
-        if self.kind == "mixed":
-            return "fail" if w < 0.5 else "timeout"
+        if self.kind is FaultKind.MIXED:
+            return FaultKind.FAIL if w < 0.5 else FaultKind.TIMEOUT
         return self.kind
 
 

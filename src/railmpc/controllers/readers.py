@@ -13,8 +13,11 @@ from __future__ import annotations
 import math
 from typing import Protocol
 
+from railmpc.delays import ChannelName
 from railmpc.formulations.base import Plan, TimePlan
 from railmpc.plant import Command
+
+TRACTION, BRAKING = ChannelName.TRACTION, ChannelName.BRAKING
 
 
 class PlanReader(Protocol):
@@ -78,24 +81,24 @@ class ChannelReader:
         # a held command is read at the middle of the period it acts in; a rate-limited
         # actuator reaches its command at the end of that period
         lead = T if self.first_order_hold else 0.5 * T
-        trk = plan.sample(t + d_trk + lead, "traction")
-        brk = plan.sample(t + d_brk + lead, "braking")
+        trk = plan.sample(t + d_trk + lead, TRACTION)
+        brk = plan.sample(t + d_brk + lead, BRAKING)
         if self.first_order_hold:
             # on the plan's final traction ramp-down (traction would be off within the time
             # the ramp takes), traction runs one period early (see IntervalReader): braking
             # can then start when the plan starts it without the two ramps overlapping in
             # that period (without it the min-time runs had both on together for 0.05-0.07 s)
             t_a, mu = t + d_trk + T, self.rate_limit or math.inf
-            if trk > 0.0 and plan.sample(t_a + trk / mu + 2 * T, "traction") <= 0.0:
-                trk = min(trk, plan.sample(t_a + T, "traction"))
+            if trk > 0.0 and plan.sample(t_a + trk / mu + 2 * T, TRACTION) <= 0.0:
+                trk = min(trk, plan.sample(t_a + T, TRACTION))
             # a rate-limited actuator ramps over the period its command acts in: start a
             # channel only once the other is off at the start of that period, so the two
             # ramps never overlap where the plan's force crosses zero
             t_b = t + d_brk
-            trk_then = min(plan.sample(t_b, "traction"), plan.sample(t_b + T, "traction"))
+            trk_then = min(plan.sample(t_b, TRACTION), plan.sample(t_b + T, TRACTION))
             if brk > 0.0 and trk_then > 0.0:
                 brk = 0.0
-            if trk > 0.0 and plan.sample(t + d_trk, "braking") > 0.0:
+            if trk > 0.0 and plan.sample(t + d_trk, BRAKING) > 0.0:
                 trk = 0.0
         if t + d_brk + lead >= plan.end_s:
             brk = self.hold_brake_n  # past the plan: hold the train

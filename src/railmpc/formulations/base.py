@@ -12,6 +12,7 @@ from typing import TYPE_CHECKING, Protocol
 import numpy as np
 from numpy.typing import NDArray
 
+from railmpc.delays import ChannelName
 from railmpc.plant import Command
 
 if TYPE_CHECKING:
@@ -114,10 +115,10 @@ class TimePlan:
         """The state nodes (t [s], s [m], v [m/s])."""
         return self.t_nodes, self.s_m, self.v_mps
 
-    def sample(self, t: float, channel: str) -> float:
+    def sample(self, t: float, channel: ChannelName) -> float:
         """The channel's force at time ``t`` (right-continuous at jumps; 0 past the end for
         traction, the final braking past the end for braking)."""
-        vals = self.traction_n if channel == "traction" else self.braking_n
+        vals = self.traction_n if channel == ChannelName.TRACTION else self.braking_n
         if t >= self.knots_t[-1]:
             return float(vals[-1])
         if t <= self.knots_t[0]:

@@ -25,7 +25,7 @@ from numpy.typing import NDArray
 
 from railmpc.delays import ChannelName
 from railmpc.formulations.base import PlanRequest, SolveStatus, TimePlan
-from railmpc.formulations.nonconvex import NonconvexFormulation, NonconvexSettings
+from railmpc.formulations.nonconvex import EnergyAt, NonconvexFormulation, NonconvexSettings
 from railmpc.planning.runtime import max_effort
 from railmpc.planning.socp import PassingPoint, plan_socp
 from railmpc.track import Track
@@ -172,7 +172,7 @@ def plan_nonconvex(train: Train, track: Track, req: SectionRequest) -> PlannedSe
         arrival_max_s=limit if req.objective is not Objective.MIN_TIME else math.inf,
         budget_s=120.0,
         max_iter=3000,
-        energy_at="pantograph",
+        energy_at=EnergyAt.PANTOGRAPH,
         final_speed_mps=req.v_end_mps,
     )
     form = NonconvexFormulation(

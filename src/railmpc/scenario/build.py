@@ -16,7 +16,7 @@ from railmpc.delays import ChannelName, DelayMode, DelaySplit
 from railmpc.estimation import KalmanEstimator, KalmanSettings
 from railmpc.formulations.convex import ConvexFormulation, ConvexSettings, EnergyTerm
 from railmpc.formulations.envelope_fit import EnvelopeFit, fit_envelope
-from railmpc.formulations.nonconvex import ByBrakingMode, NonconvexFormulation, NonconvexSettings
+from railmpc.formulations.nonconvex import ByBrakingMode, EnergyAt, NonconvexFormulation, NonconvexSettings
 from railmpc.guard import GuardSettings, OverspeedGuard, plan_margin_mps
 from railmpc.plant import Disturbance, Plant
 from railmpc.predictor import Predictor
@@ -265,7 +265,7 @@ def _build_nonconvex(
         budget_s=ctl.solve_budget_s,
         braking_reserve=ctl.braking_reserve,
         braking_rate_reserve=ctl.braking_rate_reserve,
-        energy_at=ctl.energy_at,
+        energy_at=EnergyAt(ctl.energy_at),
         speed_margin_mps=plan_speed_margin(spec),
     )
     aim = sch.destination_m - ctl.aim_short_m

@@ -3,6 +3,6 @@
 track as CasADi expressions; :mod:`.settings`)."""
 
 from railmpc.formulations.nonconvex.formulation import ByBrakingMode, NonconvexFormulation
-from railmpc.formulations.nonconvex.settings import NonconvexSettings
+from railmpc.formulations.nonconvex.settings import EnergyAt, NonconvexSettings
 
-__all__ = ["ByBrakingMode", "NonconvexFormulation", "NonconvexSettings"]
+__all__ = ["ByBrakingMode", "EnergyAt", "NonconvexFormulation", "NonconvexSettings"]

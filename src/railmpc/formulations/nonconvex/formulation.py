@@ -35,7 +35,7 @@ from railmpc.delays import ChannelName
 from railmpc.formulations.base import PlanRequest, SolveResult, SolveStatus, TimePlan
 from railmpc.formulations.nonconvex.build import Solver, build_nlp
 from railmpc.formulations.nonconvex.model import NlpModel
-from railmpc.formulations.nonconvex.settings import SIZE_TIERS, FloatArray, NonconvexSettings
+from railmpc.formulations.nonconvex.settings import SIZE_TIERS, EnergyAt, FloatArray, NonconvexSettings
 from railmpc.track import Track
 from railmpc.train import Train
 
@@ -227,7 +227,7 @@ class NonconvexFormulation:
             ub_u = np.where(np.asarray(fixed) > 1e-9, 0.0, hi)  # never both channels at once
             lbx[L["u"]], ubx[L["u"]] = 0.0, ub_u
         lbx[L["F"]], ubx[L["F"]] = -tr.max_braking_force_n, cap
-        lbx[L["e"]] = 0.0 if self.settings.energy_at != "pantograph" else -np.inf
+        lbx[L["e"]] = 0.0 if self.settings.energy_at is not EnergyAt.PANTOGRAPH else -np.inf
         lbx[L["d"]] = 0.0
         lbx[L["late"]] = lbx[L["early"]] = lbx[L["over"]] = lbx[L["under"]] = lbx[L["vover"]] = 0.0
         # the speed slacks are free only near a limit (within 0.5 m/s of the lowest one the

@@ -18,6 +18,7 @@ from railmpc.formulations.nonconvex.settings import (
     MANY_CHANGES,
     MANY_LIMIT_CHANGES,
     STATIC_FRICTION_SPEED_MPS,
+    EnergyAt,
     NonconvexSettings,
 )
 from railmpc.track import GRAVITY_MPS2, Track
@@ -166,7 +167,7 @@ class NlpModel:
         ``e >= 0`` by its bound); at the pantograph ``e >= f v / eta_trk``, ``e >= eta_reg f v``
         and ``e >= -eta_reg R(v) v``, R the electric brake's limit (credit up to it)."""
         tr = self.tr
-        if self.settings.energy_at != "pantograph":
+        if self.settings.energy_at is not EnergyAt.PANTOGRAPH:
             return [f * v - e]
         out = [f * v / tr.traction_efficiency - e]
         if tr.regen_max_force_n is None or tr.regen_efficiency == 0.0:

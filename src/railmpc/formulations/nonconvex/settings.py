@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from enum import StrEnum
 
 import numpy as np
 from numpy.typing import NDArray
@@ -15,6 +16,11 @@ BRAKE_FADE_SPEED_MPS = 0.005  # braking fades out below about this speed (cannot
 MANY_CHANGES = 12  # more gradient changes in a section than this: a table look-up, not tanh steps
 MANY_LIMIT_CHANGES = 60  # (the limit's kinks made IPOPT fail 24 of 216 re-solves on Fribourg-Bern)
 SIZE_TIERS = (3, 6, 10, 15, 25, 35, 50, 75, 100, 150, 200, 300, 400, 600, 800, 1200, 1600)
+
+
+class EnergyAt(StrEnum):
+    WHEEL = "wheel"  # the traction work at the wheel
+    PANTOGRAPH = "pantograph"  # traction / eta_trk, regeneration credited at eta_reg
 
 
 @dataclass(frozen=True)
@@ -50,6 +56,6 @@ class NonconvexSettings:
     max_iter: int = 500
     braking_reserve: float = 0.0
     braking_rate_reserve: float = 0.0
-    energy_at: str = "wheel"  # "pantograph": traction / eta_trk, regeneration credited at eta_reg
+    energy_at: EnergyAt = EnergyAt.WHEEL
     final_speed_mps: float = 0.0
     speed_margin_mps: float = 0.0  # the plans keep this far below every speed limit
