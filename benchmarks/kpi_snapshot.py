@@ -2,11 +2,13 @@
 
     python benchmarks/kpi_snapshot.py snap OUT.json [--jobs 2] [--only PATTERN]
     python benchmarks/kpi_snapshot.py compare BEFORE.json AFTER.json
+    python benchmarks/kpi_snapshot.py table SNAP.json
 
 ``snap`` runs every built-in (a journey through :func:`railmpc.journey.run_journey`) and
 writes its KPIs; ``compare`` prints the rows that moved by more than 0.02 m of stop
-error, 0.5 s of trip time or 0.5 % of energy, and exits 1 if any did. To compare a
-change, snap the old version (``PYTHONPATH=<old clone>/src``) and the new one.
+error, 0.5 s of trip time or 0.5 % of energy, and exits 1 if any did; ``table`` prints a
+snap as a Markdown table. To compare a change, snap the old version
+(``PYTHONPATH=<old clone>/src``) and the new one.
 """
 
 from __future__ import annotations
@@ -99,6 +101,20 @@ def compare(before: Path, after: Path) -> int:
     return 1 if moved else 0
 
 
+def table(path: Path) -> None:
+    rows = json.loads(path.read_text())
+    print("| built-in | status | stop error [m] | trip time [s] | energy [J] | run [s] |")
+    print("|---|---|---|---|---|---|")
+    for name, k in rows.items():
+        errs, trips, energy = k["stop_error_m"], k["trip_time_s"], k["energy_j"]
+        if len(errs) == 1:
+            cells = f"{errs[0]:+.3f} | {trips[0]:.2f} | {energy[0]:.6g}"
+        else:  # a journey: its worst stop, its sections' running times and energy summed
+            worst = max(errs, key=abs)
+            cells = f"{worst:+.3f} (worst of {len(errs)}) | {sum(trips):.2f} | {sum(energy):.6g}"
+        print(f"| `{name}` | {k['status']} | {cells} | {k['wall_s']:.0f} |")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     sub = ap.add_subparsers(dest="cmd", required=True)
@@ -109,9 +125,13 @@ def main() -> None:
     c = sub.add_parser("compare")
     c.add_argument("before", type=Path)
     c.add_argument("after", type=Path)
+    tb = sub.add_parser("table")
+    tb.add_argument("snap", type=Path)
     args = ap.parse_args()
     if args.cmd == "snap":
         snap(args.out, args.jobs, args.only)
+    elif args.cmd == "table":
+        table(args.snap)
     else:
         sys.exit(compare(args.before, args.after))
 
