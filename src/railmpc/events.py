@@ -14,6 +14,7 @@ from enum import StrEnum
 
 
 class EventKind(StrEnum):
+    SOLVE_FAILED = "solve_failed"  # a re-solve gave no plan (the solver failed or found none)
     INJECTED_FAULT = "injected_fault"  # fault injection made a re-solve fail or time out
     BUDGET_EXCEEDED = "budget_exceeded"  # a re-solve was stopped by its wall-clock budget
     SAFE_STOP = "safe_stop"  # the safe stop took over from failed re-solves

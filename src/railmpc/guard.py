@@ -27,6 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg
 
+from railmpc.delays import DelaySplit
 from railmpc.dynamics import KinematicState, ModeChannel, integrate
 from railmpc.estimation import KalmanEstimator, KalmanSettings
 from railmpc.events import EventKind, Events
@@ -114,7 +115,7 @@ class OverspeedGuard:
         # 0.1 m/s over a limit). The delay margin holds its own brake back instead: in a
         # roll-out the command goes on for that much longer before the brake is called.
         slow = model
-        longest = max(model.traction_delay_s, model.braking_delay_s, model.braking_delay_from_traction_s or 0.0)
+        longest = DelaySplit.of(model, period_s).longest_s
         self._late_periods = math.ceil(settings.delay_margin * longest / period_s - 1e-9)
         # its roll-outs brake a heavier train (with the model's mass, a train 15 % heavier
         # than it ran 0.2 m/s over a limit under an intervention that came too late)

@@ -30,6 +30,7 @@ from railmpc.controllers.filters.rate_limit import RateLimit
 from railmpc.controllers.filters.safe_stop import SafeStopFilter
 from railmpc.controllers.final_approach import FinalApproach, left_plan
 from railmpc.controllers.readers import PlanReader
+from railmpc.delays import DelaySplit
 from railmpc.dynamics import KinematicState
 from railmpc.estimation import KalmanEstimator
 from railmpc.events import EventKind, Events, merged
@@ -87,6 +88,8 @@ class EmpcController:
         self.hold_brake_n = hold_brake_n
         self.final_approach = final_approach
         self.blind = blind
+        split = DelaySplit.of(predictor.model, period_s)
+        self.delays = split.blind() if blind else split  # the delays it assumes
         self.estimator = estimator
         self.rate_limit = rate_limit
         self.safe_stop = safe_stop
@@ -108,7 +111,7 @@ class EmpcController:
     # --- the delays it assumes
     @property
     def traction_delay_s(self) -> float:
-        return 0.0 if self.blind else self.predictor.model.traction_delay_s
+        return self.delays.traction_s
 
     @property
     def braking_delay_s(self) -> float:
@@ -123,10 +126,7 @@ class EmpcController:
     def prediction_horizon_s(self) -> float:
         """How far ahead it predicts: the shorter delay (both channels' commands are known
         until then)."""
-        if self.blind:
-            return 0.0
-        m = self.predictor.model
-        return min(m.traction_delay_s, m.braking_delay_s)
+        return self.delays.shorter_s
 
     @property
     def reach_s(self) -> float:
@@ -232,6 +232,8 @@ class EmpcController:
         res = self.formulation.solve(self._request(pred, int(ahead.size)))
         if res.budget_exceeded:
             self._events.add(y.t, EventKind.BUDGET_EXCEEDED)
+        if res.status in NO_PLAN:
+            self._events.add(y.t, EventKind.SOLVE_FAILED)
         nodes = 0 if res.plan is None else int(res.plan.nodes[0].size)
         self.solves.append(SolveRecord.of(y, pred, res, nodes))
         self._solved(res.ok or res.status is SolveStatus.NOTHING_TO_PLAN)
