@@ -42,6 +42,7 @@ def _kpis(name: str) -> tuple[str, dict[str, Any]]:
             "stop_error_m": [m.stop_error_m for m in rows],
             "trip_time_s": [m.trip_time_s for m in rows],
             "energy_j": [m.energy_j for m in rows],
+            "budget_exceeded": sum(m.budget_exceeded for m in rows),
         }
     else:
         m = run(spec).metrics
@@ -50,6 +51,7 @@ def _kpis(name: str) -> tuple[str, dict[str, Any]]:
             "stop_error_m": [m.stop_error_m],
             "trip_time_s": [m.trip_time_s],
             "energy_j": [m.energy_j],
+            "budget_exceeded": m.budget_exceeded,
         }
     out["wall_s"] = time.perf_counter() - t0
     return name, out
@@ -96,6 +98,9 @@ def compare(before: Path, after: Path) -> int:
                     notes.append(f"{key}[{i}] {u:.6g} -> {v:.6g}")
         if notes:
             moved += 1
+            budget = (x.get("budget_exceeded"), y.get("budget_exceeded"))
+            if budget[0] or budget[1]:  # a re-solve stopped by its wall-clock budget: load-dependent
+                notes.append(f"re-solves over their budget {budget[0]} -> {budget[1]}")
             print(f"{name}: " + "; ".join(notes))
     print(f"{len(a) - moved} of {len(a)} built-ins within 0.02 m, 0.5 s and 0.5 %")
     return 1 if moved else 0

@@ -216,7 +216,7 @@ class ConvexFormulation(_Rows):
         """The linear cost of the sub-problem's columns."""
         npr = self.n_per
         late = self._late_w * self._qscale
-        stop_w = STOP_SLACK_WEIGHT * late / (2.0 * max(float(ds_all[-1]), 0.1 * self.ds_ref))
+        stop_w = STOP_SLACK_WEIGHT * self._late_w * self._qscale / (2.0 * max(float(ds_all[-1]), 0.1 * self.ds_ref))
         q = np.concatenate(
             (
                 [late, late],

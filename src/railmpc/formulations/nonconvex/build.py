@@ -219,8 +219,7 @@ class _Nlp:
             nxt = u[j + 1] if j + 1 < n_cc else sign * (F[0] - (self.net_time[j] - sign * u[j]))
             self.ineq += [(nxt - u[j]) - d[j] * T, (u[j] - nxt) - d[j] * T]
         for k in range(self.n_tau):
-            dk = d[n_cc + k] * h * dtau[k]
-            self.ineq += [(F[k + 1] - F[k]) - dk, (F[k] - F[k + 1]) - dk]
+            self.ineq += [(F[k + 1] - F[k]) - d[n_cc + k] * h * dtau[k], (F[k] - F[k + 1]) - d[n_cc + k] * h * dtau[k]]
         self.dctrl = ca.sum1(d)
 
     def window_and_stop(self) -> None:
