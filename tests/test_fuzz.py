@@ -2,7 +2,7 @@
 infinity, a negative, zero, a wrong type, a key deleted or an unknown key added, one to
 three at a time, on a thesis, a nonconvex and a TTOBench journey scenario) are either
 refused with a one-line ScenarioError naming the source, or accepted and then build
-without an error. Bounded to 400 examples in CI (3000 ran clean on 2026-12-15)."""
+without an error. 400 examples, derandomised: the same ones every run.
 
 from __future__ import annotations
 
@@ -54,7 +54,7 @@ def _paths(d: Any, prefix: tuple[Any, ...] = ()) -> list[tuple[Any, ...]]:
     return out
 
 
-@settings(max_examples=400, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=400, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
 @given(st.data())
 def test_mutated_scenarios_fail_cleanly(data: st.DataObject) -> None:
     base = copy.deepcopy(data.draw(st.sampled_from(BASES)))
@@ -106,7 +106,10 @@ def _drop_none(x: Any) -> Any:
 
 
 @settings(
-    max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture]
+    max_examples=150,
+    deadline=None,
+    derandomize=True,  # the same examples every run
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture],
 )
 @given(st.data())
 def test_mutated_scenario_files_through_the_cli(tmp_path_factory: Any, data: st.DataObject) -> None:
