@@ -2,7 +2,7 @@
 infinity, a negative, zero, a wrong type, a key deleted or an unknown key added, one to
 three at a time, on a thesis, a nonconvex and a TTOBench journey scenario) are either
 refused with a one-line ScenarioError naming the source, or accepted and then build
-without an error. 400 examples, derandomised: the same ones every run.
+without an error. 400 examples, derandomised: the same ones every run."""
 
 from __future__ import annotations
 
