@@ -15,6 +15,7 @@ from railmpc.scenario.builtins import BUILTINS
 from railmpc.scenario.errors import ScenarioError
 from railmpc.scenario.feasibility import check_feasible
 from railmpc.scenario.schema import ScenarioSpec
+from railmpc.scenario.timetable import expand_timetable
 
 __all__ = ["ScenarioError", "builtin_names", "expand_ttobench", "load_scenario", "scenario_from_dict"]
 
@@ -68,11 +69,15 @@ def scenario_from_dict(
 ) -> ScenarioSpec:
     """Validate ``data`` (TTOBench references resolved against ``base``); errors name
     ``source``, the field and the problem. ``closed_loop``: see :func:`load_scenario`."""
-    data = expand_ttobench(data, source, base)
-    try:
-        spec = ScenarioSpec.model_validate(data, context={"closed_loop": closed_loop})
-    except ValidationError as err:
-        raise ScenarioError(_format_validation(source, err)) from None
+
+    def validated(d: dict[str, Any]) -> ScenarioSpec:
+        try:
+            return ScenarioSpec.model_validate(d, context={"closed_loop": closed_loop})
+        except ValidationError as err:
+            raise ScenarioError(_format_validation(source, err)) from None
+
+    data = expand_timetable(expand_ttobench(data, source, base), source, validated)
+    spec = validated(data)
     check_feasible(spec, source)
     return spec
 
