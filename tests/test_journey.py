@@ -78,6 +78,16 @@ def test_two_section_journey_in_closed_loop(tmp_path: Path) -> None:
     for s in d["sections"]:
         assert {"from_m", "to_m", "stop_error_m", "arrival_s", "window_s", "max_overspeed_mps", "energy_kwh"} <= set(s)
         assert abs(s["stop_error_m"]) <= 0.3
+    # every timing point: two departures and two arrivals, each when the train was there
+    points = d["timing_points"]
+    assert [p["time_s"] for p in points] == pytest.approx(
+        [d["sections"][0]["depart_s"], d["sections"][0]["arrival_s"], d["sections"][1]["depart_s"], d["arrival_s"]]
+    )
+    assert [p["position_m"] for p in points] == [s for sec in d["sections"] for s in (sec["from_m"], sec["to_m"])]
+    assert all(p["ok"] and p["speed_mps"] == 0.0 for p in points) and d["timing_points_kept"] == 4
+    for p in points:
+        lo, hi = p["window_s"]
+        assert (lo is None or lo - 1e-6 <= p["time_s"]) and (hi is None or p["time_s"] <= hi + 1e-6)
         assert s["window_s"][0] <= s["arrival_s"] <= s["window_s"][1]
         assert s["max_overspeed_mps"] <= 0.0
         assert s["energy_kwh"] > 0
@@ -243,3 +253,14 @@ def test_journey_figures_show_the_guard_and_the_safe_stop(tmp_path: Path, monkey
             labels = [str(p.get_label()) for p in ax.patches]
             assert any(lab.startswith("overspeed guard") for lab in labels), (name, labels)
             assert any(lab.startswith("safe stop") for lab in labels), (name, labels)
+
+
+def test_a_timing_point_is_kept_only_inside_its_window_and_bounds() -> None:
+    from railmpc.results import _reached
+    from railmpc.scenario.schema import TimingPoint
+
+    p = TimingPoint(position_m=100.0, earliest_s=10.0, latest_s=20.0, min_speed_mps=2.0, max_speed_mps=5.0)
+    assert _reached(p, 15.0, 3.0)["ok"]
+    assert not _reached(p, 9.0, 3.0)["ok"] and not _reached(p, 21.0, 3.0)["ok"]  # early, late
+    assert not _reached(p, 15.0, 1.0)["ok"] and not _reached(p, 15.0, 6.0)["ok"]  # slow, fast
+    assert _reached(TimingPoint(position_m=100.0), 1e9, 99.0)["ok"]  # no window, no bounds

@@ -12,7 +12,7 @@ from railmpc.metrics import SAFETY_COUNTS, Metrics
 from railmpc.plain import plain
 from railmpc.planning.sections import Section, scenario_sections
 from railmpc.records import TripLog
-from railmpc.scenario.schema import ScenarioSpec
+from railmpc.scenario.schema import ScenarioSpec, TimingPoint
 
 
 @dataclass(frozen=True)
@@ -94,9 +94,23 @@ class JourneyResult:
         clean: dict[str, Any] = plain(self.to_dict(), finite=True)
         return clean
 
+    def timing_points(self) -> list[dict[str, Any]]:
+        """Every timing point the journey reached: when the train was there and how fast,
+        beside the point's time window and speed bounds (``ok``: both kept). A section's
+        departure is when its run began, its arrival when the train came to rest."""
+        points = self.spec.schedule.sections()
+        out = []
+        for r in self.sections:
+            dep, arr, _ = points[r.index]
+            out.append(_reached(dep, r.depart_s, 0.0))
+            if r.result.metrics.status == "arrived":
+                out.append(_reached(arr, r.arrival_s, 0.0))
+        return out
+
     def to_dict(self) -> dict[str, Any]:
         secs = [s.to_dict() for s in self.sections]
         errors = [abs(s["stop_error_m"]) for s in secs]
+        points = self.timing_points()
         d = {
             "scenario": self.spec.name,
             "status": "arrived" if self.arrived else "timeout",
@@ -114,7 +128,29 @@ class JourneyResult:
             "solve_time_max_s": max(s["solve_time_max_s"] for s in secs) if secs else math.nan,
             **{k: sum(s[k] for s in secs) for k in SAFETY_COUNTS},
             "wall_s": sum(s["wall_s"] for s in secs),
+            "timing_points_kept": sum(p["ok"] for p in points),
+            "timing_points": points,
             "sections": secs,
         }
         out: dict[str, Any] = plain(d)
         return out
+
+
+def _reached(point: TimingPoint, t_s: float, v_mps: float) -> dict[str, Any]:
+    """A timing point reached at ``t_s`` with speed ``v_mps``, against its window and bounds."""
+    lo_t, hi_t = point.earliest_s, point.latest_s
+    lo_v, hi_v = point.min_speed_mps, point.max_speed_mps
+    ok = (
+        (lo_t is None or t_s >= lo_t - ARRIVAL_TOLERANCE_S)
+        and (hi_t is None or t_s <= hi_t + ARRIVAL_TOLERANCE_S)
+        and (lo_v is None or v_mps >= lo_v - 1e-9)
+        and (hi_v is None or v_mps <= hi_v + 1e-9)
+    )
+    return {
+        "position_m": point.position_m,
+        "time_s": t_s,
+        "window_s": [lo_t, hi_t],
+        "speed_mps": v_mps,
+        "speed_bounds_mps": [lo_v, hi_v],
+        "ok": bool(ok),
+    }
