@@ -120,19 +120,6 @@ class DelaySplit:
         assert long is not None
         return round((long - self.traction_s) / self.period_s)
 
-    def equalised(self) -> DelaySplit:
-        """Both channels after the longer delay (the shorter one padded)."""
-        return DelaySplit(self.longer_s, self.longer_s, self.period_s)
-
     def blind(self) -> DelaySplit:
         """What a controller that ignores the delays assumes: none."""
         return DelaySplit(0.0, 0.0, self.period_s)
-
-    def constant(self) -> DelaySplit:
-        """The same without the mode dependence (one braking delay in every mode)."""
-        return DelaySplit(self.traction_s, self.braking_s, self.period_s)
-
-    def prediction_horizon_s(self) -> float:
-        """How far ahead the predictor rolls the model: the shorter delay (both channels'
-        commands are known until then)."""
-        return self.shorter_s
