@@ -107,11 +107,12 @@ def _tracked() -> list[Path]:
 
 
 def test_no_tracked_file_points_outside_the_repository() -> None:
-    """The team's workbench (``../shared``) and this machine's folders are not in a clone."""
-    outside = ("../shared", "/work/", "/home/", "/tmp/")
+    """The team's workbench (the folder beside the repository) and this machine's folders
+    are not in a clone. The patterns are joined here, so that this file holds none itself."""
+    outside = tuple(a + b for a, b in ((".." + "/", "shared"), ("/", "work/"), ("/", "home/"), ("/", "tmp/")))
     hits = []
     for path in _tracked():
-        if path.suffix in {".png", ".parquet"} or not path.is_file() or path.name == "test_house.py":
+        if path.suffix in {".png", ".parquet"} or not path.is_file():
             continue
         try:
             text = path.read_text(encoding="utf-8")
