@@ -31,10 +31,6 @@ class ChannelName(StrEnum):
     TRACTION = "traction"
     BRAKING = "braking"
 
-    @property
-    def other(self) -> ChannelName:
-        return ChannelName.BRAKING if self is ChannelName.TRACTION else ChannelName.TRACTION
-
 
 def whole_periods(span_s: float, period_s: float) -> int | None:
     """``span_s`` in control periods, if it is a whole number of them (None otherwise)."""
@@ -79,14 +75,10 @@ class DelaySplit:
 
     @property
     def shorter(self) -> ChannelName:
-        """The channel with the shorter delay (traction when they are equal)."""
+        """The channel with the shorter delay (traction when they are equal): the one a
+        nonconvex plan may still choose over the time region, and the one the equalising
+        padding delays."""
         return ChannelName.TRACTION if self.traction_s <= self.braking_s else ChannelName.BRAKING
-
-    @property
-    def free_channel(self) -> ChannelName:
-        """The channel a plan may still choose over the time region (the shorter one); the
-        other's commands there are already issued."""
-        return ChannelName.TRACTION if self.braking_s - self.traction_s >= 0 else ChannelName.BRAKING
 
     @property
     def difference_whole(self) -> bool:

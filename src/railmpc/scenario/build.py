@@ -270,7 +270,7 @@ def _build_nonconvex(
     )
     aim = sch.destination_m - ctl.aim_short_m
     formulation = NonconvexFormulation(
-        model, track, aim, sim.period_s, n_cc, delays.free_channel, settings, origin_m=sch.origin_m
+        model, track, aim, sim.period_s, n_cc, delays.shorter, settings, origin_m=sch.origin_m
     )
     mileposts = np.linspace(sch.origin_m, aim, ctl.mileposts)
     chosen: NonconvexFormulation | ByBrakingMode = formulation
