@@ -39,7 +39,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from railmpc.montecarlo import FIELDS, pool_rows
 from railmpc.scenario.builtins import BUILTINS
-from railmpc.scenario.errors import ScenarioError
+from railmpc.scenario.errors import ScenarioError, validation_message
 from railmpc.scenario.loader import load_scenario, read_toml, scenario_from_dict
 
 METRIC_FIELDS = tuple(f for f in FIELDS if f not in ("seed", "status", "error", "wall_s"))
@@ -89,10 +89,7 @@ def load_sweep(path: Path) -> tuple[SweepFile, dict[str, Any]]:
     try:
         sweep = SweepFile.model_validate(raw)
     except ValidationError as err:
-        first = err.errors()[0]
-        loc = ".".join(str(p) for p in first["loc"])
-        msg = "unknown key" if first["type"] == "extra_forbidden" else first["msg"]
-        raise ScenarioError(f"{path}: {loc}: {msg}") from None
+        raise ScenarioError(validation_message(str(path), err)) from None
     ref = Path(sweep.base)
     if not ref.is_absolute() and sweep.base not in BUILTINS:
         ref = path.parent / ref

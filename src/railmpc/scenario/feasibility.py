@@ -60,7 +60,7 @@ def check_schedule(spec: ScenarioSpec, source: str) -> None:
                 raise ScenarioError(
                     f"{source}: train.{name} = {delay:g} s is as long as the whole trip ({where} allows {allowed:g} s)"
                 )
-        t_min = _min_running_time(spec, sec.from_m, sec.to_m)
+        t_min = min_running_time(spec, sec.from_m, sec.to_m)
         if not math.isfinite(t_min):
             span = "" if len(sections) == 1 else f" (section {i + 1}, {sec.from_m:g} to {sec.to_m:g} m)"
             raise ScenarioError(
@@ -77,7 +77,7 @@ def check_schedule(spec: ScenarioSpec, source: str) -> None:
             )
 
 
-def _min_running_time(spec: ScenarioSpec, from_m: float, to_m: float) -> float:
+def min_running_time(spec: ScenarioSpec, from_m: float, to_m: float) -> float:
     """The max-effort running time of one section (cached: a sweep validates many variants
     of one train and track)."""
     key = json.dumps([spec.train.model_dump(mode="json"), spec.track.model_dump(mode="json"), from_m, to_m])

@@ -12,27 +12,12 @@ from pydantic import ValidationError
 
 from railmpc.scenario import ttobench
 from railmpc.scenario.builtins import BUILTINS
-from railmpc.scenario.errors import ScenarioError
+from railmpc.scenario.errors import ScenarioError, validation_message
 from railmpc.scenario.feasibility import check_feasible
 from railmpc.scenario.schema import ScenarioSpec
 from railmpc.scenario.timetable import expand_timetable
 
 __all__ = ["ScenarioError", "builtin_names", "expand_ttobench", "load_scenario", "scenario_from_dict"]
-
-
-def _format_validation(source: str, err: ValidationError) -> str:
-    first = err.errors()[0]
-    loc = ".".join(str(p) for p in first["loc"] if not (isinstance(p, str) and p.startswith("function-")))
-    # discriminated unions put the tag in the path (traction.quadratic.coefficients): keep it readable
-    msg = first["msg"].removeprefix("Value error, ")
-    if first["type"] == "extra_forbidden":
-        msg = "unknown key"
-    elif first["type"] == "missing":
-        msg = "required field is missing"
-    more = err.error_count() - 1
-    tail = f" (and {more} more error{'s' if more > 1 else ''})" if more else ""
-    field = f"{loc}: " if loc else ""
-    return f"{source}: {field}{msg}{tail}"
 
 
 def expand_ttobench(data: dict[str, Any], source: str, base: Path | None) -> dict[str, Any]:
@@ -74,7 +59,7 @@ def scenario_from_dict(
         try:
             return ScenarioSpec.model_validate(d, context={"closed_loop": closed_loop})
         except ValidationError as err:
-            raise ScenarioError(_format_validation(source, err)) from None
+            raise ScenarioError(validation_message(source, err)) from None
 
     data = expand_timetable(expand_ttobench(data, source, base), source, validated)
     spec = validated(data)

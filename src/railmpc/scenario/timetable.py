@@ -25,11 +25,10 @@ from typing import Any
 
 from pydantic import Field, ValidationError
 
-from railmpc.scenario.errors import ScenarioError
-from railmpc.scenario.schema import ScenarioSpec
+from railmpc.scenario.errors import ScenarioError, validation_message
+from railmpc.scenario.feasibility import min_running_time
+from railmpc.scenario.schema import STATION_TOLERANCE_M, ScenarioSpec
 from railmpc.scenario.schema_train import NonNegative, Strict
-
-STATION_TOLERANCE_M = 1.0  # an origin or destination this close to a station is that station
 
 
 class TimetableSpec(Strict):
@@ -56,10 +55,7 @@ def expand_timetable(
     try:
         tt = TimetableSpec.model_validate(table)
     except ValidationError as err:
-        first = err.errors()[0]
-        loc = ".".join(str(p) for p in first["loc"])
-        msg = "unknown key" if first["type"] == "extra_forbidden" else first["msg"].removeprefix("Value error, ")
-        raise ScenarioError(f"{source}: schedule.timetable.{loc}: {msg}") from None
+        raise ScenarioError(validation_message(source, err, "schedule.timetable.")) from None
     unknown = set(rest) - {"origin_m", "destination_m"}
     if unknown:
         raise ScenarioError(f"{source}: schedule.{sorted(unknown)[0]}: not allowed with schedule.timetable")
@@ -93,20 +89,15 @@ def timing_points(spec: ScenarioSpec, stations: list[float], tt: TimetableSpec, 
     """The journey through ``stations``: a departure at 0 from the first; at each next one an
     arrival window ending at the departure plus its section's running time, and (but at
     the last) a departure window from that end plus the dwell."""
-    from railmpc.planning.runtime import max_effort
-    from railmpc.scenario.build import make_track, make_train
-
-    train, track = make_train(spec.train), make_track(spec)
     points = [_stop(stations[0], 0.0, 0.0)]
     depart = 0.0
     for i, (a, b) in enumerate(itertools.pairwise(stations)):
-        try:
-            t_min = max_effort(train, track, a, b, step_m=2.0).running_time_s
-        except ValueError:
+        t_min = min_running_time(spec, a, b)  # (cached: the feasibility check asks again)
+        if math.isinf(t_min):
             raise ScenarioError(
                 f"{source}: schedule.timetable: full traction cannot move the train from {a:g} to {b:g} m "
                 "(railmpc runtime shows where)"
-            ) from None
+            )
         latest = _tenth_up(depart + t_min * (1.0 + tt.running_time_margin) + spec.train.traction_delay_s)
         earliest = _tenth_up(max(latest - tt.arrival_window_s, depart + t_min))
         points.append(_stop(b, earliest, latest))
