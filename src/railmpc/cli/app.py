@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Annotated
 
 import typer
 from rich.console import Console
@@ -27,6 +28,10 @@ app = typer.Typer(
     rich_markup_mode=None,  # help texts are plain: "[m/s]" and "[default: ...]" are text, not markup
 )
 err = Console(stderr=True)
+# the --force every command that writes into a folder has (reproduce thesis words its own)
+ForceOption = Annotated[
+    bool, typer.Option("--force", help="Replace files in the output folder that railmpc did not write.")
+]
 out = Console()
 
 

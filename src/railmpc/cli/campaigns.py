@@ -9,7 +9,7 @@ import typer
 from rich.markup import escape
 from rich.table import Table
 
-from railmpc.cli.app import app, check_out, counting_progress, err, fail, out
+from railmpc.cli.app import ForceOption, app, check_out, counting_progress, err, fail, out
 from railmpc.scenario import ScenarioError, load_scenario
 
 
@@ -22,9 +22,7 @@ def montecarlo_cmd(
     ] = None,
     jobs: Annotated[int | None, typer.Option("--jobs", min=1, help="Worker processes [default: the cores].")] = None,
     seed0: Annotated[int, typer.Option("--seed0", min=0, help="The first seed.")] = 0,
-    force: Annotated[
-        bool, typer.Option("--force", help="Replace files in the output folder that railmpc did not write.")
-    ] = False,
+    force: ForceOption = False,
 ) -> None:
     """Run one scenario over many noise seeds in parallel; write runs.csv (a row per run,
     errors included), summary.json (mean, median, p95, max of each metric; the share of
@@ -105,9 +103,7 @@ def sweep_cmd(
         str | None,
         typer.Option("--scheduler", help="A Dask scheduler address (tcp://host:8786), or local:N for a LocalCluster."),
     ] = None,
-    force: Annotated[
-        bool, typer.Option("--force", help="Replace files in the output folder that railmpc did not write.")
-    ] = False,
+    force: ForceOption = False,
 ) -> None:
     """Run a parameter sweep: every combination of the grid, every seed; one row per run in
     results.parquet, written as runs finish. Running it again skips the runs already done.

@@ -10,12 +10,16 @@ import typer
 from rich.markup import escape
 from rich.table import Table
 
-from railmpc.cli.app import app, check_out, err, fail, load, out
+from railmpc.cli.app import ForceOption, app, check_out, err, fail, load, out
 from railmpc.plain import json_text
 
 if TYPE_CHECKING:
     from railmpc.planning.api import PlanReport
     from railmpc.planning.planner import Objective
+
+
+JsonOption = Annotated[bool, typer.Option("--json", help="Print the result as JSON on stdout.")]
+NoFigureOption = Annotated[bool, typer.Option("--no-figures", help="Skip the PNG figure.")]
 
 
 @app.command("runtime")
@@ -24,11 +28,9 @@ def runtime_cmd(
     out_dir: Annotated[
         Path | None, typer.Option("--out", help="Output folder [default: railmpc-out/NAME/runtime].")
     ] = None,
-    as_json: Annotated[bool, typer.Option("--json", help="Print the result as JSON on stdout.")] = False,
-    no_figures: Annotated[bool, typer.Option("--no-figures", help="Skip the PNG figure.")] = False,
-    force: Annotated[
-        bool, typer.Option("--force", help="Replace files in the output folder that railmpc did not write.")
-    ] = False,
+    as_json: JsonOption = False,
+    no_figures: NoFigureOption = False,
+    force: ForceOption = False,
 ) -> None:
     """The minimum running time of every section by the max-effort envelope (full traction
     forwards, full braking backwards from every stop and lower limit): no optimiser, the
@@ -85,11 +87,9 @@ def plan_cmd(
     out_dir: Annotated[
         Path | None, typer.Option("--out", help="Output folder [default: railmpc-out/NAME/plan].")
     ] = None,
-    as_json: Annotated[bool, typer.Option("--json", help="Print the result as JSON on stdout.")] = False,
-    no_figures: Annotated[bool, typer.Option("--no-figures", help="Skip the PNG figure.")] = False,
-    force: Annotated[
-        bool, typer.Option("--force", help="Replace files in the output folder that railmpc did not write.")
-    ] = False,
+    as_json: JsonOption = False,
+    no_figures: NoFigureOption = False,
+    force: ForceOption = False,
 ) -> None:
     """The optimal open-loop trajectory of every section (no plant, no delays): profile CSV,
     energy (wheel and pantograph), trip time and a figure of the line."""

@@ -17,7 +17,7 @@ from rich.progress import (
 from rich.table import Table
 
 from railmpc.api import RunResult, run, write_outputs
-from railmpc.cli.app import app, check_out, err, fail, model_notes, out, size_warnings
+from railmpc.cli.app import ForceOption, app, check_out, err, fail, model_notes, out, size_warnings
 from railmpc.metrics import Metrics
 from railmpc.plain import json_text
 from railmpc.plant import Measurement
@@ -83,9 +83,7 @@ def run_cmd(
     check: Annotated[
         bool, typer.Option("--check", help="Validate the scenario and build its controller; run and write nothing.")
     ] = False,
-    force: Annotated[
-        bool, typer.Option("--force", help="Replace files in the output folder that railmpc did not write.")
-    ] = False,
+    force: ForceOption = False,
 ) -> None:
     """Run one closed-loop trip; print its KPIs, write metrics, trajectory and figures.
 
