@@ -160,6 +160,9 @@ class ConvexFormulation(_Rows):
         pad = lambda blk: sp.csr_matrix((blk.A.data, blk.A.indices, blk.A.indptr), shape=(blk.A.shape[0], nx))  # noqa: E731
         init = sp.csr_matrix(([1.0], ([0], [cols.v(0)])), shape=(1, nx))  # v_q = v0
         win_A, win_b = self._window_rows(t0, dt_per_rho, cols)
+        P = self._sub_P(k0, nx)
+        if ng:  # the node forces: the same smoothing (against their own odd-even mode)
+            P = P + self._node_smoothing(cols.ncols, ng, nx)
         sub = _SubProblem(
             cols=cols,
             ds=ds_all,
@@ -173,7 +176,7 @@ class ConvexFormulation(_Rows):
             soc_b=[fS.b, tail[2][1]],
             n_soc=(fS.A.shape[0] + tail[2][0].shape[0]) // 3,
             q=self._sub_cost(ds0, k0, ds_all, kappa, cols),
-            P=self._sub_P(k0, nx) if not ng else self._sub_P(k0, nx) + self._node_smoothing(cols.ncols, ng, nx),
+            P=P,
             hats=(
                 np.concatenate((self._rho_hat[k0 - 1 : k0], self._rho_hat[k0:])),
                 np.concatenate((self._vbar_hat[k0 - 1 : k0], self._vbar_hat[k0:])),
