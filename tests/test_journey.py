@@ -264,3 +264,21 @@ def test_a_timing_point_is_kept_only_inside_its_window_and_bounds() -> None:
     assert not _reached(p, 9.0, 3.0)["ok"] and not _reached(p, 21.0, 3.0)["ok"]  # early, late
     assert not _reached(p, 15.0, 1.0)["ok"] and not _reached(p, 15.0, 6.0)["ok"]  # slow, fast
     assert _reached(TimingPoint(position_m=100.0), 1e9, 99.0)["ok"]  # no window, no bounds
+
+
+def test_a_missed_timing_point_is_a_warning(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A timing point the train did not keep is said on stderr, with where, when and its
+    window, not left to metrics.json alone."""
+    from railmpc.results import JourneyResult
+
+    kept = JourneyResult.timing_points
+
+    def one_missed(self: JourneyResult) -> list[dict[str, Any]]:
+        points = kept(self)
+        points[1] = {**points[1], "time_s": 9999.0, "ok": False}
+        return points
+
+    monkeypatch.setattr(JourneyResult, "timing_points", one_missed)
+    res = runner.invoke(app, ["run", str(_two_sections(tmp_path)), "--out", str(tmp_path / "out"), "--no-figures"])
+    assert res.exit_code == 0, res.output
+    assert "1 of 4 timing points missed" in res.output and "at 9999.0 s" in res.output

@@ -227,6 +227,15 @@ def _run_journey(spec: ScenarioSpec, target: Path, as_json: bool, no_figures: bo
         )  # fmt: skip
         out.print(table)
         out.print(f"computing time {d['wall_s']:.1f} s; wrote {', '.join(str(p) for p in paths)}", highlight=False)
+    missed = [p for p in d["timing_points"] if not p["ok"]]
+    if missed:
+        where = "; ".join(f"{p['position_m']:g} m at {p['time_s']:.1f} s, window {p['window_s']}" for p in missed[:3])
+        more = f" and {len(missed) - 3} more" if len(missed) > 3 else ""
+        err.print(
+            f"[bold yellow]warning:[/] {len(missed)} of {len(d['timing_points'])} timing points missed: {where}{more}",
+            highlight=False,
+            soft_wrap=True,
+        )
     if not result.arrived:
         last = result.sections[-1]
         err.print(
