@@ -123,32 +123,38 @@ def test_bad_journeys_are_refused(tmp_path: Path) -> None:
 
 
 def test_passing_points_in_closed_loop(tmp_path: Path) -> None:
-    """A passing point's time window cannot be kept by controllers that plan stop to stop:
-    refused with a message before anything runs; a speed bound alone becomes a restriction."""
+    """A passing point's time window is kept in closed loop: at 8800 m the train passes at
+    53.8 s unscheduled; with a window of [40, 46] s it passes inside it, the stops still
+    within 0.3 m, and metrics.json lists the point. A speed bound at a point is also a 1 m
+    restriction of the section's track."""
     from railmpc.journey import section_spec
 
     text = _two_sections(tmp_path).read_text()
-    point = "  {position_m = 8800.0, earliest_s = 30.0, latest_s = 60.0},\n"
     path = tmp_path / "passing.toml"
-    path.write_text(
-        text.replace(
-            "  {position_m = 9274.0, earliest_s = 72.0", point + "  {position_m = 9274.0, earliest_s = 72.0", 1
+
+    def with_point(point: str) -> None:
+        path.write_text(
+            text.replace(
+                "  {position_m = 9274.0, earliest_s = 72.0",
+                "  {position_m = 8800.0, " + point + "},\n  {position_m = 9274.0, earliest_s = 72.0",
+                1,
+            )
         )
-    )
+
+    with_point("earliest_s = 40.0, latest_s = 46.0")
     spec = load_scenario(path)
-    res = runner.invoke(app, ["run", str(path), "--out", str(tmp_path / "p")])
-    assert res.exit_code == 2 and "plan from stop to stop only" in res.output
-    assert not (tmp_path / "p" / "metrics.json").exists()
-    path.write_text(
-        text.replace(
-            "  {position_m = 9274.0, earliest_s = 72.0",
-            "  {position_m = 8800.0, max_speed_mps = 10.0},\n  {position_m = 9274.0, earliest_s = 72.0",
-            1,
-        )
-    )
+    sub = section_spec(spec, 0, scenario_sections(spec)[0], 8254.0, 0.0)
+    assert [(p.position_m, p.earliest_s, p.latest_s) for p in sub.schedule.passing_points] == [(8800.0, 40.0, 46.0)]
+    res = runner.invoke(app, ["run", str(path), "--json", "--no-figures", "--out", str(tmp_path / "p")])
+    assert res.exit_code == 0, res.output
+    d = json.loads(res.stdout)
+    point = next(p for p in d["timing_points"] if p["position_m"] == 8800.0)
+    assert point["ok"] and 40.0 <= point["time_s"] <= 46.0, point
+    assert d["timing_points_kept"] == len(d["timing_points"]) == 5
+    assert d["stops_within_0_3_m"] == 2 and d["max_overspeed_mps"] <= 0.0
+    with_point("max_speed_mps = 10.0")
     spec = load_scenario(path)
-    sec = scenario_sections(spec)[0]
-    sub = section_spec(spec, 0, sec, 8254.0, 0.0)
+    sub = section_spec(spec, 0, scenario_sections(spec)[0], 8254.0, 0.0)
     limits = [(s.start_m, s.limit_mps) for s in sub.track.speed_limits]
     assert (8799.5, 10.0) in limits and sum(1 for s, _ in limits if 8799.5 <= s <= 8800.5) == 2
 

@@ -44,15 +44,21 @@ def section_spec(spec: ScenarioSpec, index: int, sec: Section, start_m: float, d
     allowance = data.get("controller", {}).get("arrival_allowance_s", 0.0)
     if latest - allowance <= earliest:
         data.setdefault("controller", {})["arrival_allowance_s"] = 0.0
-    check_passing(spec, sec)
+    passing = []
     for pp in sec.passing:
         if pp.max_speed_mps is not None:  # a speed bound at a point: a 1 m restriction around it
             data["track"]["speed_limits"] = _restrict(data["track"]["speed_limits"], pp.position_m, pp.max_speed_mps)
+        point = pp.model_dump(exclude_none=True)
+        for key in ("earliest_s", "latest_s"):  # in the section's time (it departs at 0)
+            if key in point:
+                point[key] = max(point[key] - depart_s, 0.0)
+        passing.append(point)
     data["schedule"] = {
         "origin_m": start_m,
         "destination_m": sec.to_m,
         "arrival_min_s": earliest,
         "arrival_max_s": latest,
+        "passing_points": passing,
     }
     sim = data.setdefault("simulation", {})
     sim["section"] = index  # its own noise streams; the same seed, so the same true train
@@ -61,16 +67,6 @@ def section_spec(spec: ScenarioSpec, index: int, sec: Section, start_m: float, d
         return scenario_from_dict(data, f"{spec.name} section {index + 1}")
     except ScenarioError as e:
         raise ScenarioError(f"{spec.name}: section {index + 1} ({sec.from_m:g}-{sec.to_m:g} m): {e}") from None
-
-
-def check_passing(spec: ScenarioSpec, sec: Section) -> None:
-    """Refuse a passing point the closed loop cannot keep: a time window or a minimum speed."""
-    for pp in sec.passing:
-        if pp.earliest_s is not None or pp.latest_s is not None or (pp.min_speed_mps or 0.0) > 0.0:
-            raise ScenarioError(
-                f"{spec.name}: the passing point at {pp.position_m:g} m has a time window or a minimum speed: the "
-                "closed-loop controllers plan from stop to stop only (railmpc plan honours passing points)"
-            )
 
 
 def _restrict(limits: list[dict[str, float]], at_m: float, limit_mps: float) -> list[dict[str, float]]:
@@ -100,8 +96,6 @@ def run_journey(
     """Run every section of ``spec``'s journey in closed loop; a section that does not come
     to rest in time ends the journey (the sections run so far are kept)."""
     sections = scenario_sections(spec)
-    for sec in sections:  # before anything runs
-        check_passing(spec, sec)
     runs: list[SectionRun] = []
     start_m, arrived_s = sections[0].from_m, 0.0
     for i, sec in enumerate(sections):

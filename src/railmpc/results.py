@@ -8,6 +8,8 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
+
 from railmpc.metrics import SAFETY_COUNTS, Metrics
 from railmpc.plain import plain
 from railmpc.planning.sections import Section, scenario_sections
@@ -101,8 +103,9 @@ class JourneyResult:
         points = self.spec.schedule.sections()
         out = []
         for r in self.sections:
-            dep, arr, _ = points[r.index]
+            dep, arr, passing = points[r.index]
             out.append(_reached(dep, r.depart_s, 0.0))
+            out += passed(r.result.log, passing, r.depart_s)
             if r.result.metrics.status == "arrived":
                 out.append(_reached(arr, r.arrival_s, 0.0))
         return out
@@ -134,6 +137,21 @@ class JourneyResult:
         }
         out: dict[str, Any] = plain(d)
         return out
+
+
+def passed(log: TripLog, passing: list[TimingPoint], depart_s: float = 0.0) -> list[dict[str, Any]]:
+    """The passing points the run reached (:func:`_reached`), each when the head first got
+    there (interpolated between periods), in the time of ``depart_s`` + the run's."""
+    s = np.maximum.accumulate(log.s_m)  # (the true position: it never goes back)
+    out = []
+    for p in passing:
+        k = int(np.searchsorted(s, p.position_m))
+        if 0 < k < s.size:
+            w = (p.position_m - s[k - 1]) / max(s[k] - s[k - 1], 1e-12)
+            t_s = log.t_s[k - 1] + w * (log.t_s[k] - log.t_s[k - 1])
+            v = log.v_mps[k - 1] + w * (log.v_mps[k] - log.v_mps[k - 1])
+            out.append(_reached(p, depart_s + float(t_s), float(v)))
+    return out
 
 
 def _reached(point: TimingPoint, t_s: float, v_mps: float) -> dict[str, Any]:

@@ -131,6 +131,26 @@ class TimePlan:
         return float((1 - w) * vals[i] + w * vals[i + 1])
 
 
+# a passing point's speed outside its bounds costs this many lateness weights per m/s (a
+# schedule's bound, soft; the track's speed limits stay hard)
+PASSING_SPEED_WEIGHT = 10.0
+# a second outside a passing point's window costs this many lateness weights: where a
+# passing window and the arrival's cannot both hold, the arrival wins
+PASSING_TIME_WEIGHT = 0.5
+
+
+@dataclass(frozen=True)
+class PassingPoint:
+    """A timing point the train passes: a time window [s from the trip's departure] and
+    speed bounds [m/s] at a position [m] (None: not set)."""
+
+    position_m: float
+    earliest_s: float | None = None
+    latest_s: float | None = None
+    min_speed_mps: float | None = None
+    max_speed_mps: float | None = None
+
+
 NO_PLAN = (SolveStatus.INFEASIBLE, SolveStatus.FAILED, SolveStatus.TIMEOUT)  # a re-solve that gave nothing
 
 

@@ -151,6 +151,7 @@ def plan_nodes(
     for x in cuts:
         near |= (np.abs(nodes - x) < gap) & (np.abs(nodes - x) > 1e-9)
     near[[0, -1]] = False
+    near[np.isin(nodes, extra_m or [])] = False  # a passing point is always a node
     return nodes[~near]
 
 

@@ -33,24 +33,13 @@ import numpy as np
 import scipy.sparse as sp
 from numpy.typing import NDArray
 
+from railmpc.formulations.base import PassingPoint
 from railmpc.track import Track
 from railmpc.train import EnvelopeKind, Train
 
 FloatArray = NDArray[np.float64]
 
 MAX_SOLVES = 8
-
-
-@dataclass(frozen=True)
-class PassingPoint:
-    """A timing point the train passes: a time window [s from the section's departure] and
-    speed bounds [m/s] at a position [m] (None: not set)."""
-
-    position_m: float
-    earliest_s: float | None = None
-    latest_s: float | None = None
-    min_speed_mps: float | None = None
-    max_speed_mps: float | None = None
 
 
 @dataclass(frozen=True)

@@ -14,7 +14,9 @@ from railmpc.controllers.filters.padding import Padding
 from railmpc.controllers.filters.safe_stop import SafeStopFilter
 from railmpc.delays import ChannelName, DelayMode, DelaySplit
 from railmpc.estimation import KalmanEstimator, KalmanSettings
+from railmpc.formulations.base import PassingPoint
 from railmpc.formulations.convex import ConvexFormulation, ConvexSettings, EnergyTerm
+from railmpc.formulations.convex.template import grid_through
 from railmpc.formulations.envelope_fit import EnvelopeFit, fit_envelope
 from railmpc.formulations.nonconvex import ByBrakingMode, EnergyAt, NonconvexFormulation, NonconvexSettings
 from railmpc.guard import GuardSettings, OverspeedGuard, plan_margin_mps
@@ -210,7 +212,10 @@ def build(spec: ScenarioSpec) -> Built:
     ctl_model = model
     if mode is DelayMode.EQUALIZE:  # the controller sees both channels after the longer delay
         ctl_model = replace(model, traction_delay_s=delays.longer_s, braking_delay_s=delays.longer_s)
-    nodes = np.linspace(sch.origin_m, sch.destination_m - ctl.aim_short_m, ctl.nodes)
+    passing = passing_points(spec)
+    nodes = grid_through(
+        np.linspace(sch.origin_m, sch.destination_m - ctl.aim_short_m, ctl.nodes), [p.position_m for p in passing]
+    )
     v_top = min(track.max_limit_mps, 1.25 * model.balancing_speed(v_cap=max(track.max_limit_mps, 1.0)) + 1.0)
     envelope = fit_envelope(model.traction, v_top, ctl.envelope_pieces)
     settings = ConvexSettings(
@@ -224,6 +229,7 @@ def build(spec: ScenarioSpec) -> Built:
         rate_limit_n_per_s=model.command_rate_limit_n_per_s,
         braking_reserve=ctl.braking_reserve,
         speed_margin_mps=plan_speed_margin(spec),
+        passing=passing,
     )
     formulation = ConvexFormulation(ctl_model, track, nodes, envelope, settings)
     predictor = Predictor(ctl_model, track, sim.period_s, sim.substeps)
@@ -267,6 +273,7 @@ def _build_nonconvex(
         braking_rate_reserve=ctl.braking_rate_reserve,
         energy_at=EnergyAt(ctl.energy_at),
         speed_margin_mps=plan_speed_margin(spec),
+        passing=passing_points(spec),
     )
     aim = sch.destination_m - ctl.aim_short_m
     formulation = NonconvexFormulation(
@@ -299,6 +306,22 @@ def _build_nonconvex(
         faults=fault_injector(spec),
     )
     return Built(spec, model, true_train, track, mileposts, None, plant, controller, timeout)
+
+
+def passing_points(spec: ScenarioSpec) -> tuple[PassingPoint, ...]:
+    """The trip's passing points for the formulations: their latest times brought forward by
+    ``controller.arrival_allowance_s`` (as the arrival's), to the middle of the window at
+    most. The convex controller at minimum time drops their earliest times: it cannot hold
+    back (see the arrival's ``ScenarioSpec`` rule)."""
+    ctl = spec.controller
+    convex_min_time = ctl.formulation == "convex" and ctl.w_e == 0.0
+    out = []
+    for p in spec.schedule.passing_points:
+        lo, hi = p.earliest_s, p.latest_s
+        if hi is not None:
+            hi = max(hi - ctl.arrival_allowance_s, 0.5 * (hi if lo is None else lo + hi))
+        out.append(PassingPoint(p.position_m, None if convex_min_time else lo, hi, p.min_speed_mps, p.max_speed_mps))
+    return tuple(out)
 
 
 def plan_speed_margin(spec: ScenarioSpec) -> float:

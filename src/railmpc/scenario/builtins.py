@@ -11,6 +11,8 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import Any
 
+from railmpc.scenario.builtins_lines import LINES
+
 Scenario = dict[str, Any]
 
 
@@ -300,60 +302,7 @@ for _key, (_fig, _row, _mode, _err, _ref) in _DISTURBED.items():
         BUILTINS[f"thesis-{_key}-kalman"] = _disturbed(_key, kalman=True)
 
 
-def _flirt_fribourg_bern() -> Scenario:
-    """TTOBench's Stadler FLIRT (TPF) from Fribourg to Bern, one 31.2 km section, minimum time."""
-    return {
-        "name": "flirt-fribourg-bern",
-        "description": (
-            "TTOBench CH_Stadler_FLIRT_TPF on CH_Fribourg_Bern (31.2 km, 17 speed limits, 116 gradients), "
-            "one section at minimum time, traction delay 0.7 s and braking delay 1.5 s, equalised (Algorithm 1 "
-            "on the 1.5 s delay; Algorithm 2 ran this 31 km section 45 % slower, see docs/real-lines.md)."
-        ),
-        "train": {"ttobench": "CH_Stadler_FLIRT_TPF", "traction_delay_s": 0.7, "braking_delay_s": 1.5},
-        "track": {"ttobench": "CH_Fribourg_Bern"},
-        "schedule": {"origin_m": 0.0, "destination_m": 31240.7, "arrival_max_s": 1300.0},
-        "controller": {
-            "formulation": "convex",
-            "delay_mode": "equalize",
-            "nodes": 801,
-            "w_rho": 1000.0,
-            "speed_margin_mps": 0.1,
-        },
-        "simulation": {"period_s": 0.1, "substeps": 2},
-    }
-
-
-def _beijing_journey() -> Scenario:
-    """TTOBench's Beijing subway train over the Yizhuang line, all 13 sections to a timetable."""
-    return {
-        "name": "beijing-yizhuang-journey",
-        "description": (
-            "TTOBench CN_Beijing_Subway on CN_Songjiazhuang_Yizhuang with the made-up all-stations timetable "
-            "CN_Songjiazhuang_Yizhuang_Journey_railmpc_01 (13 sections, 30 s dwells), traction delay 0.7 s and "
-            "braking delay 1.5 s, Algorithm 2, energy at the pantograph within each arrival window."
-        ),
-        "train": {"ttobench": "CN_Beijing_Subway", "traction_delay_s": 0.7, "braking_delay_s": 1.5},
-        "track": {"ttobench": "CN_Songjiazhuang_Yizhuang"},
-        "schedule": {"journey": "CN_Songjiazhuang_Yizhuang_Journey_railmpc_01"},
-        "controller": {
-            "formulation": "nonconvex",
-            "delay_mode": "compensate",
-            "mileposts": 61,
-            "w_t": 1.0,
-            "w_e": 60.0 / 3.6e6,
-            # a price on |dF/dt| (0.3 s for a full 310 kN swing in a second): without it the
-            # traction chattered between 0 and 310 kN and took 31 % more energy than the plan
-            "w_dctrl": 1e-5,
-            "energy_at": "pantograph",
-            "arrival_allowance_s": 5.0,
-            "speed_margin_mps": 0.1,
-        },
-        "simulation": {"period_s": 0.1, "substeps": 2},
-    }
-
-
-BUILTINS["flirt-fribourg-bern"] = _flirt_fribourg_bern
-BUILTINS["beijing-yizhuang-journey"] = _beijing_journey
+BUILTINS.update(LINES)
 
 
 # The short robustness scenarios: TTOBench's Beijing subway train (278 t, 310 kN,

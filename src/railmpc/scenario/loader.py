@@ -14,7 +14,7 @@ from railmpc.scenario import ttobench
 from railmpc.scenario.builtins import BUILTINS
 from railmpc.scenario.errors import ScenarioError, validation_message
 from railmpc.scenario.feasibility import check_feasible
-from railmpc.scenario.schema import ScenarioSpec
+from railmpc.scenario.schema import STATION_TOLERANCE_M, ScenarioSpec
 from railmpc.scenario.timetable import expand_timetable
 
 __all__ = ["ScenarioError", "builtin_names", "expand_ttobench", "load_scenario", "scenario_from_dict"]
@@ -44,9 +44,28 @@ def expand_ttobench(data: dict[str, Any], source: str, base: Path | None) -> dic
         ref = rest.pop("journey")
         if not isinstance(ref, str):
             raise ScenarioError(f"{source}: schedule.journey: expected a file path or a TTOBench id, got {ref!r}")
-        out["schedule"] = {"timing_points": ttobench.read_journey(ttobench.resolve(ref, "journeys", base), track_id)}
-        out["schedule"].update(rest)
+        points = ttobench.read_journey(ttobench.resolve(ref, "journeys", base), track_id)
+        out["schedule"] = {"timing_points": points, **rest}
+        track = out.get("track")
+        if isinstance(track, dict) and isinstance(track.get("stops_m"), list):
+            out["track"] = {**track, "stops_m": with_journey_stops(track["stops_m"], points)}
     return out
+
+
+def with_journey_stops(stations: list[Any], points: list[dict[str, Any]]) -> list[Any]:
+    """The track's stations and a TTOBench journey's stopping points that are none of them
+    (TTOBench's St Gallen-Wil journey halts at 15 km, where its track lists no stop)."""
+    try:
+        known = [float(x) for x in stations]
+    except (TypeError, ValueError):
+        return stations  # the schema reports it
+    out = list(known)
+    for p in points:
+        x = p.get("position_m")
+        stop = p.get("min_speed_mps") == 0.0 and p.get("max_speed_mps") == 0.0
+        if stop and isinstance(x, float | int) and all(abs(x - s) > STATION_TOLERANCE_M for s in out):
+            out.append(float(x))
+    return sorted(out)
 
 
 def scenario_from_dict(

@@ -106,15 +106,19 @@ class TimingPoint(Strict):
 
 
 class ScheduleSpec(Strict):
-    """One trip (origin, destination, arrival window) or a journey: TTOBench timing points,
-    run section after section. With timing points the four trip fields are the whole
-    journey's (filled in from the points)."""
+    """One trip (origin, destination, arrival window, passing points) or a journey:
+    TTOBench timing points, run section after section. With timing points the four trip
+    fields are the whole journey's (filled in from the points)."""
 
     origin_m: NonNegative = 0.0
     destination_m: Positive
     arrival_min_s: NonNegative = 0.0
     arrival_max_s: Positive
     timing_points: list[TimingPoint] = Field(default_factory=list)
+    passing_points: list[TimingPoint] = Field(
+        default_factory=list,
+        description="one trip's passing points (times from its departure), kept by the controllers",
+    )
 
     @model_validator(mode="before")
     @classmethod
@@ -145,6 +149,18 @@ class ScheduleSpec(Strict):
             raise ValueError("arrival_max_s must be greater than arrival_min_s")
         if self.timing_points:
             _check_journey(self.timing_points)
+        if self.passing_points and self.timing_points:
+            raise ValueError("passing_points: a journey's passing points are its timing points; give one or the other")
+        prev = self.origin_m
+        for i, p in enumerate(self.passing_points):
+            if p.is_stop:
+                raise ValueError(f"passing_points[{i}]: a passing point cannot be a stop (both speed bounds 0)")
+            if not prev < p.position_m < self.destination_m:
+                raise ValueError(
+                    f"passing_points[{i}].position_m = {p.position_m:g} m is not between the previous point "
+                    f"({prev:g} m) and destination_m ({self.destination_m:g} m)"
+                )
+            prev = p.position_m
         return self
 
     @property

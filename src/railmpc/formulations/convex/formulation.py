@@ -31,7 +31,15 @@ import clarabel
 import numpy as np
 import scipy.sparse as sp
 
-from railmpc.formulations.base import Plan, PlanRequest, SolveResult, SolveStatus
+from railmpc.formulations.base import (
+    PASSING_SPEED_WEIGHT,
+    PASSING_TIME_WEIGHT,
+    PassingPoint,
+    Plan,
+    PlanRequest,
+    SolveResult,
+    SolveStatus,
+)
 from railmpc.formulations.convex.layout import Columns
 from railmpc.formulations.convex.rows import _Rows
 from railmpc.formulations.convex.settings import LAST_RESERVE_WEIGHT, STOP_SLACK_WEIGHT
@@ -142,12 +150,14 @@ class ConvexFormulation(_Rows):
         n_int = ds_all.size
         rate = self.settings.rate_limit_n_per_s
         ng = n_int + 1 if rate is not None else 0
+        ahead = [(pp, j - k0 + 1) for pp, j in zip(self.settings.passing, self._passing_nodes, strict=True) if j >= k0]
         cols = Columns(
             n_per=npr,
             n_int=n_int,
             ng=ng,
             nr=ng if self.settings.braking_reserve > 0 else 0,
             nstop=1 if rate is not None and self._stop_cone else 0,
+            npass=len(ahead),
         )
         nx = cols.nx
         shift = npr * k0 - (Columns.FIRST + npr)  # template column -> sub-problem column
@@ -160,6 +170,9 @@ class ConvexFormulation(_Rows):
         pad = lambda blk: sp.csr_matrix((blk.A.data, blk.A.indices, blk.A.indptr), shape=(blk.A.shape[0], nx))  # noqa: E731
         init = sp.csr_matrix(([1.0], ([0], [cols.v(0)])), shape=(1, nx))  # v_q = v0
         win_A, win_b = self._window_rows(t0, dt_per_rho, cols)
+        if ahead:
+            pass_A, pass_b = self._passing_rows(t0, dt_per_rho, cols, ahead)
+            win_A, win_b = sp.vstack([win_A, pass_A], format="csr"), np.concatenate((win_b, pass_b))
         P = self._sub_P(k0, nx)
         if ng:  # the node forces: the same smoothing (against their own odd-even mode)
             P = P + self._node_smoothing(cols.ncols, ng, nx)
@@ -185,7 +198,7 @@ class ConvexFormulation(_Rows):
             ),
         )
         if cols.nstop:
-            stop_A, stop_b = self._stop_energy_cone(float(ds_all[-1]), float(sub.grades[-1]), n_int, cols.ncols, nx)
+            stop_A, stop_b = self._stop_energy_cone(float(ds_all[-1]), float(sub.grades[-1]), cols)
             sub.soc_A.append(stop_A)
             sub.soc_b.append(stop_b)
             sub.n_soc += 1
@@ -215,6 +228,39 @@ class ConvexFormulation(_Rows):
             b[0] = 1e6  # report a feasible problem infeasible)
         return A, b
 
+    def _passing_rows(
+        self, t0: float, dt_per_rho: FloatArray, cols: Columns, ahead: list[tuple[PassingPoint, int]]
+    ) -> tuple[sp.csr_matrix, FloatArray]:
+        """Each passing point ahead at its sub-problem node m: t0 + sum_{i<m} ds_i rho_i - late
+        <= latest, >= earliest - early; v_m - over <= max speed, v_m + under >= min speed;
+        the four slacks >= 0 (an unset bound: a row that cannot bind)."""
+        rows: list[int] = []
+        cs: list[int] = []
+        vals: list[float] = []
+        b: list[float] = []
+        for i, (pp, m) in enumerate(ahead):
+            late, early, over, under = cols.passing_slacks(i)
+            rho = cols.rho(np.arange(m))
+            r = len(b)
+            rows += [r] * m + [r] + [r + 1] * m + [r + 1]
+            cs += [*rho, late, *rho, early]
+            vals += [*dt_per_rho[:m], -1.0, *(-dt_per_rho[:m]), -1.0]
+            latest = pp.latest_s if pp.latest_s is not None else t0 + 1e6
+            earliest = pp.earliest_s if pp.earliest_s is not None else 0.0
+            b += [latest - t0, -(earliest - t0)]
+            rows += [r + 2, r + 2, r + 3, r + 3]
+            cs += [cols.v(m), over, cols.v(m), under]
+            vals += [1.0, -1.0, -1.0, -1.0]
+            b += [pp.max_speed_mps if pp.max_speed_mps is not None else 1e3, -(pp.min_speed_mps or 0.0)]
+        r = len(b)
+        slacks = np.arange(cols.all_passing_slacks.start, cols.all_passing_slacks.stop)
+        rows += list(r + np.arange(slacks.size))
+        cs += list(slacks)
+        vals += [-1.0] * slacks.size
+        b += [0.0] * slacks.size
+        A = sp.csr_matrix((vals, (rows, cs)), shape=(len(b), cols.nx))
+        return A, np.asarray(b)
+
     def _sub_cost(self, ds0: FloatArray, k0: int, ds_all: FloatArray, kappa: float, cols: Columns) -> FloatArray:
         """The linear cost of the sub-problem's columns."""
         npr = self.n_per
@@ -231,6 +277,7 @@ class ConvexFormulation(_Rows):
                 # (a few centimetres from the stop the weight would wreck the scaling:
                 # Clarabel then reports the problem infeasible)
                 np.full(cols.nstop, stop_w),
+                np.tile([PASSING_TIME_WEIGHT * late] * 2 + [PASSING_SPEED_WEIGHT * late] * 2, cols.npass),
             )
         )
         q[cols.rho(cols.n_int - 1)] *= kappa
@@ -258,7 +305,7 @@ class ConvexFormulation(_Rows):
                 i_b.append(foh[3])
             s_A, s_b, n_s = list(sub.soc_A), list(sub.soc_b), sub.n_soc
             if lin and cols.nstop:
-                br = self._braking_energy_cones(sub.ds, sub.grades, fbar_hat, vnode_hat, cols.ncols, nx)
+                br = self._braking_energy_cones(sub.ds, sub.grades, fbar_hat, vnode_hat, cols)
                 if br is not None:
                     s_A.append(br[0])
                     s_b.append(br[1])

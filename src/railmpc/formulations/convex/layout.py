@@ -5,7 +5,9 @@ interval k of the sub-problem, a group of ``n_per`` columns: the node speed v_k,
 inverse speed rho_k, the control gamma_k = rho_k F_k / m and, with an energy term, its
 epigraph e_k; then the final node speed. With a rate limit the node forces g_0..g_n
 follow, then (with a braking reserve) one slack per node force, then (with the energy
-cones) the stop cone's slack. Nothing outside the convex formulation indexes them.
+cones) the stop cone's slack, then four slacks per passing point still ahead (its
+lateness, earliness, speed above its maximum, below its minimum). Nothing outside the
+convex formulation indexes them.
 """
 
 from __future__ import annotations
@@ -27,6 +29,7 @@ class Columns:
     ng: int = 0  # node forces (rate-limited plans)
     nr: int = 0  # braking-reserve slacks, one per node force
     nstop: int = 0  # the stop cone's slack
+    npass: int = 0  # passing points ahead (four slacks each)
 
     LATE: ClassVar[int] = 0
     EARLY: ClassVar[int] = 1
@@ -49,7 +52,7 @@ class Columns:
 
     @property
     def nx(self) -> int:
-        return self.ncols + self.ng + self.nr + self.nstop
+        return self.ncols + self.ng + self.nr + self.nstop + 4 * self.npass
 
     @property
     def speeds(self) -> slice:
@@ -73,4 +76,14 @@ class Columns:
 
     @property
     def stop_slack(self) -> int:
-        return self.nx - 1
+        return self.ncols + self.ng + self.nr
+
+    def passing_slacks(self, i: int) -> tuple[int, int, int, int]:
+        """Passing point i's (late, early, over its maximum speed, under its minimum)."""
+        c = self.ncols + self.ng + self.nr + self.nstop + 4 * i
+        return c, c + 1, c + 2, c + 3
+
+    @property
+    def all_passing_slacks(self) -> slice:
+        start = self.ncols + self.ng + self.nr + self.nstop
+        return slice(start, start + 4 * self.npass)

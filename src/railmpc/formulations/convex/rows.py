@@ -164,9 +164,7 @@ class _Rows(_Template):
             ib = np.concatenate((ib, b_res))
         return A_in, ib
 
-    def _stop_energy_cone(
-        self, ds: float, grade: float, n_int: int, ncols: int, nx: int
-    ) -> tuple[sp.csr_matrix, FloatArray]:
+    def _stop_energy_cone(self, ds: float, grade: float, lay: Columns) -> tuple[sp.csr_matrix, FloatArray]:
         """The kinetic-energy balance of the interval into the stop, as one cone (3 rows).
 
         The momentum form of the dynamics couples the impulse to the interval's duration
@@ -190,9 +188,10 @@ class _Rows(_Template):
         alpha = max(1.0 - ds * self._cc, 1e-6)
         beta = (4.0 / 3.0) * ds * self._cb
         z0 = 2.0 * ds * (self._ca - grade) + beta**2 / (4.0 * alpha)
-        v_col = Columns(self.n_per, n_int).v(n_int - 1)  # speed entering the last interval
-        f_col = ncols + n_int  # its (constant) force: the last node force
-        sig = nx - 1
+        n_int, nx = lay.n_int, lay.nx
+        v_col = lay.v(n_int - 1)  # speed entering the last interval
+        f_col = lay.ncols + n_int  # its (constant) force: the last node force
+        sig = lay.stop_slack
         ra = np.sqrt(alpha)
         # Clarabel: b - A x in the cone
         A = sp.csr_matrix(
@@ -211,8 +210,7 @@ class _Rows(_Template):
         grade: FloatArray,
         f_hat: FloatArray,
         v_hat: FloatArray,
-        ncols: int,
-        nx: int,
+        lay: Columns,
     ) -> tuple[sp.csr_matrix, FloatArray] | None:
         """Kinetic-energy cones of the braking intervals before the last (3 rows each).
 
@@ -238,7 +236,7 @@ class _Rows(_Template):
         if ks.size == 0:
             return None
         w_a = _distance_mean_weights(v_hat)
-        lay = Columns(self.n_per, n)
+        ncols, nx, sig = lay.ncols, lay.nx, lay.stop_slack
         rows, cols, vals = [], [], []
         b = np.empty(3 * ks.size)
         for j, k in enumerate(ks):
@@ -258,7 +256,7 @@ class _Rows(_Template):
             # Clarabel: b - A x = (z + 1, 2 v_k, z - 1)
             for r, off in ((r0, 1.0), (r0 + 2, -1.0)):  # + sigma: the stop cone's slack
                 rows += [r] * 5
-                cols += [vk, vk1, gk, gk1, nx - 1]
+                cols += [vk, vk1, gk, gk1, sig]
                 vals += [-cv0, -cv1, -cg0, -cg1, -1.0]
                 b[r] = c0 + off
             rows.append(r0 + 1)

@@ -5,6 +5,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from enum import StrEnum
 
+from railmpc.formulations.base import PassingPoint
+
 # the cost of the stop cone's slack per N/kg of braking it stands for, in units of the
 # lateness weight: far above the braking reserve (LAST_RESERVE_WEIGHT on both node forces
 # of the interval), so that the plan spends all of its braking before it plans a stop it
@@ -53,6 +55,8 @@ class ConvexSettings:
     braking_reserve: with a rate limit, braking beyond (1 - reserve) B_max costs a slack
         per node (weighted like lateness): the plan keeps that share in hand for the
         re-plans (see ``NonconvexSettings.braking_reserve``).
+    passing: passing points (each at a node): their time windows are soft like the
+        arrival's, their speed bounds soft at ``PASSING_SPEED_WEIGHT``.
     """
 
     w_rho: float = 1000.0
@@ -72,3 +76,4 @@ class ConvexSettings:
     braking_reserve: float = 0.0
     secant_halfwidth: float = 0.05
     speed_margin_mps: float = 0.0
+    passing: tuple[PassingPoint, ...] = ()

@@ -48,6 +48,7 @@ class _Template:
         self.nodes = nodes
         self.settings = settings
         self.envelope = envelope
+        self._passing_nodes = [_node_at(nodes, pp.position_m) for pp in settings.passing]
         self._assemble()
         n_int = nodes.size - 1
         # inverse speeds of the last plan per template interval: the linearisation point of
@@ -318,6 +319,30 @@ class _Template:
         if self.settings.time_limit_s is not None:
             st.time_limit = float(self.settings.time_limit_s)
         return st
+
+
+def grid_through(nodes_m: FloatArray, points_m: list[float]) -> FloatArray:
+    """``nodes_m`` with a node at each of ``points_m`` (inside them): the nearest interior node
+    moved there, or a node added where that one already holds a point."""
+    nodes = np.asarray(nodes_m, dtype=float).copy()
+    held: set[int] = set()
+    for x in sorted(points_m):
+        j = int(np.argmin(np.abs(nodes[1:-1] - x))) + 1 if nodes.size > 2 else -1
+        if j > 0 and j not in held and nodes[j - 1] < x < nodes[j + 1]:
+            nodes[j] = x
+        else:
+            nodes = np.sort(np.append(nodes, x))
+            j = int(np.searchsorted(nodes, x))
+            held = {k + 1 if k >= j else k for k in held}
+        held.add(j)
+    return nodes
+
+
+def _node_at(nodes: FloatArray, x: float) -> int:
+    j = int(np.argmin(np.abs(nodes - x)))
+    if abs(nodes[j] - x) > 1e-6 or not 0 < j < nodes.size - 1:
+        raise ValueError(f"the passing point at {x:g} m is not an interior node of the grid (grid_through)")
+    return j
 
 
 def _difference_penalty(cols: NDArray[np.int64], weight: float, size: int) -> sp.csc_matrix:

@@ -11,6 +11,7 @@ import casadi as ca
 import numpy as np
 
 from railmpc.delays import ChannelName
+from railmpc.formulations.base import PASSING_SPEED_WEIGHT, PASSING_TIME_WEIGHT
 from railmpc.formulations.nonconvex.model import NlpModel
 from railmpc.formulations.nonconvex.settings import FloatArray
 
@@ -31,6 +32,7 @@ class Solver:
     parameters, and the bounds of its constraints (equalities first, then ``<= 0``)."""
 
     n_tau: int
+    n_pass: int
     solver: ca.Function
     layout: dict[str, slice]  # variables
     params: dict[str, slice]  # parameters
@@ -40,20 +42,26 @@ class Solver:
     ubg: FloatArray
 
     def pack(self, **values: Any) -> FloatArray:
-        """The parameter vector of ``values`` by name (each a number or an array of its size)."""
+        """The parameter vector of ``values`` by name (each a number or an array of its size;
+        parameters of size 0 may be left out)."""
         p = np.zeros(max(s.stop for s in self.params.values()))
         for name, where in self.params.items():
-            p[where] = values[name]
+            if where.stop > where.start or name in values:
+                p[where] = values[name]
         return p
 
 
-def build_nlp(nm: NlpModel, n_cc: int, period_s: float, free_channel: ChannelName, m: float, n_tau: int) -> Solver:
+def build_nlp(
+    nm: NlpModel, n_cc: int, period_s: float, free_channel: ChannelName, m: float, n_tau: int, n_pass: int = 0
+) -> Solver:
     """The NLP with ``n_tau`` tau intervals after a time region of ``n_cc`` periods of
     ``period_s``; ``free_channel`` is free in the time region; ``m`` the inertial mass (the
-    objective's energy and control terms are per kilogram inside)."""
-    b = _Nlp(nm, n_cc, period_s, free_channel, m, n_tau)
+    objective's energy and control terms are per kilogram inside); ``n_pass`` passing
+    points ahead."""
+    b = _Nlp(nm, n_cc, period_s, free_channel, m, n_tau, n_pass)
     b.time_region()
     b.tau_region()
+    b.passing_points()
     b.speed_limits()
     b.energy()
     b.rate_limits()
@@ -65,8 +73,10 @@ def build_nlp(nm: NlpModel, n_cc: int, period_s: float, free_channel: ChannelNam
 class _Nlp:
     """The pieces of one NLP as they are added: constraints ``eq`` (= 0) and ``ineq`` (<= 0)."""
 
-    def __init__(self, nm: NlpModel, n_cc: int, period_s: float, free_channel: ChannelName, m: float, n_tau: int):
-        self.nm, self.n_cc, self.T, self.m, self.n_tau = nm, n_cc, period_s, m, n_tau
+    def __init__(
+        self, nm: NlpModel, n_cc: int, period_s: float, free_channel: ChannelName, m: float, n_tau: int, n_pass: int
+    ):
+        self.nm, self.n_cc, self.T, self.m, self.n_tau, self.n_pass = nm, n_cc, period_s, m, n_tau, n_pass
         self.free_traction = free_channel is ChannelName.TRACTION
         self.n_nodes = n_nodes = n_cc + n_tau + 1
         st = self.st = nm.settings
@@ -86,6 +96,11 @@ class _Nlp:
             "vover": (n_cc + 2) if nm.limits_bind else 0,
             "res": (n_tau + 1) if st.braking_reserve > 0 else 0,
             "rres": n_tau if st.braking_rate_reserve > 0 and nm.mu is not None else 0,
+            # with passing points the tau region is one phase per passing point and one to
+            # the stop: lam_p is phase p's share of h, and each point's lateness, earliness,
+            # speed over its maximum and under its minimum are slacks
+            "lam": (n_pass + 1) if n_pass else 0,
+            "pp_slack": 4 * n_pass,
         }
         self.layout, self.nx = named_layout(sizes)
         x = self.x = ca.SX.sym("x", self.nx)
@@ -109,10 +124,25 @@ class _Nlp:
             "start_trk": 1,  # the actuator outputs at t_pred
             "start_brk": 1,
             "ratio": 1,  # planning mass / model mass
+            # passing points: each tau interval's share of its phase (phase-major), each
+            # point's node (one-hot over the nodes), position, time window and speed bounds
+            "phase": (n_pass + 1) * n_tau if n_pass else 0,
+            "pp_node": n_pass * n_nodes,
+            "pp_pos": n_pass,
+            "pp_tmin": n_pass,
+            "pp_tmax": n_pass,
+            "pp_vmin": n_pass,
+            "pp_vmax": n_pass,
         }
         self.params, n_p = named_layout(params)
         self.p = p = ca.SX.sym("p", n_p)
         self.par = {name: p[where] for name, where in self.params.items()}
+        # the tau intervals' shares of h: parameters, or with passing points the phase shares
+        # (variables) spread over each phase's intervals
+        self.dtau: Any = self.par["dtau"]
+        if n_pass:
+            lam, share = x[L["lam"]], ca.reshape(self.par["phase"], n_tau, n_pass + 1)
+            self.dtau = ca.mtimes(share, lam)
         self.foh = nm.mu is not None  # rate-limited actuators ramp between commands
         self.sign = 1.0 if self.free_traction else -1.0
         self.eq: list[ca.SX] = []
@@ -148,7 +178,7 @@ class _Nlp:
     def tau_region(self) -> None:
         """First-order hold on the signed force over the tau intervals."""
         nm, s, v, F, h, n_cc = self.nm, self.s, self.v, self.F, self.h, self.n_cc
-        dtau, ratio = self.par["dtau"], self.par["ratio"][0]
+        dtau, ratio = self.dtau, self.par["ratio"][0]
         for k in range(self.n_tau):
             j = n_cc + k
             dt = h * dtau[k]
@@ -161,6 +191,28 @@ class _Nlp:
         for k in range(self.n_tau + 1):
             self.ineq += nm.traction_cons(F[k], v[n_cc + k])
             self.ineq += nm.braking_cons(-F[k], v[n_cc + k])
+
+    def passing_points(self) -> None:
+        """Each passing point at the end of its phase: the node the parameters name is at its
+        position; its time (soft window) and speed (soft bounds) there."""
+        if not self.n_pass:
+            return
+        x, L, P, n = self.x, self.layout, self.par, self.n_nodes
+        lam, slack = x[L["lam"]], x[L["pp_slack"]]
+        self.eq.append(ca.sum1(lam) - 1.0)
+        t_q = P["t_pred"][0] + self.n_cc * self.T
+        for i in range(self.n_pass):
+            sel = P["pp_node"][i * n : (i + 1) * n]
+            late, early, over, under = (slack[4 * i + j] for j in range(4))
+            t_i = t_q + self.h * ca.sum1(lam[: i + 1])
+            self.eq.append(ca.dot(sel, self.s) - P["pp_pos"][i])
+            v_i = ca.dot(sel, self.v)
+            self.ineq += [
+                t_i - late - P["pp_tmax"][i],
+                P["pp_tmin"][i] - t_i - early,
+                v_i - over - P["pp_vmax"][i],
+                P["pp_vmin"][i] - v_i - under,
+            ]
 
     def speed_limits(self) -> None:
         nm, s, v, vover = self.nm, self.s, self.v, self.vover
@@ -178,7 +230,7 @@ class _Nlp:
     def energy(self) -> None:
         if not self.use_e:
             return
-        e, F, v, n_cc, dtau = self.x[self.layout["e"]], self.F, self.v, self.n_cc, self.par["dtau"]
+        e, F, v, n_cc, dtau = self.x[self.layout["e"]], self.F, self.v, self.n_cc, self.dtau
         for k in range(self.n_tau + 1):
             self.ineq += self.nm.energy_cons(F[k], v[n_cc + k], e[k])
         for k in range(self.n_tau):
@@ -189,7 +241,7 @@ class _Nlp:
         mu = self.nm.mu
         if mu is None:
             return
-        u, F, T, h, dtau = self.u, self.F, self.T, self.h, self.par["dtau"]
+        u, F, T, h, dtau = self.u, self.F, self.T, self.h, self.dtau
         last_free = self.par["last_free"][0]
         if self.n_cc > 0:
             self.ineq += [u[0] - last_free - mu * T, last_free - u[0] - mu * T]
@@ -211,7 +263,7 @@ class _Nlp:
             self.F,
             self.T,
             self.h,
-            self.par["dtau"],
+            self.dtau,
             self.n_cc,
         )
         sign = self.sign
@@ -240,7 +292,7 @@ class _Nlp:
             eps = 1e-3 * self.nm.tr.max_braking_force_n
             brk = [0.5 * (ca.sqrt(F[k] * F[k] + eps * eps) - F[k]) for k in range(self.n_tau + 1)]  # smooth max(-F, 0)
             mu_soft = (1.0 - st.braking_rate_reserve) * mu
-            dtau = self.par["dtau"]
+            dtau = self.dtau
             self.ineq += [brk[k + 1] - brk[k] - mu_soft * self.h * dtau[k] - rres[k] for k in range(self.n_tau)]
 
     def objective(self) -> Any:
@@ -261,6 +313,9 @@ class _Nlp:
             obj = obj + w_late * ca.sum1(x[L["res"]])
         if x[L["rres"]].numel() > 0:
             obj = obj + w_late * ca.sum1(x[L["rres"]])
+        if self.n_pass:
+            w = ca.DM(([PASSING_TIME_WEIGHT] * 2 + [PASSING_SPEED_WEIGHT] * 2) * self.n_pass)
+            obj = obj + w_late * ca.dot(w, x[L["pp_slack"]])
         return obj
 
     def solver(self) -> Solver:
@@ -279,7 +334,9 @@ class _Nlp:
             "ipopt.linear_solver": "mumps",
             "ipopt.warm_start_init_point": "no",
         }
-        solver = ca.nlpsol(f"train_nlp_{self.n_tau}", "ipopt", nlp, opts)
+        solver = ca.nlpsol(f"train_nlp_{self.n_tau}_{self.n_pass}", "ipopt", nlp, opts)
         n_eq, n_in = len(self.eq), len(self.ineq)
         lbg = np.concatenate((np.zeros(n_eq), np.full(n_in, -np.inf)))
-        return Solver(self.n_tau, solver, self.layout, self.params, self.nx, n_eq + n_in, lbg, np.zeros(n_eq + n_in))
+        return Solver(
+            self.n_tau, self.n_pass, solver, self.layout, self.params, self.nx, n_eq + n_in, lbg, np.zeros(n_eq + n_in)
+        )

@@ -32,7 +32,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from railmpc.delays import ChannelName
-from railmpc.formulations.base import PlanRequest, SolveResult, SolveStatus, TimePlan
+from railmpc.formulations.base import PassingPoint, PlanRequest, SolveResult, SolveStatus, TimePlan
 from railmpc.formulations.nonconvex.build import Solver, build_nlp
 from railmpc.formulations.nonconvex.model import NlpModel
 from railmpc.formulations.nonconvex.settings import SIZE_TIERS, EnergyAt, FloatArray, NonconvexSettings
@@ -77,7 +77,7 @@ class NonconvexFormulation:
     n_cc: int
     free_channel: ChannelName
     settings: NonconvexSettings
-    _solvers: dict[int, Solver] = field(default_factory=dict)
+    _solvers: dict[tuple[int, int], Solver] = field(default_factory=dict)
     _warm: _Warm | None = None
     mass_ratio: float = 1.0  # planning mass / model mass (set_mass)
     origin_m: float = 0.0  # where the section starts (the grade and limits before it are left out)
@@ -98,12 +98,15 @@ class NonconvexFormulation:
         """Plan with this mass from now on (an online estimate): a parameter of the NLP."""
         self.mass_ratio = mass_kg / self.model.mass_kg
 
-    def prepare(self, n_needed: int) -> Solver:
-        """The NLP for at least ``n_needed`` tau intervals (built on first use, per size tier)."""
+    def prepare(self, n_needed: int, n_pass: int = 0) -> Solver:
+        """The NLP for at least ``n_needed`` tau intervals and ``n_pass`` passing points
+        (built on first use, per size tier)."""
         tier = next((t for t in SIZE_TIERS if t >= n_needed), n_needed)
-        if tier not in self._solvers:
-            self._solvers[tier] = build_nlp(self._nm, self.n_cc, self.period_s, self.free_channel, self._m, tier)
-        return self._solvers[tier]
+        if (tier, n_pass) not in self._solvers:
+            self._solvers[tier, n_pass] = build_nlp(
+                self._nm, self.n_cc, self.period_s, self.free_channel, self._m, tier, n_pass
+            )
+        return self._solvers[tier, n_pass]
 
     @property
     def _mu(self) -> float | None:
@@ -161,8 +164,12 @@ class NonconvexFormulation:
         start_applied = (start_applied[0] * k, start_applied[1] * k)
         if self.destination_m - s0 < 0.05:  # at (or predicted past) the stop: hold the brake
             return SolveResult(SolveStatus.NOTHING_TO_PLAN, None, 0.0, 0.0, 0, math.nan)
-        n_tau = max(n_tau, 2)
-        sol = self.prepare(n_tau)
+        # passing points beyond the time region (one reached within it is passed on commands
+        # already issued)
+        reach = s0 + max(v0, 0.0) * self.n_cc * self.period_s + 1.0
+        ahead = [pp for pp in self.settings.passing if reach < pp.position_m < self.destination_m - 1.0]
+        n_tau = max(n_tau, 2, 3 * (len(ahead) + 1))
+        sol = self.prepare(n_tau, len(ahead))
         # the actuators cannot deliver more than the envelope at the start speed
         cap0 = float(self._tr.max_traction(max(v0, 0.0))) * (1.0 - 1e-9)
         start_applied = (min(start_applied[0], cap0), start_applied[1])
@@ -171,6 +178,7 @@ class NonconvexFormulation:
         dtau[N - n_tau :] = 1.0 / n_tau
         st = self.settings
         t_max = st.arrival_max_s if math.isfinite(st.arrival_max_s) else t0 + 1e6
+        phase = _phases(N, n_tau, s0, self.destination_m, ahead)
         p = sol.pack(
             t_pred=t0,
             fixed=fixed,
@@ -181,8 +189,9 @@ class NonconvexFormulation:
             start_trk=start_applied[0],
             start_brk=start_applied[1],
             ratio=self.mass_ratio,
+            **_passing_params(ahead, phase, self.n_cc, t0),
         )
-        lbx, ubx, x0 = self._bounds_and_guess(sol, t0, s0, v0, fixed, dtau)
+        lbx, ubx, x0 = self._bounds_and_guess(sol, t0, s0, v0, fixed, dtau, ahead, phase)
         try:
             res = sol.solver(x0=x0, p=p, lbx=lbx, ubx=ubx, lbg=sol.lbg, ubg=sol.ubg)
         except RuntimeError:  # IPOPT refused the problem (e.g. an evaluation error)
@@ -204,11 +213,21 @@ class NonconvexFormulation:
         if status not in (SolveStatus.OPTIMAL, SolveStatus.INACCURATE):
             return SolveResult(status, None, wall, wall, iters, math.nan, budget_exceeded=budget)
         xo = np.asarray(res["x"]).ravel()
+        if ahead:  # the phases' shares spread over their intervals
+            dtau = phase @ xo[sol.layout["lam"]]
         plan = self._plan(sol, xo, t0, fixed, dtau, start_applied)
         return SolveResult(status, plan, wall, wall, iters, float(res["f"]))
 
     def _bounds_and_guess(
-        self, sol: Solver, t0: float, s0: float, v0: float, fixed: FloatArray, dtau: FloatArray
+        self,
+        sol: Solver,
+        t0: float,
+        s0: float,
+        v0: float,
+        fixed: FloatArray,
+        dtau: FloatArray,
+        ahead: list[PassingPoint],
+        phase: FloatArray,
     ) -> tuple[FloatArray, FloatArray, FloatArray]:
         L, nx = sol.layout, sol.nx
         n_cc, T, N = self.n_cc, self.period_s, sol.n_tau
@@ -239,6 +258,8 @@ class NonconvexFormulation:
             ubx[L["vover"]] = 0.0
         lbx[L["res"]] = 0.0
         lbx[L["rres"]] = 0.0
+        lbx[L["pp_slack"]] = 0.0
+        lbx[L["lam"]], ubx[L["lam"]] = 1e-4, 1.0
         # --- initial guess: the previous plan shifted in time, or a trapezoid profile
         t_nodes = np.concatenate((t0 + T * np.arange(n_cc + 1), np.zeros(N)))
         w = self._warm
@@ -249,6 +270,10 @@ class NonconvexFormulation:
             h = max(1.5 * (self.destination_m - s0) / max(v0, 5.0) + 20.0, 10.0)
             w = None
         tq = t0 + n_cc * T
+        if ahead:  # each phase's share: from the last plan's passing times, else by distance
+            lam = _guess_shares(ahead, s0, self.destination_m, tq, h, w)
+            x0[L["lam"]] = lam
+            dtau = phase @ lam
         t_nodes[n_cc + 1 :] = tq + h * np.cumsum(dtau)
         x0[L["h"]] = h
         if w is not None:
@@ -355,6 +380,63 @@ class NonconvexFormulation:
         plan's guess, e.g. the max-effort envelope slowed down to the running time)."""
         t, s, v = (np.asarray(x, dtype=float) for x in (t_s, s_m, v_mps))
         self._warm = _Warm(t, s, v, t, np.zeros(t.size), float(t[-1] - t[0]), float(t[-1]))
+
+
+def _phases(N: int, n_tau: int, s0: float, stop_m: float, ahead: list[PassingPoint]) -> FloatArray:
+    """Each tau interval's share of its phase (N x phases; the spare intervals, collapsed at
+    the start, in none): the ``n_tau`` active intervals split over the phases by distance,
+    at least three each."""
+    n_ph = len(ahead) + 1
+    out = np.zeros((N, n_ph))
+    if not ahead:
+        out[N - n_tau :, 0] = 1.0 / n_tau
+        return out
+    bounds = [s0, *(pp.position_m for pp in ahead), stop_m]
+    dist = np.diff(bounds)
+    counts = np.maximum(3, np.round(n_tau * dist / dist.sum()).astype(int))
+    counts[int(np.argmax(counts))] += n_tau - int(counts.sum())
+    k = N - n_tau
+    for p, c in enumerate(counts):
+        out[k : k + c, p] = 1.0 / c
+        k += c
+    return out
+
+
+def _passing_params(ahead: list[PassingPoint], phase: FloatArray, n_cc: int, t0: float) -> dict[str, FloatArray]:
+    """The passing points' parameters: the phases, each point's node (the last of its
+    phase), position, window and bounds (unset: bounds that cannot bind)."""
+    N = phase.shape[0]
+    if not ahead:
+        return {}
+    n_nodes = n_cc + N + 1
+    node = np.zeros((len(ahead), n_nodes))
+    for i in range(len(ahead)):
+        last = int(np.flatnonzero(phase[:, i] > 0)[-1])  # the phase's last interval
+        node[i, n_cc + last + 1] = 1.0
+    return {
+        "phase": phase.T.ravel(),  # phase-major: CasADi's reshape is column-major
+        "pp_node": node.ravel(),
+        "pp_pos": np.array([pp.position_m for pp in ahead]),
+        "pp_tmin": np.array([pp.earliest_s if pp.earliest_s is not None else t0 - 1e6 for pp in ahead]),
+        "pp_tmax": np.array([pp.latest_s if pp.latest_s is not None else t0 + 1e6 for pp in ahead]),
+        "pp_vmin": np.array([pp.min_speed_mps or 0.0 for pp in ahead]),
+        "pp_vmax": np.array([pp.max_speed_mps if pp.max_speed_mps is not None else 1e3 for pp in ahead]),
+    }
+
+
+def _guess_shares(
+    ahead: list[PassingPoint], s0: float, stop_m: float, tq: float, h: float, warm: _Warm | None
+) -> FloatArray:
+    """A first guess of each phase's share of h: when the last plan passed each point, or
+    shares of the distance."""
+    pos = np.array([pp.position_m for pp in ahead])
+    if warm is not None and np.all(np.diff(warm.s) >= 0) and warm.s[-1] > pos[-1]:
+        t_at = np.interp(pos, warm.s, warm.t_nodes)
+        ends = np.concatenate((np.clip(t_at - tq, 0.0, h), [h]))
+    else:
+        ends = h * (np.concatenate((pos, [stop_m])) - s0) / max(stop_m - s0, 1e-9)
+    lam = np.maximum(np.diff(np.concatenate(([0.0], ends))) / h, 1e-3)
+    return lam / lam.sum()
 
 
 @dataclass

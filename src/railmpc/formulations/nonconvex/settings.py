@@ -9,6 +9,8 @@ from enum import StrEnum
 import numpy as np
 from numpy.typing import NDArray
 
+from railmpc.formulations.base import PassingPoint
+
 FloatArray = NDArray[np.float64]
 
 STATIC_FRICTION_SPEED_MPS = 0.05
@@ -43,6 +45,8 @@ class NonconvexSettings:
         slow rate limit a plan's braking is mostly its ramp, so a reserve on the level
         alone leaves the re-plans little to add; one on the ramp lets them brake harder
         from the start of the braking. 0: the rate limit only.
+    passing: passing points: the tau region gets a phase to each (its time window soft like
+        the arrival's, its speed bounds soft at ``PASSING_SPEED_WEIGHT``).
     """
 
     w_t: float = 1.0
@@ -59,3 +63,4 @@ class NonconvexSettings:
     energy_at: EnergyAt = EnergyAt.WHEEL
     final_speed_mps: float = 0.0
     speed_margin_mps: float = 0.0  # the plans keep this far below every speed limit
+    passing: tuple[PassingPoint, ...] = ()
