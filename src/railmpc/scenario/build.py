@@ -311,17 +311,43 @@ def _build_nonconvex(
 def passing_points(spec: ScenarioSpec) -> tuple[PassingPoint, ...]:
     """The trip's passing points for the formulations: their latest times brought forward by
     ``controller.arrival_allowance_s`` (as the arrival's), to the middle of the window at
-    most. The convex controller at minimum time drops their earliest times: it cannot hold
-    back (see the arrival's ``ScenarioSpec`` rule)."""
+    most. An earliest time is dropped where it cannot be kept together with the arrival
+    (passing then, even at full effort to the stop the train would arrive late:
+    :func:`passing_conflicts`), and by the convex controller at minimum time, which cannot
+    hold back (see the arrival's ``ScenarioSpec`` rule)."""
     ctl = spec.controller
     convex_min_time = ctl.formulation == "convex" and ctl.w_e == 0.0
+    conflicts = passing_conflicts(spec)
     out = []
     for p in spec.schedule.passing_points:
         lo, hi = p.earliest_s, p.latest_s
         if hi is not None:
             hi = max(hi - ctl.arrival_allowance_s, 0.5 * (hi if lo is None else lo + hi))
-        out.append(PassingPoint(p.position_m, None if convex_min_time else lo, hi, p.min_speed_mps, p.max_speed_mps))
+        if convex_min_time or p.position_m in conflicts:
+            lo = None
+        out.append(PassingPoint(p.position_m, lo, hi, p.min_speed_mps, p.max_speed_mps))
     return tuple(out)
+
+
+def passing_conflicts(spec: ScenarioSpec) -> dict[float, float]:
+    """The passing points whose earliest time the arrival's latest cannot follow: position
+    -> the earliest arrival after passing then (at full effort from the point, at its
+    speed limit, to the stop)."""
+    from railmpc.planning.runtime import max_effort
+
+    sch = spec.schedule
+    points = [p for p in sch.passing_points if p.earliest_s is not None]
+    if not points or not np.isfinite(sch.arrival_max_s):
+        return {}
+    train, track = make_train(spec.train), make_track(spec)
+    out = {}
+    for p in points:
+        assert p.earliest_s is not None
+        v = float(track.limit(np.array([p.position_m]))[0])
+        rest = max_effort(train, track, p.position_m, sch.destination_m, v_start_mps=v, step_m=2.0).running_time_s
+        if p.earliest_s + rest > sch.arrival_max_s - spec.controller.arrival_allowance_s:
+            out[p.position_m] = p.earliest_s + rest
+    return out
 
 
 def plan_speed_margin(spec: ScenarioSpec) -> float:

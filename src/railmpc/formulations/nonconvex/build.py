@@ -179,14 +179,21 @@ class _Nlp:
         """First-order hold on the signed force over the tau intervals."""
         nm, s, v, F, h, n_cc = self.nm, self.s, self.v, self.F, self.h, self.n_cc
         dtau, ratio = self.dtau, self.par["ratio"][0]
+        mean = nm.interval_grade
         for k in range(self.n_tau):
             j = n_cc + k
             dt = h * dtau[k]
+            g = nm.mean_grade(s[j], s[j + 1]) if mean else None
             self.eq.append(s[j + 1] - s[j] - 0.5 * (v[j] + v[j + 1]) * dt)
             self.eq.append(
                 v[j + 1]
                 - v[j]
-                - 0.5 * (nm.accel(v[j], s[j], F[k], ratio) + nm.accel(v[j + 1], s[j + 1], F[k + 1], ratio)) * dt
+                - 0.5
+                * (
+                    nm.accel(v[j], s[j], F[k], ratio, grade_n=g)
+                    + nm.accel(v[j + 1], s[j + 1], F[k + 1], ratio, grade_n=g)
+                )
+                * dt
             )
         for k in range(self.n_tau + 1):
             self.ineq += nm.traction_cons(F[k], v[n_cc + k])

@@ -18,6 +18,7 @@ from railmpc.formulations.nonconvex.settings import (
     MANY_CHANGES,
     MANY_LIMIT_CHANGES,
     STATIC_FRICTION_SPEED_MPS,
+    WORK_GRID_M,
     EnergyAt,
     NonconvexSettings,
 )
@@ -39,10 +40,12 @@ class NlpModel:
     origin_m: float
     destination_m: float
     settings: NonconvexSettings
-    _grade_table: ca.Function | None = field(init=False, default=None)
     _limit_table: ca.Function | None = field(init=False, default=None)
+    _work_table: ca.Function | None = field(init=False, default=None)
 
-    def accel(self, v: ca.SX, s: ca.SX, f: ca.SX, ratio: ca.SX, fade: bool = False) -> ca.SX:
+    def accel(
+        self, v: ca.SX, s: ca.SX, f: ca.SX, ratio: ca.SX, fade: bool = False, grade_n: ca.SX | None = None
+    ) -> ca.SX:
         """Acceleration; ``ratio`` is the planning mass over the model's (a parameter).
 
         With ``fade`` (the time region, where braking is committed in the buffer) the
@@ -50,6 +53,7 @@ class NlpModel:
         friction, braking cannot push a train at rest backwards, so a plan whose committed
         braking outlasts the motion stays feasible (it simply stops). The tau region's
         force is free, and there the fade would only blunt the last braking step.
+        ``grade_n``: the grade force to use in place of the one at ``s`` (an interval's mean).
         """
         tr = self.tr
         drag = tr.davis_a_n * ca.tanh(v / STATIC_FRICTION_SPEED_MPS) + tr.davis_b_n_per_mps * v
@@ -57,7 +61,8 @@ class NlpModel:
         if fade:
             brk = 0.5 * (f - ca.sqrt(f * f + 1e-6))
             f = f - brk + brk * ca.tanh(v / BRAKE_FADE_SPEED_MPS)
-        return (f - drag) / (ratio * tr.inertial_mass_kg) + self.grade(s) / tr.inertial_mass_kg
+        grade = self.grade(s) if grade_n is None else grade_n
+        return (f - drag) / (ratio * tr.inertial_mass_kg) + grade / tr.inertial_mass_kg
 
     def _steps(self, starts: tuple[float, ...], values: list[float]) -> tuple[float, list[tuple[float, float, float]]]:
         """The value at the section's start and the (start, before, after) changes within it:
@@ -75,7 +80,7 @@ class NlpModel:
     def _ramps(self, name: str, start_value: float, ramps: list[tuple[float, float, float]]) -> ca.Function:
         """A linear interpolant of ``start_value`` plus linear ramps (centre, width, rise): on a
         line with many changes one table look-up per node replaces a sum of tanh steps
-        (116 gradients: the NLP's graph and its build grow with the changes times the nodes)."""
+        (the NLP's graph and its build grow with the changes times the nodes)."""
         pts = {self.origin_m - 1e4, self.destination_m + 1e4}
         for c, w, _ in ramps:
             pts |= {c + k * w for k in (-1.5, -1.0, -0.5, -0.25, 0.0, 0.25, 0.5, 1.0, 1.5)}
@@ -90,14 +95,51 @@ class NlpModel:
     def grade(self, s: ca.SX) -> ca.SX:
         g = self.track.gradient
         start_value, changes = self._steps(g.starts_m, [-self.tr.mass_kg * GRAVITY_MPS2 * x for x in g.values])
+        # on a line with many changes, the derivative of the work spline: smooth. A linear
+        # interpolant has a kink at every change, and IPOPT stalled where the free node
+        # positions crossed them: on St Gallen-Wil (1457 changes with the curves) the first
+        # plan from rest ran 3000 iterations with its constraint violation near 1 (on a
+        # level track: 29; with the spline: about 30)
         if len(changes) > MANY_CHANGES:
-            if self._grade_table is None:
-                self._grade_table = self._ramps("grade", start_value, [(x, 4.0, b - a) for x, a, b in changes])
-            return self._grade_table(s)
+            if self._work_table is None:
+                self._work_table = self._work_spline()
+            return ca.jacobian(self._work_table(s), s)
         out: Any = start_value
         for start, a, b in changes:
             out = out + (b - a) * 0.5 * (1 + ca.tanh((s - start) / 2.0))
         return out
+
+    @property
+    def interval_grade(self) -> bool:
+        """True on a line with many grade changes in the section (curves included): there the
+        tau intervals, hundreds of metres long, use their mean grade (:meth:`mean_grade`, the
+        exact work over the interval) rather than a sample at their nodes, whose positions
+        the plan is free to choose."""
+        g = self.track.gradient
+        return len(self._steps(g.starts_m, list(g.values))[1]) > MANY_CHANGES
+
+    def mean_grade(self, s0: ca.SX, s1: ca.SX) -> ca.SX:
+        """The grade force over [s0, s1]: its work (the exact integral of the piecewise-
+        constant profile) over the length, tending to the force at ``s0`` as the interval
+        vanishes (a collapsed tau interval)."""
+        if self._work_table is None:
+            self._work_table = self._work_spline()
+        eps = 1.0  # [m]
+        return (self._work_table(s1) - self._work_table(s0) + eps * self.grade(s0)) / (s1 - s0 + eps)
+
+    def _work_spline(self) -> ca.Function:
+        """The grade force's work from the section's start, a cubic B-spline on a uniform
+        grid (exact at its points: the profile is piecewise constant, its integral piecewise
+        linear); its derivative is a smooth grade whose work over every grid cell is exact."""
+        g = self.track.gradient
+        lo, hi = self.origin_m - 100.0, self.destination_m + 1100.0  # (the plan may run 1 km past)
+        xs = np.linspace(lo, hi, int(np.ceil((hi - lo) / WORK_GRID_M)) + 1)
+        starts = np.array(g.starts_m, dtype=float)
+        force = np.array([-self.tr.mass_kg * GRAVITY_MPS2 * x for x in g.values])
+        cuts = np.unique(np.concatenate((xs, starts[(starts > lo) & (starts < hi)])))
+        piece = np.clip(np.searchsorted(starts, cuts[:-1], side="right") - 1, 0, None)
+        work = np.concatenate(([0.0], np.cumsum(force[piece] * np.diff(cuts))))
+        return ca.interpolant("grade_work", "bspline", [xs.tolist()], np.interp(xs, cuts, work).tolist())
 
     @property
     def limits_bind(self) -> bool:

@@ -16,6 +16,7 @@ FloatArray = NDArray[np.float64]
 STATIC_FRICTION_SPEED_MPS = 0.05
 BRAKE_FADE_SPEED_MPS = 0.005  # braking fades out below about this speed (cannot reverse a train)
 MANY_CHANGES = 12  # more gradient changes in a section than this: a table look-up, not tanh steps
+WORK_GRID_M = 10.0  # the grid of the grade's work spline on such a line
 MANY_LIMIT_CHANGES = 60  # (the limit's kinks made IPOPT fail 24 of 216 re-solves on Fribourg-Bern)
 SIZE_TIERS = (3, 6, 10, 15, 25, 35, 50, 75, 100, 150, 200, 300, 400, 600, 800, 1200, 1600)
 
