@@ -124,6 +124,10 @@ class _Nlp:
             "start_trk": 1,  # the actuator outputs at t_pred
             "start_brk": 1,
             "ratio": 1,  # planning mass / model mass
+            # per node: how far its speed limit is relaxed (the collapsed tau intervals' nodes
+            # copy the committed first tau node: a train predicted over a limit there made
+            # every such re-solve infeasible)
+            "relief": n_nodes,
             # passing points: each tau interval's share of its phase (phase-major), each
             # point's node (one-hot over the nodes), position, time window and speed bounds
             "phase": (n_pass + 1) * n_tau if n_pass else 0,
@@ -222,17 +226,17 @@ class _Nlp:
             ]
 
     def speed_limits(self) -> None:
-        nm, s, v, vover = self.nm, self.s, self.v, self.vover
+        nm, s, v, vover, relief = self.nm, self.s, self.v, self.vover, self.par["relief"]
         lim = [nm.limit(s[j]) - self.st.speed_margin_mps for j in range(self.n_nodes)]
         for j in range(1, self.n_nodes):
-            self.ineq.append(v[j] - lim[j] - vover[j])
+            self.ineq.append(v[j] - lim[j] - vover[j] - relief[j])
             if nm.limit_changes:
                 # the train crosses a change of limit somewhere inside an interval: both of
                 # its node speeds keep both nodes' limits (a lower limit ahead holds from the
                 # interval's start, a higher one only from its end). The first tau interval
                 # was left out while the limits were hard (its start is committed); the plan
                 # then raised the speed 0.8 m/s across it before a limit ended
-                self.ineq += [v[j - 1] - lim[j] - vover[j], v[j] - lim[j - 1] - vover[j]]
+                self.ineq += [v[j - 1] - lim[j] - vover[j] - relief[j], v[j] - lim[j - 1] - vover[j] - relief[j]]
 
     def energy(self) -> None:
         if not self.use_e:

@@ -179,7 +179,11 @@ class NonconvexFormulation:
         st = self.settings
         t_max = st.arrival_max_s if math.isfinite(st.arrival_max_s) else t0 + 1e6
         phase = _phases(N, n_tau, s0, self.destination_m, ahead)
+        relief = np.zeros(self.n_cc + N + 1)
+        if self._starts_over_limit(s0, v0):  # the collapsed intervals' nodes copy the first tau node
+            relief[self.n_cc + 1 : self.n_cc + 1 + N - n_tau] = 1e3
         p = sol.pack(
+            relief=relief,
             t_pred=t0,
             fixed=fixed,
             last_free=last_free,
@@ -217,6 +221,14 @@ class NonconvexFormulation:
             dtau = phase @ xo[sol.layout["lam"]]
         plan = self._plan(sol, xo, t0, fixed, dtau, start_applied)
         return SolveResult(status, plan, wall, wall, iters, float(res["f"]))
+
+    def _starts_over_limit(self, s0: float, v0: float) -> bool:
+        """True if the train starts above the plans' limit (less the margin) it meets over
+        the time region: then the committed nodes' speeds, which the collapsed tau nodes
+        copy, may exceed it."""
+        reach = s0 + max(v0, 0.0) * self.n_cc * self.period_s + 1.0
+        low = float(self.track.speed_limit.minimum(np.array([s0]), np.array([reach]))[0])
+        return v0 > low - self.settings.speed_margin_mps
 
     def _bounds_and_guess(
         self,
