@@ -279,7 +279,10 @@ def _build_nonconvex(
     formulation = NonconvexFormulation(
         model, track, aim, sim.period_s, n_cc, delays.shorter, settings, origin_m=sch.origin_m
     )
-    mileposts = np.linspace(sch.origin_m, aim, ctl.mileposts)
+    n = ctl.mileposts
+    if ctl.max_milepost_spacing_m is not None:  # a long section: more mileposts (tau intervals)
+        n = max(n, int(np.ceil((aim - sch.origin_m) / ctl.max_milepost_spacing_m)) + 1)
+    mileposts = np.linspace(sch.origin_m, aim, n)
     chosen: NonconvexFormulation | ByBrakingMode = formulation
     if delays.mode_dependent:  # and the problem for braking from traction
         long = NonconvexFormulation(

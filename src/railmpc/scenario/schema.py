@@ -34,6 +34,10 @@ class ControllerSpec(Strict):
     delay_mode: Literal["compensate", "ignore", "equalize"] = "compensate"
     nodes: int = Field(401, ge=3, le=20001, description="convex: position nodes from origin to destination")
     mileposts: int = Field(201, ge=3, le=5001, description="nonconvex: re-plan positions (tau nodes)")
+    max_milepost_spacing_m: Positive | None = Field(
+        None,
+        description="nonconvex: at most this far between mileposts (a long section gets more than `mileposts`)",
+    )
     w_rho: Positive = Field(1000.0, description="convex: weight on sum(rho), time (thesis w_rho)")
     w_e: NonNegative = Field(
         0.0, description="weight on energy (convex: the traction impulse of Eq. 5.2.1.1; nonconvex: J at the wheel)"
