@@ -70,6 +70,36 @@ def build_nlp(
     return b.solver()
 
 
+def parameter_sizes(n_cc: int, n_tau: int, n_pass: int) -> dict[str, int]:
+    """The named parameters of an NLP with ``n_cc`` time-region steps, ``n_tau`` tau
+    intervals and ``n_pass`` passing points, and their sizes."""
+    n_nodes = n_cc + n_tau + 1
+    return {
+        "t_pred": 1,  # when the plan starts (the predicted state's time)
+        "fixed": n_cc,  # the slower channel's commands over the time region
+        "last_free": 1,  # the free channel's last command
+        "dtau": n_tau,  # the tau intervals' shares of h (0: collapsed)
+        "t_min": 1,
+        "t_max": 1,
+        "start_trk": 1,  # the actuator outputs at t_pred
+        "start_brk": 1,
+        "ratio": 1,  # planning mass / model mass
+        # per node: how far its speed limit is relaxed (the collapsed tau intervals' nodes
+        # copy the committed first tau node: a train predicted over a limit there made
+        # every such re-solve infeasible)
+        "relief": n_nodes,
+        # passing points: each tau interval's share of its phase (phase-major), each
+        # point's node (one-hot over the nodes), position, time window and speed bounds
+        "phase": (n_pass + 1) * n_tau if n_pass else 0,
+        "pp_node": n_pass * n_nodes,
+        "pp_pos": n_pass,
+        "pp_tmin": n_pass,
+        "pp_tmax": n_pass,
+        "pp_vmin": n_pass,
+        "pp_vmax": n_pass,
+    }
+
+
 class _Nlp:
     """The pieces of one NLP as they are added: constraints ``eq`` (= 0) and ``ineq`` (<= 0)."""
 
@@ -114,31 +144,7 @@ class _Nlp:
         # slacks there too, the plans bought their way through a restriction at 0.6 m/s over
         self.slack = x[L["vover"]] if nm.limits_bind else ca.SX.zeros(n_cc + 2)
         self.vover = ca.vertcat(self.slack, ca.SX.zeros(max(n_nodes - n_cc - 2, 0)))
-        params = {
-            "t_pred": 1,  # when the plan starts (the predicted state's time)
-            "fixed": n_cc,  # the slower channel's commands over the time region
-            "last_free": 1,  # the free channel's last command
-            "dtau": n_tau,  # the tau intervals' shares of h (0: collapsed)
-            "t_min": 1,
-            "t_max": 1,
-            "start_trk": 1,  # the actuator outputs at t_pred
-            "start_brk": 1,
-            "ratio": 1,  # planning mass / model mass
-            # per node: how far its speed limit is relaxed (the collapsed tau intervals' nodes
-            # copy the committed first tau node: a train predicted over a limit there made
-            # every such re-solve infeasible)
-            "relief": n_nodes,
-            # passing points: each tau interval's share of its phase (phase-major), each
-            # point's node (one-hot over the nodes), position, time window and speed bounds
-            "phase": (n_pass + 1) * n_tau if n_pass else 0,
-            "pp_node": n_pass * n_nodes,
-            "pp_pos": n_pass,
-            "pp_tmin": n_pass,
-            "pp_tmax": n_pass,
-            "pp_vmin": n_pass,
-            "pp_vmax": n_pass,
-        }
-        self.params, n_p = named_layout(params)
+        self.params, n_p = named_layout(parameter_sizes(n_cc, n_tau, n_pass))
         self.p = p = ca.SX.sym("p", n_p)
         self.par = {name: p[where] for name, where in self.params.items()}
         # the tau intervals' shares of h: parameters, or with passing points the phase shares
