@@ -1,6 +1,6 @@
 """Every built-in scenario's stop error, trip time and energy, to compare two versions.
 
-    python benchmarks/kpi_snapshot.py snap OUT.json [--jobs 2] [--only PATTERN]
+    python benchmarks/kpi_snapshot.py snap OUT.json [--jobs 2] [--only PATTERN] [--exclude PATTERN]
     python benchmarks/kpi_snapshot.py compare BEFORE.json AFTER.json
     python benchmarks/kpi_snapshot.py table SNAP.json
 
@@ -57,10 +57,10 @@ def _kpis(name: str) -> tuple[str, dict[str, Any]]:
     return name, out
 
 
-def snap(path: Path, jobs: int, only: str) -> None:
+def snap(path: Path, jobs: int, only: str, exclude: str = "") -> None:
     from railmpc.scenario.builtins import BUILTINS
 
-    names = [n for n in BUILTINS if fnmatch.fnmatch(n, only)]
+    names = [n for n in BUILTINS if fnmatch.fnmatch(n, only) and not (exclude and fnmatch.fnmatch(n, exclude))]
     with Pool(jobs) as pool:
         rows = {}
         for i, (name, kpis) in enumerate(pool.imap_unordered(_kpis, names), 1):
@@ -127,6 +127,7 @@ def main() -> None:
     s.add_argument("out", type=Path)
     s.add_argument("--jobs", type=int, default=2)
     s.add_argument("--only", default="*")
+    s.add_argument("--exclude", default="", help="leave out the built-ins matching this pattern")
     c = sub.add_parser("compare")
     c.add_argument("before", type=Path)
     c.add_argument("after", type=Path)
@@ -134,7 +135,7 @@ def main() -> None:
     tb.add_argument("snap", type=Path)
     args = ap.parse_args()
     if args.cmd == "snap":
-        snap(args.out, args.jobs, args.only)
+        snap(args.out, args.jobs, args.only, args.exclude)
     elif args.cmd == "table":
         table(args.snap)
     else:

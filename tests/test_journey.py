@@ -262,14 +262,14 @@ def test_journey_figures_show_the_guard_and_the_safe_stop(tmp_path: Path, monkey
 
 
 def test_a_timing_point_is_kept_only_inside_its_window_and_bounds() -> None:
-    from railmpc.results import _reached
+    from railmpc.results import reached
     from railmpc.scenario.schema import TimingPoint
 
     p = TimingPoint(position_m=100.0, earliest_s=10.0, latest_s=20.0, min_speed_mps=2.0, max_speed_mps=5.0)
-    assert _reached(p, 15.0, 3.0)["ok"]
-    assert not _reached(p, 9.0, 3.0)["ok"] and not _reached(p, 21.0, 3.0)["ok"]  # early, late
-    assert not _reached(p, 15.0, 1.0)["ok"] and not _reached(p, 15.0, 6.0)["ok"]  # slow, fast
-    assert _reached(TimingPoint(position_m=100.0), 1e9, 99.0)["ok"]  # no window, no bounds
+    assert reached(p, 15.0, 3.0)["ok"]
+    assert not reached(p, 9.0, 3.0)["ok"] and not reached(p, 21.0, 3.0)["ok"]  # early, late
+    assert not reached(p, 15.0, 1.0)["ok"] and not reached(p, 15.0, 6.0)["ok"]  # slow, fast
+    assert reached(TimingPoint(position_m=100.0), 1e9, 99.0)["ok"]  # no window, no bounds
 
 
 def test_a_missed_timing_point_is_a_warning(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:

@@ -91,3 +91,20 @@ def test_a_bad_passing_point_is_one_line_naming_it(point: dict[str, float], mess
     with pytest.raises(ScenarioError) as err:
         scenario_from_dict(d, "my.toml")
     assert str(err.value).startswith("my.toml: ") and message in str(err.value) and "\n" not in str(err.value)
+
+
+def test_a_passing_window_the_arrival_cannot_follow_is_dropped() -> None:
+    """TTOBench's St Gallen-Wil journey: at full effort from 20 km at its 90 km/h limit the
+    FLIRT needs 356 s to Wil, and the window opens at 400 s of the section's 600-650 s: its
+    earliest time goes (the arrival wins). The 12.5 km window of the first section stays."""
+    from railmpc.journey import section_spec
+    from railmpc.planning.sections import scenario_sections
+    from railmpc.scenario import load_scenario
+    from railmpc.scenario.build import passing_conflicts, passing_points
+
+    spec = load_scenario("ttobench-stgallen-wil-journey")
+    first, second = (section_spec(spec, i, s, s.from_m, s.depart_s) for i, s in enumerate(scenario_sections(spec)))
+    assert passing_conflicts(first) == {} and passing_points(first)[0].earliest_s == 480.0
+    late = passing_conflicts(second)
+    assert list(late) == [20000.0] and late[20000.0] > 650.0 - 5.0
+    assert passing_points(second)[0].earliest_s is None and passing_points(second)[0].latest_s == 445.0

@@ -104,10 +104,10 @@ class JourneyResult:
         out = []
         for r in self.sections:
             dep, arr, passing = points[r.index]
-            out.append(_reached(dep, r.depart_s, 0.0))
+            out.append(reached(dep, r.depart_s, 0.0))
             out += passed(r.result.log, passing, r.depart_s)
             if r.result.metrics.status == "arrived":
-                out.append(_reached(arr, r.arrival_s, 0.0))
+                out.append(reached(arr, r.arrival_s, 0.0))
         return out
 
     def to_dict(self) -> dict[str, Any]:
@@ -140,7 +140,7 @@ class JourneyResult:
 
 
 def passed(log: TripLog, passing: list[TimingPoint], depart_s: float = 0.0) -> list[dict[str, Any]]:
-    """The passing points the run reached (:func:`_reached`), each when the head first got
+    """The passing points the run reached (:func:`reached`), each when the head first got
     there (interpolated between periods), in the time of ``depart_s`` + the run's."""
     s = np.maximum.accumulate(log.s_m)  # (the true position: it never goes back)
     out = []
@@ -150,11 +150,11 @@ def passed(log: TripLog, passing: list[TimingPoint], depart_s: float = 0.0) -> l
             w = (p.position_m - s[k - 1]) / max(s[k] - s[k - 1], 1e-12)
             t_s = log.t_s[k - 1] + w * (log.t_s[k] - log.t_s[k - 1])
             v = log.v_mps[k - 1] + w * (log.v_mps[k] - log.v_mps[k - 1])
-            out.append(_reached(p, depart_s + float(t_s), float(v)))
+            out.append(reached(p, depart_s + float(t_s), float(v)))
     return out
 
 
-def _reached(point: TimingPoint, t_s: float, v_mps: float) -> dict[str, Any]:
+def reached(point: TimingPoint, t_s: float, v_mps: float) -> dict[str, Any]:
     """A timing point reached at ``t_s`` with speed ``v_mps``, against its window and bounds."""
     lo_t, hi_t = point.earliest_s, point.latest_s
     lo_v, hi_v = point.min_speed_mps, point.max_speed_mps

@@ -37,6 +37,7 @@ from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
+from railmpc.lines import LINE_FIELDS
 from railmpc.montecarlo import FIELDS, pool_rows
 from railmpc.scenario.builtins import BUILTINS
 from railmpc.scenario.errors import ScenarioError, validation_message
@@ -55,16 +56,21 @@ class SweepFile(BaseModel):
     cases: list[dict[str, Any]] = Field(
         default_factory=list, description="a list of override sets (dotted path -> value), each crossed with the grid"
     )
+    plan_energy: bool = Field(
+        False, description="also plan each run's timetable open loop (min energy) for plan_energy_kwh"
+    )
 
 
 @dataclass(frozen=True)
 class SweepRun:
-    """One run: its overrides (dotted path -> value), its seed and the validated scenario."""
+    """One run: its overrides (dotted path -> value), its seed and the validated scenario
+    (``plan_energy``: plan its timetable open loop as well)."""
 
     run_id: str
     overrides: dict[str, Any]
     seed: int
     data: dict[str, Any]
+    plan_energy: bool = False
 
 
 def _set(data: dict[str, Any], path: str, value: Any) -> None:
@@ -94,7 +100,16 @@ def load_sweep(path: Path) -> tuple[SweepFile, dict[str, Any]]:
     if not ref.is_absolute() and sweep.base not in BUILTINS:
         ref = path.parent / ref
     spec = load_scenario(ref if ref.is_file() else sweep.base)
-    return sweep, spec.model_dump(mode="json", exclude_none=True)
+    data = spec.model_dump(mode="json", exclude_none=True)
+    raw = read_toml(ref) if ref.is_file() else BUILTINS[sweep.base]()
+    sched = raw.get("schedule")
+    if isinstance(sched, dict) and "timetable" in sched:  # made again for each run's train and track
+        data["schedule"] = sched
+    for kind in ("train", "track"):  # the TTOBench ids, for the rows (the tables override the files)
+        table = raw.get(kind)
+        if isinstance(table, dict) and isinstance(table.get("ttobench"), str) and not Path(table["ttobench"]).suffix:
+            data[kind] = {"ttobench": table["ttobench"], **data[kind]}
+    return sweep, data
 
 
 def expand(sweep: SweepFile, base: dict[str, Any], source: str) -> list[SweepRun]:
@@ -136,7 +151,7 @@ def expand(sweep: SweepFile, base: dict[str, Any], source: str) -> list[SweepRun
         for seed in range(sweep.seed0, sweep.seed0 + sweep.seeds):
             d = copy.deepcopy(data)
             d.setdefault("simulation", {})["seed"] = seed
-            runs.append(SweepRun(run_id(overrides, seed), overrides, seed, d))
+            runs.append(SweepRun(run_id(overrides, seed), overrides, seed, d, sweep.plan_energy))
     return runs
 
 
@@ -145,11 +160,7 @@ def execute_run(run: SweepRun) -> dict[str, Any]:
     t0 = time.perf_counter()
     row: dict[str, Any] = {"run_id": run.run_id, "seed": run.seed, **run.overrides}
     try:
-        from railmpc.api import run as run_trip
-
-        m = run_trip(scenario_from_dict(run.data, f"run {run.run_id}")).metrics.to_dict()
-        row.update({k: m.get(k) for k in METRIC_FIELDS})
-        row["status"] = m.get("status")
+        row.update(_measured(run))
         row["error"] = ""
     except Exception as exc:  # recorded, not fatal to the sweep
         row.update({"status": "error", "error": f"{type(exc).__name__}: {exc}".replace("\n", " ")[:500]})
@@ -159,13 +170,42 @@ def execute_run(run: SweepRun) -> dict[str, Any]:
     return row
 
 
+def _measured(run: SweepRun) -> dict[str, Any]:
+    """The run's metrics (a journey's: its totals) and its line fields (:mod:`railmpc.lines`)."""
+    from railmpc.api import run as run_trip
+    from railmpc.journey import run_journey
+    from railmpc.lines import line_row, plan_energy_kwh
+
+    spec = scenario_from_dict(run.data, f"run {run.run_id}")
+    out: dict[str, Any] = {}
+    if spec.schedule.is_journey:
+        journey = run_journey(spec)
+        m = journey.to_dict()
+        out.update({k: m.get(k) for k in METRIC_FIELDS if k in m})
+        out["trip_time_s"] = m["arrival_s"]
+        out.update(line_row(journey))
+    else:
+        result = run_trip(spec)
+        m = result.metrics.to_dict()
+        out.update({k: m.get(k) for k in METRIC_FIELDS})
+        out.update(line_row(result))
+    out["status"] = m.get("status")
+    out["controller_id"] = f"{spec.controller.formulation}-{spec.controller.delay_mode}"
+    for key, kind in (("track_id", "track"), ("train_id", "train")):
+        table = run.data.get(kind)
+        out[key] = table.get("ttobench", "") if isinstance(table, dict) else ""
+    out["plan_energy_kwh"] = plan_energy_kwh(spec) if run.plan_energy else math.nan
+    return out
+
+
 def _columns(runs: list[SweepRun]) -> list[str]:
     keys: list[str] = []
     for r in runs:
         for k in r.overrides:
             if k not in keys:
                 keys.append(k)
-    return ["run_id", *keys, "seed", "status", "error", *METRIC_FIELDS, "worker", "wall_s"]
+    metrics = [*METRIC_FIELDS, *(f for f in LINE_FIELDS if f not in METRIC_FIELDS)]
+    return ["run_id", *keys, "seed", "status", "error", *metrics, "worker", "wall_s"]
 
 
 def read_results(path: Path) -> list[dict[str, Any]]:
@@ -211,7 +251,7 @@ class SweepResult:
 
 
 # every file a sweep may put in its folder but the heatmaps (checked before the runs)
-SWEEP_FILES = ("results.parquet", "summary.md", "sweep.png", "stop_errors.png")
+SWEEP_FILES = ("results.parquet", "summary.md", "sweep.png", "stop_errors.png", "lines.md", "lines.png")
 
 
 def run_sweep(

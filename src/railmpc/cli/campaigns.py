@@ -103,11 +103,15 @@ def sweep_cmd(
         str | None,
         typer.Option("--scheduler", help="A Dask scheduler address (tcp://host:8786), or local:N for a LocalCluster."),
     ] = None,
+    seeds: Annotated[
+        int | None, typer.Option("--seeds", min=1, max=100000, help="Seeds per combination [default: the file's].")
+    ] = None,
     force: ForceOption = False,
 ) -> None:
     """Run a parameter sweep: every combination of the grid, every seed; one row per run in
-    results.parquet, written as runs finish. Running it again skips the runs already done.
-    By default on a local process pool; with --scheduler on a Dask distributed cluster."""
+    results.parquet, written as runs finish. Running it again skips the runs already done
+    (more seeds into the same folder add runs). By default on a local process pool; with
+    --scheduler on a Dask distributed cluster."""
     from railmpc.sweep import SWEEP_FILES, check_scheduler, dask_rows, expand, load_sweep, run_sweep
 
     if not sweep_file.is_file():
@@ -116,6 +120,8 @@ def sweep_cmd(
         check_out(out_dir)
     try:
         sweep, base = load_sweep(sweep_file)
+        if seeds is not None:
+            sweep = sweep.model_copy(update={"seeds": seeds})
         runs = expand(sweep, base, str(sweep_file))
     except ScenarioError as e:
         raise fail(str(e)) from None

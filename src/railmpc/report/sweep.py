@@ -40,6 +40,11 @@ def _coords(rows: list[dict[str, Any]], col: str) -> list[float]:
     return sorted({float(v) for r in rows if isinstance(v := r.get(col), int | float)})
 
 
+def _key(value: Any) -> Any:
+    """A swept value as a group key: a table (a whole ``track = {...}``) by its text."""
+    return str(value) if isinstance(value, dict | list) else value
+
+
 def _pct(x: np.ndarray, q: float) -> float:
     return float(np.percentile(x, q)) if x.size else math.nan
 
@@ -48,7 +53,7 @@ def summary_markdown(rows: list[dict[str, Any]], grid: dict[str, list[Any]], tit
     axes = axes_of(grid)
     groups: dict[tuple[Any, ...], list[dict[str, Any]]] = {}
     for r in rows:
-        groups.setdefault(tuple(r.get(c) for _, c in axes), []).append(r)
+        groups.setdefault(tuple(_key(r.get(c)) for _, c in axes), []).append(r)
     head = [lab for lab, _ in axes] + [
         "runs", "errors", "not at rest", "speed breaches", "within ±0.3 m", "stop error p50 (abs) [m]",
         "stop error p95 (abs) [m]", "stop error max (abs) [m]", "late p95 [s]", "energy mean [J]",
@@ -80,7 +85,7 @@ def summary_markdown(rows: list[dict[str, Any]], grid: dict[str, list[Any]], tit
 def _stop_histograms(rows: list[dict[str, Any]], axes: list[tuple[str, str]], out_dir: Path) -> list[Path]:
     groups: dict[tuple[Any, ...], list[dict[str, Any]]] = {}
     for r in rows:
-        groups.setdefault(tuple(r.get(c) for _, c in axes), []).append(r)
+        groups.setdefault(tuple(_key(r.get(c)) for _, c in axes), []).append(r)
     if not axes or len(groups) > 6:
         return []
     fig, ax = plt.subplots(figsize=(8, 4), constrained_layout=True)
@@ -162,5 +167,9 @@ def write_summary(rows: list[dict[str, Any]], grid: dict[str, list[Any]], title:
     path = out_dir / "summary.md"
     write_atomic(path, summary_markdown(rows, grid, title))
     paths = [path, *sweep_figures(rows, grid, out_dir)] if grid else [path]
+    from railmpc.report.lines_summary import is_lines, write_lines_summary
+
+    if is_lines(rows):
+        paths += write_lines_summary(rows, title, out_dir)
     record_outputs(out_dir, "sweep", [p.name for p in paths])
     return paths
