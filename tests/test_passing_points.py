@@ -108,3 +108,14 @@ def test_a_passing_window_the_arrival_cannot_follow_is_dropped() -> None:
     late = passing_conflicts(second)
     assert list(late) == [20000.0] and late[20000.0] > 650.0 - 5.0
     assert passing_points(second)[0].earliest_s is None and passing_points(second)[0].latest_s == 445.0
+
+
+def test_the_command_line_says_which_passing_window_it_cannot_keep() -> None:
+    from typer.testing import CliRunner
+
+    from railmpc.cli import app
+
+    res = CliRunner().invoke(app, ["run", "ttobench-stgallen-wil-journey", "--check"])
+    assert res.exit_code == 0, res.output
+    assert "the passing point at 20000 m cannot keep its earliest time" in res.output
+    assert "12500 m" not in res.output

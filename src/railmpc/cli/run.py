@@ -97,6 +97,10 @@ def run_cmd(
     except ScenarioError as e:
         raise fail(str(e)) from None
     size_warnings(spec)
+    try:
+        _passing_notes(spec)
+    except ScenarioError as e:  # (a section that is bad input: the same line as its run)
+        raise fail(str(e)) from None
     if check:
         _check_builds(scenario, spec)
         return
@@ -118,6 +122,26 @@ def run_cmd(
         out.print(_kpi_table(result))
         out.print(f"wrote {', '.join(str(p) for p in paths)}", highlight=False, soft_wrap=True)
     _warn_of(result)
+
+
+def _passing_notes(spec: ScenarioSpec) -> None:
+    """Say which passing windows cannot be kept together with their arrival (the plans drop
+    their earliest times: :func:`railmpc.scenario.build.passing_conflicts`)."""
+    from railmpc.journey import section_spec
+    from railmpc.planning.sections import scenario_sections
+    from railmpc.scenario.build import passing_conflicts
+
+    sections = scenario_sections(spec)
+    for i, sec in enumerate(sections):
+        sub = section_spec(spec, i, sec, sec.from_m, sec.depart_s) if spec.schedule.is_journey else spec
+        for at_m, arrive_s in passing_conflicts(sub).items():
+            err.print(
+                f"[yellow]note:[/] the passing point at {at_m:g} m cannot keep its earliest time together with the "
+                f"arrival at {sec.to_m:g} m: passing then, the train arrives at {sec.depart_s + arrive_s:.1f} s at "
+                f"the earliest, after its window ends ({sec.arrive_max_s:g} s); the plans pass it early",
+                highlight=False,
+                soft_wrap=True,
+            )
 
 
 def _check_builds(scenario: str, spec: ScenarioSpec) -> None:

@@ -347,7 +347,10 @@ def passing_conflicts(spec: ScenarioSpec) -> dict[float, float]:
     for p in points:
         assert p.earliest_s is not None
         v = float(track.limit(np.array([p.position_m]))[0])
-        rest = max_effort(train, track, p.position_m, sch.destination_m, v_start_mps=v, step_m=2.0).running_time_s
+        try:
+            rest = max_effort(train, track, p.position_m, sch.destination_m, v_start_mps=v, step_m=2.0).running_time_s
+        except ValueError:  # full traction below the resistance on the way: no running time to compare
+            continue
         if p.earliest_s + rest > sch.arrival_max_s - spec.controller.arrival_allowance_s:
             out[p.position_m] = p.earliest_s + rest
     return out
