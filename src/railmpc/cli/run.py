@@ -132,6 +132,9 @@ def _passing_notes(spec: ScenarioSpec) -> None:
     from railmpc.scenario.build import passing_conflicts
 
     sections = scenario_sections(spec)
+    timed = [p for sec in sections for p in sec.passing] + list(spec.schedule.passing_points)
+    if not any(p.earliest_s is not None for p in timed):
+        return  # (nothing to check: no section is built twice)
     for i, sec in enumerate(sections):
         sub = section_spec(spec, i, sec, sec.from_m, sec.depart_s) if spec.schedule.is_journey else spec
         for at_m, arrive_s in passing_conflicts(sub).items():

@@ -78,12 +78,12 @@ class Columns:
     def stop_slack(self) -> int:
         return self.ncols + self.ng + self.nr
 
-    def passing_slacks(self, i: int) -> tuple[int, int, int, int]:
-        """Passing point i's (late, early, over its maximum speed, under its minimum)."""
-        c = self.ncols + self.ng + self.nr + self.nstop + 4 * i
-        return c, c + 1, c + 2, c + 3
-
     @property
     def all_passing_slacks(self) -> slice:
-        start = self.ncols + self.ng + self.nr + self.nstop
+        start = self.stop_slack + self.nstop
         return slice(start, start + 4 * self.npass)
+
+    def passing_slacks(self, i: int) -> tuple[int, int, int, int]:
+        """Passing point i's (late, early, over its maximum speed, under its minimum)."""
+        c = self.all_passing_slacks.start + 4 * i
+        return c, c + 1, c + 2, c + 3

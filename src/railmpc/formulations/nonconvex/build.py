@@ -85,8 +85,8 @@ def parameter_sizes(n_cc: int, n_tau: int, n_pass: int) -> dict[str, int]:
         "start_brk": 1,
         "ratio": 1,  # planning mass / model mass
         # per node: how far its speed limit is relaxed (the collapsed tau intervals' nodes
-        # copy the committed first tau node: a train predicted over a limit there made
-        # every such re-solve infeasible)
+        # copy the committed first tau node: with a train predicted over a limit, hard
+        # limits there would make the problem infeasible)
         "relief": n_nodes,
         # passing points: each tau interval's share of its phase (phase-major), each
         # point's node (one-hot over the nodes), position, time window and speed bounds

@@ -166,7 +166,7 @@ class NonconvexFormulation:
             return SolveResult(SolveStatus.NOTHING_TO_PLAN, None, 0.0, 0.0, 0, math.nan)
         # passing points beyond the time region (one reached within it is passed on commands
         # already issued)
-        reach = s0 + max(v0, 0.0) * self.n_cc * self.period_s + 1.0
+        reach = self._reach(s0, v0)
         ahead = [pp for pp in self.settings.passing if reach < pp.position_m < self.destination_m - 1.0]
         n_tau = max(n_tau, 2, 3 * (len(ahead) + 1))
         sol = self.prepare(n_tau, len(ahead))
@@ -180,7 +180,7 @@ class NonconvexFormulation:
         t_max = st.arrival_max_s if math.isfinite(st.arrival_max_s) else t0 + 1e6
         phase = _phases(N, n_tau, s0, self.destination_m, ahead)
         relief = np.zeros(self.n_cc + N + 1)
-        if self._starts_over_limit(s0, v0):  # the collapsed intervals' nodes copy the first tau node
+        if self._starts_over_limit(s0, v0, reach):  # the collapsed intervals' nodes copy the first tau node
             relief[self.n_cc + 1 : self.n_cc + 1 + N - n_tau] = 1e3
         p = sol.pack(
             relief=relief,
@@ -222,11 +222,14 @@ class NonconvexFormulation:
         plan = self._plan(sol, xo, t0, fixed, dtau, start_applied)
         return SolveResult(status, plan, wall, wall, iters, float(res["f"]))
 
-    def _starts_over_limit(self, s0: float, v0: float) -> bool:
-        """True if the train starts above the plans' limit (less the margin) it meets over
-        the time region: then the committed nodes' speeds, which the collapsed tau nodes
-        copy, may exceed it."""
-        reach = s0 + max(v0, 0.0) * self.n_cc * self.period_s + 1.0
+    def _reach(self, s0: float, v0: float) -> float:
+        """How far the train gets over the time region [m] (at its start speed, 1 m beyond)."""
+        return s0 + max(v0, 0.0) * self.n_cc * self.period_s + 1.0
+
+    def _starts_over_limit(self, s0: float, v0: float, reach: float) -> bool:
+        """True if the train starts above the plans' limit (less the margin) it meets before
+        ``reach``: then the committed nodes' speeds, which the collapsed tau nodes copy, may
+        exceed it."""
         low = float(self.track.speed_limit.minimum(np.array([s0]), np.array([reach]))[0])
         return v0 > low - self.settings.speed_margin_mps
 

@@ -95,11 +95,9 @@ class NlpModel:
     def grade(self, s: ca.SX) -> ca.SX:
         g = self.track.gradient
         start_value, changes = self._steps(g.starts_m, [-self.tr.mass_kg * GRAVITY_MPS2 * x for x in g.values])
-        # on a line with many changes, the derivative of the work spline: smooth. A linear
-        # interpolant has a kink at every change, and IPOPT stalled where the free node
-        # positions crossed them: on St Gallen-Wil (1457 changes with the curves) the first
-        # plan from rest ran 3000 iterations with its constraint violation near 1 (on a
-        # level track: 29; with the spline: about 30)
+        # on a line with many changes, the derivative of the work spline: smooth, because
+        # IPOPT stalls where the free node positions cross the kinks of a piecewise-linear
+        # grade (docs/lines.md)
         if len(changes) > MANY_CHANGES:
             if self._work_table is None:
                 self._work_table = self._work_spline()
