@@ -10,6 +10,7 @@ import pytest
 
 from railmpc.formulations.base import PlanRequest, SolveStatus
 from railmpc.formulations.convex import ConvexFormulation, ConvexSettings, EnergyTerm
+from railmpc.formulations.convex.layout import Columns
 from railmpc.formulations.envelope_fit import fit_envelope
 from railmpc.formulations.reference_cvxpy import solve_cvxpy
 from railmpc.track import Track, flat_track
@@ -171,3 +172,71 @@ def test_a_plan_into_the_stop_brakes_as_hard_as_the_stop_needs(v0: float) -> Non
         if v0 >= 7.5:  # beyond the reserve's edge: the stop needs it
             assert brake > 1.25 * 0.97 + 0.01
         assert s0 + _stopping_distance(v0, brake, train) == pytest.approx(10000.0, abs=0.05)
+
+
+def _rest_position(s_nodes: np.ndarray, force_n: np.ndarray, v0: float, train: Train) -> float:
+    """Where the train comes to rest under the plan's interval forces, each held over its
+    interval of distance, by integrating d(v^2/2)/ds = (F - resistance) / m (an independent
+    check of the plan's forces against its own positions)."""
+    from scipy.integrate import solve_ivp
+
+    def rhs(_s: float, y: np.ndarray, f: float) -> list[float]:
+        v = math.sqrt(max(2.0 * y[0], 0.0))
+        res = train.davis_a_n + train.davis_b_n_per_mps * v + train.davis_c_n_per_mps2 * v**2
+        return [(f - res) / train.mass_kg]
+
+    def at_rest(_s: float, y: np.ndarray, f: float) -> float:
+        return float(y[0])
+
+    at_rest.terminal = True  # type: ignore[attr-defined]
+    ke = 0.5 * v0**2
+    for k in range(s_nodes.size - 1):
+        f = float(force_n[k])
+        sol = solve_ivp(rhs, (s_nodes[k], s_nodes[k + 1]), [ke], args=(f,), events=at_rest, rtol=1e-10, atol=1e-12)
+        if sol.t_events[0].size:
+            return float(sol.t_events[0][0])
+        ke = float(sol.y[0, -1])
+    return math.inf  # still moving at the plan's end
+
+
+@pytest.mark.parametrize(("v0", "beyond"), [(11.3, False), (11.9, True)])
+def test_a_piecewise_constant_plan_keeps_its_braking_reserve(v0: float, beyond: bool) -> None:
+    """A minimum-energy plan without a rate limit and with a 10 % braking reserve, 50 m
+    from the stop: at 11.3 m/s it can stop within 0.9 B_max (1.125 N) and must, at
+    11.9 m/s it needs more (up to B_max). The plan's forces, held over their intervals,
+    bring the train to rest at the stop (integrated independently; within 0.1 m, the
+    plan's mean-speed resistance against the exact one)."""
+    train = Train(1.0, 0.1, 0.01, 0.001, TractionEnvelope(EnvelopeKind.CONSTANT, 1.25), 1.25)
+    f = _formulation(train, flat_track(10000.0, 100.0), w_e=1e4, braking_reserve=0.1)
+    assert f.solve(PlanRequest(0.0, 0.0, 0.0)).ok  # the first plan: the cones' linearisation point
+    for _ in range(2):  # the second re-plan linearises at the first
+        res = f.solve(PlanRequest(600.0, 9950.0, v0))
+        assert res.ok and res.plan is not None
+    plan = res.plan
+    brake = -float(plan.force_n.min())
+    assert _rest_position(plan.s_m, plan.force_n, v0, train) == pytest.approx(10000.0, abs=0.1)
+    if beyond:
+        assert 1.125 + 0.01 < brake <= 1.25 + 1e-9
+    else:
+        assert brake <= 1.125 + 1e-6
+
+
+def test_an_open_relaxation_brakes_as_the_planned_speeds_need() -> None:
+    """Where rho v_bar > 1 the plan's braking force is the one that changes the planned
+    speeds over the interval's distance (the kinetic-energy balance with the mean-speed
+    resistance), not m gamma / rho, which understates it by the factor rho v_bar."""
+    train = Train(1.0, 0.1, 0.01, 0.001, TractionEnvelope(EnvelopeKind.CONSTANT, 1.25), 1.25)
+    f = _formulation(train, flat_track(10000.0, 100.0), w_e=1e4)
+    ds, v0, v1, a, b, c = 25.0, 10.0, 7.0, 0.1, 0.01, 0.001
+    vbar = 0.5 * (v0 + v1)
+    rho = 1.3 / vbar  # the relaxation open by 30 %
+    # gamma from the template's dynamics row of an interval not at rest
+    gam = ((1 + 0.5 * c * ds) * v1 - (1 - 0.5 * c * ds) * v0 + ds * a * rho + ds * b) / ds
+    cols = Columns(f.n_per, 1)
+    x = np.zeros(cols.ncols)
+    x[[cols.v(0), cols.rho(0), cols.gamma(0), cols.v(1)]] = v0, rho, gam, v1
+    plan, gap = f._extract(x, 0.0, 10000.0 - ds, NODES.size - 1, np.array([ds]), np.array([ds]), None, np.zeros(1))
+    energy_force = (v1**2 - v0**2) / (2 * ds) + a + b * vbar + c * vbar**2
+    assert gap == pytest.approx(0.3)
+    assert plan.force_n[0] == pytest.approx(energy_force, rel=1e-12)
+    assert plan.force_n[0] < gam / rho - 0.05  # m gamma / rho would brake less

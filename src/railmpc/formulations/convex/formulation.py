@@ -41,8 +41,8 @@ from railmpc.formulations.base import (
     SolveStatus,
 )
 from railmpc.formulations.convex.layout import Columns
-from railmpc.formulations.convex.rows import _Rows
-from railmpc.formulations.convex.settings import LAST_RESERVE_WEIGHT, STOP_SLACK_WEIGHT
+from railmpc.formulations.convex.rows import _Rows, reserve_brakes, reserve_speeds
+from railmpc.formulations.convex.settings import LAST_RESERVE_WEIGHT, RELAXATION_OPEN, STOP_SLACK_WEIGHT
 from railmpc.formulations.convex.template import FloatArray
 
 _Hats = tuple[FloatArray, FloatArray, FloatArray, FloatArray]  # rho, v_bar, f_bar per interval; v per node
@@ -106,15 +106,16 @@ class ConvexFormulation(_Rows):
         if status not in (SolveStatus.OPTIMAL, SolveStatus.INACCURATE):
             return SolveResult(status, None, wall, solver_time, iterations, np.nan, np.nan)
         x = np.asarray(sol.x)
-        if self._sequential:  # the next re-plan linearises at this plan
+        if self._keeps_hats:  # the next re-plan linearises at this plan
             rho_hat, vbar_hat, fbar_hat, vnode_hat = hats
-            self._rho_hat[k0:], self._rho_hat[k0 - 1] = rho_hat[1:], rho_hat[0]
-            self._vbar_hat[k0:], self._vbar_hat[k0 - 1] = vbar_hat[1:], vbar_hat[0]
-            self._fbar_hat[k0:], self._fbar_hat[k0 - 1] = fbar_hat[1:], fbar_hat[0]
+            self._rho_hat[k0:], self._vbar_hat[k0:], self._fbar_hat[k0:] = rho_hat[1:], vbar_hat[1:], fbar_hat[1:]
+            if k0 > 0:  # the first interval lies in template interval k0 - 1 (before node 0: in none)
+                self._rho_hat[k0 - 1], self._vbar_hat[k0 - 1] = rho_hat[0], vbar_hat[0]
+                self._fbar_hat[k0 - 1] = fbar_hat[0]
             self._vnode_hat[k0:] = vnode_hat[1:]
         cols = sub.cols
         node_force = None if not cols.ng else x[cols.node_forces] * self._m
-        plan, gap = self._extract(x[: cols.ncols], t0, s0, k0, sub.ds, sub.dt_per_rho, node_force)
+        plan, gap = self._extract(x[: cols.ncols], t0, s0, k0, sub.ds, sub.dt_per_rho, node_force, sub.grades)
         self._stop_hat = (float(plan.v_mps[-2]), float(plan.force_n[-1]) / self._m)
         return SolveResult(status, plan, wall, solver_time, iterations, float(sol.obj_val) / self._qscale, gap)
 
@@ -155,7 +156,7 @@ class ConvexFormulation(_Rows):
             n_per=npr,
             n_int=n_int,
             ng=ng,
-            nr=ng if self.settings.braking_reserve > 0 else 0,
+            nr=(ng or 3 * n_int) if self.settings.braking_reserve > 0 else 0,
             nstop=1 if rate is not None and self._stop_cone else 0,
             npass=len(ahead),
         )
@@ -176,6 +177,15 @@ class ConvexFormulation(_Rows):
         P = self._sub_P(k0, nx)
         if ng:  # the node forces: the same smoothing (against their own odd-even mode)
             P = P + self._node_smoothing(cols.ncols, ng, nx)
+        # the fresh first interval takes the hats of the template interval it lies in (none
+        # when the train stands before the first node)
+        first = (lambda h: h[k0 - 1 : k0]) if k0 > 0 else (lambda h: np.full(1, np.nan))
+        hats = (
+            np.concatenate((first(self._rho_hat), self._rho_hat[k0:])),
+            np.concatenate((first(self._vbar_hat), self._vbar_hat[k0:])),
+            np.concatenate((first(self._fbar_hat), self._fbar_hat[k0:])),
+            np.concatenate(([v0], self._vnode_hat[k0:])),
+        )
         sub = _SubProblem(
             cols=cols,
             ds=ds_all,
@@ -188,15 +198,14 @@ class ConvexFormulation(_Rows):
             soc_A=[pad(fS), tail[2][0]],
             soc_b=[fS.b, tail[2][1]],
             n_soc=(fS.A.shape[0] + tail[2][0].shape[0]) // 3,
-            q=self._sub_cost(ds0, k0, ds_all, kappa, cols),
+            q=self._sub_cost(ds0, k0, ds_all, kappa, cols, hats),
             P=P,
-            hats=(
-                np.concatenate((self._rho_hat[k0 - 1 : k0], self._rho_hat[k0:])),
-                np.concatenate((self._vbar_hat[k0 - 1 : k0], self._vbar_hat[k0:])),
-                np.concatenate((self._fbar_hat[k0 - 1 : k0], self._fbar_hat[k0:])),
-                np.concatenate(([v0], self._vnode_hat[k0:])),
-            ),
+            hats=hats,
         )
+        if cols.nr and not ng:
+            res_A, res_b = self._reserve_rows(ds_all, reserve_speeds(hats[1]), cols)
+            sub.in_A.append(res_A)
+            sub.in_b.append(res_b)
         if cols.nstop:
             stop_A, stop_b = self._stop_energy_cone(float(ds_all[-1]), float(sub.grades[-1]), cols)
             sub.soc_A.append(stop_A)
@@ -261,8 +270,11 @@ class ConvexFormulation(_Rows):
         A = sp.csr_matrix((vals, (rows, cs)), shape=(len(b), cols.nx))
         return A, np.asarray(b)
 
-    def _sub_cost(self, ds0: FloatArray, k0: int, ds_all: FloatArray, kappa: float, cols: Columns) -> FloatArray:
-        """The linear cost of the sub-problem's columns."""
+    def _sub_cost(
+        self, ds0: FloatArray, k0: int, ds_all: FloatArray, kappa: float, cols: Columns, hats: _Hats
+    ) -> FloatArray:
+        """The linear cost of the sub-problem's columns (``hats``: the last plan, which says
+        where a piecewise-constant plan's reserve cones go)."""
         npr = self.n_per
         late = self._late_w * self._qscale
         stop_w = STOP_SLACK_WEIGHT * self._late_w * self._qscale / (2.0 * max(float(ds_all[-1]), 0.1 * self.ds_ref))
@@ -272,7 +284,7 @@ class ConvexFormulation(_Rows):
                 self._cost(ds0)[:npr],
                 self._q_template[npr * k0 :],
                 np.zeros(cols.ng),
-                np.full(cols.nr, late),
+                np.full(cols.nr, late) if cols.ng else self._reserve_cost(hats, late, cols.nr),
                 # sigma / (2 ds) is the braking it stands for (per unit mass); ds is floored
                 # (a few centimetres from the stop the weight would wreck the scaling:
                 # Clarabel then reports the problem infeasible)
@@ -282,8 +294,21 @@ class ConvexFormulation(_Rows):
         )
         q[cols.rho(cols.n_int - 1)] *= kappa
         if cols.nr:  # braking beyond the reserve costs more into the stop: correct early
-            q[cols.reserves][-2:] *= LAST_RESERVE_WEIGHT
+            last = [cols.ng - 2, cols.ng - 1] if cols.ng else [cols.n_int - 1, 2 * cols.n_int - 1]
+            q[cols.reserves.start + np.array(last)] *= LAST_RESERVE_WEIGHT
         return q
+
+    @staticmethod
+    def _reserve_cost(hats: _Hats, late: float, nr: int) -> FloatArray:
+        """The cost of a piecewise-constant plan's reserve slacks (``nr``: none, or three
+        per interval), per metre per second braked off: like lateness, beyond B_max
+        ``STOP_SLACK_WEIGHT`` times that; gamma's slack costs nothing where a cone bounds
+        the braking instead."""
+        if not nr:
+            return np.zeros(0)
+        brakes = reserve_brakes(hats[2], hats[3])
+        one = np.ones(brakes.size)
+        return late * np.concatenate((np.where(brakes, 0.0, 1.0), one, STOP_SLACK_WEIGHT * one))
 
     def _iterate(self, sub: _SubProblem, start_force_n: float) -> tuple[SolveStatus, Any, float, int, _Hats]:
         """Solve, re-linearised at its own plan until consistent (sequential rows only):
@@ -310,6 +335,13 @@ class ConvexFormulation(_Rows):
                     s_A.append(br[0])
                     s_b.append(br[1])
                     n_s += br[0].shape[0] // 3
+            if cols.nr and not cols.ng:
+                brakes = reserve_brakes(sub.hats[2], sub.hats[3])
+                rc = self._reserve_cones(sub.ds, sub.grades, brakes, vnode_hat, reserve_speeds(sub.hats[1]), cols)
+                if rc is not None:
+                    s_A.append(rc[0])
+                    s_b.append(rc[1])
+                    n_s += rc[0].shape[0] // 3
             if lin and self._secants:
                 sec_A, sec_b = self._secant_rows(vbar_hat, nx)
                 i_A.append(sec_A)
@@ -323,13 +355,16 @@ class ConvexFormulation(_Rows):
                 retried = True
                 rho_hat = np.full_like(rho_hat, np.nan)
                 continue
-            if status not in (SolveStatus.OPTIMAL, SolveStatus.INACCURATE) or not self._sequential:
+            if status not in (SolveStatus.OPTIMAL, SolveStatus.INACCURATE):
                 break
             x = np.asarray(sol.x)
             rho, v = x[cols.rhos], x[cols.speeds]
             vbar = 0.5 * (v[:-1] + v[1:])
             fbar_hat = x[cols.gammas] / rho
             vnode_hat = v
+            if not self._sequential:
+                rho_hat, vbar_hat = rho, vbar
+                break
             # consistent: inverse speeds within 5 % of the linearisation point, and speeds
             # inside the windows of the secants they were given
             done = lin and float(np.max(np.abs(rho / rho_hat - 1.0))) <= 0.05
@@ -377,14 +412,32 @@ class ConvexFormulation(_Rows):
         ds: FloatArray,
         dt_per_rho: FloatArray,
         node_force_n: FloatArray | None,
+        grades: FloatArray,
     ) -> tuple[Plan, float]:
+        """The plan of the solution ``x``, and its relaxation gap max |rho v_bar - 1|.
+
+        An interval's force is m gamma / rho while the relaxation is tight. Where it is open
+        (rho v_bar > 1), the momentum form lets gamma exceed what the force can do over the
+        interval's true duration ds / v_bar, and m gamma / rho understates the braking the
+        planned speeds need (a plan at its braking reserve held it into the stop while
+        the train, braked as planned, stopped 1.5 m past). There the force is the one that
+        changes the speed as planned over the distance: multiplying the dynamics by v_bar,
+        F / m = (v_k+1^2 - v_k^2) / (2 ds) + resistance = gamma v_bar - (A/m - grade)(rho v_bar
+        - 1), down to -B_max. Braking intervals only: a minimum-energy plan opens the
+        relaxation where it pulls too, and its pull is not what this corrects.
+        """
         cols = Columns(self.n_per, ds.size)
         v, rho, gam = x[cols.speeds], x[cols.rhos], x[cols.gammas]
         s_nodes = np.concatenate(([s0], self.nodes[k0:]))
         vbar = 0.5 * (v[:-1] + v[1:])
-        gap = float(np.max(np.abs(rho * vbar - 1.0)))
+        slack = rho * vbar - 1.0
+        gap = float(np.max(np.abs(slack)))
         t_nodes = t0 + np.concatenate(([0.0], np.cumsum(dt_per_rho * rho)))
         force = self._m * gam / rho
+        open_ = (slack > RELAXATION_OPEN) & (vbar > 1e-6) & (gam < 0.0)
+        if np.any(open_):
+            honest = np.maximum(self._m * (gam * vbar - (self._ca - grades) * slack), -self._bmax * self._m)
+            force = np.where(open_, np.minimum(honest, force), force)
         return Plan(s_nodes, t_nodes, np.maximum(v, 0.0), force, float(x[0]), node_force_n), gap
 
 

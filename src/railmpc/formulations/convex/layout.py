@@ -4,10 +4,11 @@ Columns 0 and 1 hold the arrival window's lateness and earliness slacks. Then, p
 interval k of the sub-problem, a group of ``n_per`` columns: the node speed v_k, the
 inverse speed rho_k, the control gamma_k = rho_k F_k / m and, with an energy term, its
 epigraph e_k; then the final node speed. With a rate limit the node forces g_0..g_n
-follow, then (with a braking reserve) one slack per node force, then (with the energy
-cones) the stop cone's slack, then four slacks per passing point still ahead (its
-lateness, earliness, speed above its maximum, below its minimum). Nothing outside the
-convex formulation indexes them.
+follow, then (with a braking reserve) one slack per node force; without a rate limit,
+three per interval instead (on gamma, and on its kinetic-energy cone: within the reserve,
+beyond B_max). Then (with the energy cones) the stop cone's slack, then four slacks per
+passing point still ahead (its lateness, earliness, speed above its maximum, below its
+minimum). Nothing outside the convex formulation indexes them.
 """
 
 from __future__ import annotations
@@ -27,7 +28,7 @@ class Columns:
     n_per: int  # columns per interval group (3, or 4 with the energy epigraph)
     n_int: int  # intervals
     ng: int = 0  # node forces (rate-limited plans)
-    nr: int = 0  # braking-reserve slacks, one per node force
+    nr: int = 0  # braking-reserve slacks, one per node force (three per interval without a rate limit)
     nstop: int = 0  # the stop cone's slack
     npass: int = 0  # passing points ahead (four slacks each)
 
@@ -73,6 +74,12 @@ class Columns:
     @property
     def reserves(self) -> slice:
         return slice(self.ncols + self.ng, self.ncols + self.ng + self.nr)
+
+    def cone_slacks(self, k: K) -> tuple[K, K]:
+        """A piecewise-constant plan's reserve-cone slacks of interval k (within the
+        reserve, beyond B_max); its gamma slack is ``reserves.start + k``."""
+        c = self.ncols + self.ng + self.n_int + k
+        return c, c + self.n_int
 
     @property
     def stop_slack(self) -> int:

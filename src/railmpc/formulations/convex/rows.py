@@ -12,6 +12,9 @@ from numpy.typing import NDArray
 from railmpc.formulations.convex.layout import Columns
 from railmpc.formulations.convex.template import FloatArray, _Template
 
+# a cone w^2 <= z: (z's constant, z's (columns, coefficients), w's column)
+_Cone = tuple[float, tuple[list[int], list[float]], int]
+
 
 class _Rows(_Template):
     def _secant_rows(self, vbar_hat: FloatArray, ncols: int) -> tuple[sp.csr_matrix, FloatArray]:
@@ -164,6 +167,65 @@ class _Rows(_Template):
             ib = np.concatenate((ib, b_res))
         return A_in, ib
 
+    def _reserve_rows(self, ds: FloatArray, v_ref: FloatArray, cols: Columns) -> tuple[sp.csr_matrix, FloatArray]:
+        """A piecewise-constant plan's braking reserve, linear rows of its three slacks per
+        interval k, each the speed [m/s] braked off beyond the reserve: -gamma_k -
+        (1 - reserve) B rho_k - r_k / ds_k <= 0 (r_k >= 0: braking beyond (1 - reserve) B_max
+        per unit mass times the interval's duration ds_k rho_k), and the cone slacks of
+        :meth:`_reserve_cones`, 0 <= xi_k <= ds_k reserve B / v_ref_k, 0 <= zeta_k."""
+        n = cols.n_int
+        k = np.arange(n)
+        r = cols.reserves.start + k
+        xi, zeta = cols.cone_slacks(k)
+        b_soft = (1.0 - self.settings.braking_reserve) * self._bmax
+        one = np.ones(n)
+        rows = np.concatenate((k, k, k, n + k, 2 * n + k, 3 * n + k, 4 * n + k))
+        cs = np.concatenate((cols.gamma(k), cols.rho(k), r, r, xi, xi, zeta))
+        vals = np.concatenate((-one, -b_soft * one, -1.0 / ds, -one, -one, one, -one))
+        A = sp.csr_matrix((vals, (rows, cs)), shape=(5 * n, cols.nx))
+        b = np.concatenate((np.zeros(3 * n), ds * self.settings.braking_reserve * self._bmax / v_ref, np.zeros(n)))
+        return A, b
+
+    def _reserve_cones(
+        self,
+        ds: FloatArray,
+        grade: FloatArray,
+        brakes: NDArray[np.bool_],
+        v_hat: FloatArray,
+        v_ref: FloatArray,
+        lay: Columns,
+    ) -> tuple[sp.csr_matrix, FloatArray] | None:
+        """A piecewise-constant plan's kinetic-energy cones of its braking intervals (3
+        rows each), which keep its braking reserve.
+
+        Its momentum form bounds the impulse, gamma_k >= -B rho_k, so a plan may open the
+        relaxation (rho v_bar > 1) to brake harder than the train can, and a plan at the
+        edge of its reserve does that rather than pay for braking beyond it: with noise a
+        FLIRT held its plan's 90 % of B_max into the stop while the relaxation grew to 45,
+        and stopped 1.5 m past. The energy balance of the interval bounds the speed it may
+        lose whatever the force: v_k^2 <= v_k+1^2 + 2 ds ((1 - reserve) B + r_k) + 2 v_ref_k
+        (xi_k + zeta_k), with the resistance r_k = (A/m - grade) + (B/m) v_bar + (C/m)
+        v_bar^2 and the convex terms on the right replaced by their tangents at the last
+        plan (v_hat), which only understate them (as in :meth:`_braking_energy_cones`).
+        xi_k is the speed braked off beyond the reserve (kinetic energy per unit mass over
+        2 v_ref, the last plan's mean speed); zeta_k, beyond B_max, costs much more and keeps
+        the plan feasible where a poor linearisation point or the train itself leaves no
+        plan that stops in time. In the intervals ``brakes`` (the last plan's braking) only.
+        """
+        ks = np.flatnonzero(brakes)
+        if ks.size == 0:
+            return None
+        b_soft = (1.0 - self.settings.braking_reserve) * self._bmax
+        cones: list[_Cone] = []
+        for k in ks:
+            c0, cv0, cv1 = self._tangent_balance(float(ds[k]), float(grade[k]), float(v_hat[k]), float(v_hat[k + 1]))
+            cx = 2.0 * float(v_ref[k])
+            xi, zeta = lay.cone_slacks(int(k))
+            # z = c0 + 2 ds (1 - reserve) B + cv0 v_k + cv1 v_k+1 + 2 v_ref (xi_k + zeta_k)
+            z = ([lay.v(int(k)), lay.v(int(k) + 1), xi, zeta], [cv0, cv1, cx, cx])
+            cones.append((c0 + 2.0 * float(ds[k]) * b_soft, z, lay.v(int(k))))
+        return _rotated_cones(cones, lay.nx)
+
     def _stop_energy_cone(self, ds: float, grade: float, lay: Columns) -> tuple[sp.csr_matrix, FloatArray]:
         """The kinetic-energy balance of the interval into the stop, as one cone (3 rows).
 
@@ -236,35 +298,28 @@ class _Rows(_Template):
         if ks.size == 0:
             return None
         w_a = _distance_mean_weights(v_hat)
-        ncols, nx, sig = lay.ncols, lay.nx, lay.stop_slack
-        rows, cols, vals = [], [], []
-        b = np.empty(3 * ks.size)
-        for j, k in enumerate(ks):
+        ncols, sig = lay.ncols, lay.stop_slack
+        cones: list[_Cone] = []
+        for k in ks:
             d = float(ds[k])
-            v1h = float(v_hat[k + 1])
-            vbh = 0.5 * (float(v_hat[k]) + v1h)
-            a = self._ca - float(grade[k])
-            # z = c0 + cv0 v_k + cv1 v_k+1 + cg0 g_k + cg1 g_k+1
-            lin_vbar = 2.0 * d * (self._cb + 2.0 * self._cc * vbh)  # per unit v_bar
-            c0 = -(v1h**2) + 2.0 * d * a - 2.0 * d * self._cc * vbh**2
-            cv0 = 0.5 * lin_vbar
-            cv1 = 2.0 * v1h + 0.5 * lin_vbar
+            c0, cv0, cv1 = self._tangent_balance(d, float(grade[k]), float(v_hat[k]), float(v_hat[k + 1]))
             cg0 = -2.0 * d * float(w_a[k])
             cg1 = -2.0 * d * (1.0 - float(w_a[k]))
-            vk, vk1, gk, gk1 = lay.v(int(k)), lay.v(int(k) + 1), ncols + k, ncols + k + 1
-            r0 = 3 * j
-            # Clarabel: b - A x = (z + 1, 2 v_k, z - 1)
-            for r, off in ((r0, 1.0), (r0 + 2, -1.0)):  # + sigma: the stop cone's slack
-                rows += [r] * 5
-                cols += [vk, vk1, gk, gk1, sig]
-                vals += [-cv0, -cv1, -cg0, -cg1, -1.0]
-                b[r] = c0 + off
-            rows.append(r0 + 1)
-            cols.append(vk)
-            vals.append(-2.0)
-            b[r0 + 1] = 0.0
-        A = sp.csr_matrix((vals, (rows, cols)), shape=(3 * ks.size, nx))
-        return A, b
+            # z = c0 + cv0 v_k + cv1 v_k+1 + cg0 g_k + cg1 g_k+1 + sigma (the stop cone's slack)
+            g = ncols + int(k)
+            z = ([lay.v(int(k)), lay.v(int(k) + 1), g, g + 1, sig], [cv0, cv1, cg0, cg1, 1.0])
+            cones.append((c0, z, lay.v(int(k))))
+        return _rotated_cones(cones, lay.nx)
+
+    def _tangent_balance(self, d: float, grade: float, v0_hat: float, v1_hat: float) -> tuple[float, float, float]:
+        """The kinetic-energy balance of an interval of length d with its convex terms
+        replaced by their tangents at the last plan's node speeds: (c0, cv0, cv1) of
+        2 v_hat1 v1 - v_hat1^2 + 2 d (a + b v_bar + c (2 v_bar_hat v_bar - v_bar_hat^2)) =
+        c0 + cv0 v0 + cv1 v1, a = A/m - grade."""
+        vbh = 0.5 * (v0_hat + v1_hat)
+        lin_vbar = 2.0 * d * (self._cb + 2.0 * self._cc * vbh)  # per unit v_bar
+        c0 = -(v1_hat**2) + 2.0 * d * (self._ca - grade) - 2.0 * d * self._cc * vbh**2
+        return c0, 0.5 * lin_vbar, 2.0 * v1_hat + 0.5 * lin_vbar
 
     def reset_stop_time_factor(self) -> None:
         """Forget the last plan's entry into the stop (kappa = 1 until the next plan)."""
@@ -293,6 +348,36 @@ class _Rows(_Template):
 
 
 _GAUSS_32 = np.polynomial.legendre.leggauss(32)  # nodes and weights on [-1, 1]
+
+
+def _rotated_cones(cones: list[_Cone], nx: int) -> tuple[sp.csr_matrix, FloatArray]:
+    """The rows of the cones w^2 <= z, each given as (z's constant, z's (columns,
+    coefficients), w's column), in Clarabel's form b - A x = (z + 1, 2 w, z - 1)."""
+    rows: list[int] = []
+    cols: list[int] = []
+    vals: list[float] = []
+    b = np.zeros(3 * len(cones))
+    for j, (z0, (zc, zv), w) in enumerate(cones):
+        for r, off in ((3 * j, 1.0), (3 * j + 2, -1.0)):
+            rows += [r] * len(zc)
+            cols += zc
+            vals += [-v for v in zv]
+            b[r] = z0 + off
+        rows.append(3 * j + 1)
+        cols.append(w)
+        vals.append(-2.0)
+    return sp.csr_matrix((vals, (rows, cols)), shape=(3 * len(cones), nx)), b
+
+
+def reserve_speeds(vbar_hat: FloatArray) -> FloatArray:
+    """The speeds that turn a reserve cone's kinetic energy into speed braked off: the last
+    plan's mean speeds, at least 1 m/s (1 m/s without a last plan)."""
+    return np.maximum(np.nan_to_num(vbar_hat, nan=1.0), 1.0)
+
+
+def reserve_brakes(f_hat: FloatArray, v_hat: FloatArray) -> NDArray[np.bool_]:
+    """The intervals given a reserve cone: where the last plan brakes (none without one)."""
+    return np.asarray((np.nan_to_num(f_hat, nan=0.0) < 0.0) & bool(np.all(np.isfinite(v_hat))))
 
 
 def _distance_mean_weights(v_hat: FloatArray) -> FloatArray:

@@ -16,6 +16,9 @@ STOP_SLACK_WEIGHT = 100.0
 # before it: a plan that finds itself short corrects early, where a small correction is
 # enough, instead of at the end, where the same error takes much more braking
 LAST_RESERVE_WEIGHT = 10.0
+# an interval whose |rho v_bar - 1| exceeds this has an open relaxation: its force is taken
+# from the energy balance of its planned speeds (ConvexFormulation._extract)
+RELAXATION_OPEN = 1e-4
 
 
 class EnergyTerm(StrEnum):
@@ -52,9 +55,10 @@ class ConvexSettings:
         and where the plant runs ahead of the plan, the train may be faster than at the nodes).
     node_smoothing: weight of sum (g_{k+1} - g_k)^2 over the node forces per unit mass of
         a rate-limited plan (``ConvexFormulation._node_smoothing``).
-    braking_reserve: with a rate limit, braking beyond (1 - reserve) B_max costs a slack
-        per node (weighted like lateness): the plan keeps that share in hand for the
-        re-plans (see ``NonconvexSettings.braking_reserve``).
+    braking_reserve: braking beyond (1 - reserve) B_max costs a slack (weighted like
+        lateness) per node force of a rate-limited plan, per interval of a piecewise-constant
+        one: the plan keeps that share in hand for the re-plans (see
+        ``NonconvexSettings.braking_reserve``).
     passing: passing points (each at a node): their time windows are soft like the
         arrival's, their speed bounds soft at ``PASSING_SPEED_WEIGHT``.
     """

@@ -118,6 +118,8 @@ class _Template:
                 if a > 0.0
             ]
         self._sequential = settings.rate_limit_n_per_s is not None or bool(self._secants)
+        # a piecewise-constant plan's reserve cones linearise at the last plan too
+        self._keeps_hats = self._sequential or settings.braking_reserve > 0
 
     def set_mass(self, mass_kg: float) -> None:
         """Plan with this mass from now on (an online estimate). The per-unit-mass
