@@ -177,15 +177,7 @@ class ConvexFormulation(_Rows):
         P = self._sub_P(k0, nx)
         if ng:  # the node forces: the same smoothing (against their own odd-even mode)
             P = P + self._node_smoothing(cols.ncols, ng, nx)
-        # the fresh first interval takes the hats of the template interval it lies in (none
-        # when the train stands before the first node)
-        first = (lambda h: h[k0 - 1 : k0]) if k0 > 0 else (lambda h: np.full(1, np.nan))
-        hats = (
-            np.concatenate((first(self._rho_hat), self._rho_hat[k0:])),
-            np.concatenate((first(self._vbar_hat), self._vbar_hat[k0:])),
-            np.concatenate((first(self._fbar_hat), self._fbar_hat[k0:])),
-            np.concatenate(([v0], self._vnode_hat[k0:])),
-        )
+        hats = self._sub_hats(v0, k0)
         sub = _SubProblem(
             cols=cols,
             ds=ds_all,
@@ -214,6 +206,18 @@ class ConvexFormulation(_Rows):
             sub.in_A.append(sp.csr_matrix(([-1.0], ([0], [cols.stop_slack])), shape=(1, nx)))  # sigma >= 0
             sub.in_b.append(np.zeros(1))
         return sub
+
+    def _sub_hats(self, v0: float, k0: int) -> _Hats:
+        """The last plan over the re-solve's intervals: the fresh first interval takes the
+        hats of the template interval it lies in (none when the train stands before the
+        first node)."""
+        first = (lambda h: h[k0 - 1 : k0]) if k0 > 0 else (lambda h: np.full(1, np.nan))
+        return (
+            np.concatenate((first(self._rho_hat), self._rho_hat[k0:])),
+            np.concatenate((first(self._vbar_hat), self._vbar_hat[k0:])),
+            np.concatenate((first(self._fbar_hat), self._fbar_hat[k0:])),
+            np.concatenate(([v0], self._vnode_hat[k0:])),
+        )
 
     def _window_rows(self, t0: float, dt_per_rho: FloatArray, cols: Columns) -> tuple[sp.csr_matrix, FloatArray]:
         """The arrival window over all rho: t0 + sum ds rho - late <= t_max ; >= t_min - early
