@@ -137,3 +137,27 @@ def test_a_braking_rate_reserve_is_refused_outside_the_nonconvex_formulation() -
     data["controller"]["braking_rate_reserve"] = 0.15
     with pytest.raises(ScenarioError, match="braking_rate_reserve is implemented in the nonconvex formulation only"):
         scenario_from_dict(data, "x")
+
+
+def test_a_train_over_the_plans_limit_inside_a_restriction_is_planned() -> None:
+    """With a time region (7 periods of 0.1 s coasting on commands already issued), a train
+    0.15 m/s over the plans' limit (the line's less a 0.4 m/s margin) inside a restriction
+    gets a plan: its committed nodes are over the limit by fact, and the nodes it can still
+    change keep the limit. Where the limits change along the line, an interval's start node
+    once borrowed the next node's slack (zero beyond the committed nodes), and every such
+    re-solve was infeasible."""
+    from railmpc.track import PiecewiseConstant, Track
+
+    train = Train(1.0, 0.01, 0.0, 2e-4, TractionEnvelope(EnvelopeKind.CONSTANT, 1.0), 1.0)
+    track = Track(
+        6000.0, PiecewiseConstant((0.0,), (0.0,)), PiecewiseConstant((0.0, 1000.0, 4000.0), (30.0, 20.0, 30.0))
+    )
+    settings = NonconvexSettings(arrival_max_s=1000.0, speed_margin_mps=0.4)
+    nlp = NonconvexFormulation(train, track, 6000.0, 0.1, 7, "traction", settings)
+    v0 = 20.0 - 0.4 + 0.15
+    res = nlp.solve(PlanRequest(100.0, 2000.0, v0, intervals_ahead=40))
+    assert res.status in (SolveStatus.OPTIMAL, SolveStatus.INACCURATE) and res.plan is not None
+    plan = res.plan
+    assert isinstance(plan, TimePlan)
+    free = (plan.t_nodes > plan.t_nodes[0] + 8 * 0.1 + 1e-9) & (plan.s_m > 1000.0) & (plan.s_m < 4000.0)
+    assert free.any() and float(plan.v_mps[free].max()) <= 20.0 - 0.4 + 1e-6

@@ -242,7 +242,12 @@ class _Nlp:
                 # interval's start, a higher one only from its end). The first tau interval
                 # was left out while the limits were hard (its start is committed); the plan
                 # then raised the speed 0.8 m/s across it before a limit ended
-                self.ineq += [v[j - 1] - lim[j] - vover[j] - relief[j], v[j] - lim[j - 1] - vover[j] - relief[j]]
+                # (the interval's start node with its own slack: a committed node over a
+                # lower limit ahead is a fact the plan cannot change)
+                self.ineq += [
+                    v[j - 1] - lim[j] - vover[j - 1] - relief[j - 1],
+                    v[j] - lim[j - 1] - vover[j] - relief[j],
+                ]
 
     def energy(self) -> None:
         if not self.use_e:
