@@ -71,3 +71,20 @@ def test_a_long_section_gets_its_mileposts_by_spacing() -> None:
     assert build(spec).nodes_m.size == math.ceil((31240.7 - 0.2) / 250.0) + 1 == 126
     loose = spec.model_copy(update={"controller": spec.controller.model_copy(update={"max_milepost_spacing_m": None})})
     assert build(loose).nodes_m.size == 61
+
+
+def test_the_plan_energy_is_the_run_trains() -> None:
+    """plan_energy_kwh plans for the train the run drives: 5 % heavier, its plan needs more
+    energy, and at most 5 % more (the running resistance does not grow with the mass)."""
+    from railmpc.lines import plan_energy_kwh
+    from railmpc.scenario.loader import read_toml, scenario_from_dict
+
+    data = read_toml(EXAMPLES / "lines-base.toml")
+    data["train"]["ttobench"] = "CN_Beijing_Subway"
+    data["track"] = {"ttobench": "CN_Songjiazhuang_Yizhuang"}
+    data["schedule"] = {"origin_m": 0.0, "destination_m": 2631.0, "timetable": data["schedule"]["timetable"]}
+    data["simulation"]["mass_error_spread"] = 0.0
+    nominal = plan_energy_kwh(scenario_from_dict(data, "nominal"))
+    data["simulation"]["mass_error"] = 0.05
+    heavy = plan_energy_kwh(scenario_from_dict(data, "heavy"))
+    assert nominal < heavy <= 1.05 * nominal

@@ -120,11 +120,15 @@ def line_row(result: RunResult | JourneyResult) -> dict[str, Any]:
 def plan_energy_kwh(spec: Any) -> float:
     """The pantograph energy of the open-loop minimum-energy plan of ``spec``'s timetable
     (``railmpc plan --objective min-energy``: the convex planner, each section in its
-    scheduled running time); NaN if the planner fails."""
+    scheduled running time) for the train the run drives: the model with the run's drawn
+    mass and Davis errors (``scenario.build.true_train_of``), which its Kalman filter
+    learns; NaN if the planner fails."""
     from railmpc.planning.api import plan_scenario
     from railmpc.planning.planner import Objective, PlanError
+    from railmpc.scenario.build import make_train, true_train_of
 
     try:
-        return float(plan_scenario(spec, "convex", Objective.MIN_ENERGY).energy_kwh)
+        train = true_train_of(spec, make_train(spec.train))
+        return float(plan_scenario(spec, "convex", Objective.MIN_ENERGY, train=train).energy_kwh)
     except (PlanError, ValueError):
         return math.nan

@@ -20,6 +20,7 @@ from railmpc.planning.socp import PassingPoint
 from railmpc.report.line import Profile, line_figure, save_line_figure
 from railmpc.scenario.build import make_track, make_train
 from railmpc.scenario.schema import ScenarioSpec
+from railmpc.train import Train
 
 
 def _finite(x: float) -> float | None:
@@ -160,10 +161,12 @@ def plan_scenario(
     intervals: int = 300,
     v_start_mps: float = 0.0,
     v_end_mps: float = 0.0,
+    train: Train | None = None,
 ) -> PlanReport:
     """Plan every section of ``spec`` (``running_time_s``: of each section; default the
-    schedule's allowance). ``v_start`` applies to the first section, ``v_end`` to the last."""
-    train, track = make_train(spec.train), make_track(spec)
+    schedule's allowance). ``v_start`` applies to the first section, ``v_end`` to the last.
+    ``train``: plan for this train instead of ``spec``'s (e.g. a run's true train)."""
+    train, track = train if train is not None else make_train(spec.train), make_track(spec)
     secs = scenario_sections(spec)
     out = []
     for i, sec in enumerate(secs):
