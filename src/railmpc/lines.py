@@ -41,6 +41,7 @@ LINE_FIELDS = (
     "guard_interventions",
     "energy_kwh",
     "plan_energy_kwh",
+    "plan_energy_aimed_kwh",
     "solve_time_median_s",
     "solve_time_p99_s",
     "solve_time_max_s",
@@ -117,18 +118,20 @@ def line_row(result: RunResult | JourneyResult) -> dict[str, Any]:
     return row
 
 
-def plan_energy_kwh(spec: Any) -> float:
+def plan_energy_kwh(spec: Any, aimed: bool = False) -> float:
     """The pantograph energy of the open-loop minimum-energy plan of ``spec``'s timetable
     (``railmpc plan --objective min-energy``: the convex planner, each section in its
-    scheduled running time) for the train the run drives: the model with the run's drawn
-    mass and Davis errors (``scenario.build.true_train_of``), which its Kalman filter
-    learns; NaN if the planner fails."""
+    scheduled running time; ``aimed``: in the running time the controller aims at, its
+    ``arrival_allowance_s`` inside the window) for the train the run drives: the model with
+    the run's drawn mass and Davis errors (``scenario.build.true_train_of``), which its
+    Kalman filter learns; NaN if the planner fails."""
     from railmpc.planning.api import plan_scenario
     from railmpc.planning.planner import Objective, PlanError
     from railmpc.scenario.build import make_train, true_train_of
 
+    earlier = spec.controller.arrival_allowance_s if aimed else 0.0
     try:
         train = true_train_of(spec, make_train(spec.train))
-        return float(plan_scenario(spec, "convex", Objective.MIN_ENERGY, train=train).energy_kwh)
+        return float(plan_scenario(spec, "convex", Objective.MIN_ENERGY, train=train, earlier_s=earlier).energy_kwh)
     except (PlanError, ValueError):
         return math.nan

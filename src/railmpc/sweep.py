@@ -195,6 +195,7 @@ def _measured(run: SweepRun) -> dict[str, Any]:
         table = run.data.get(kind)
         out[key] = table.get("ttobench", "") if isinstance(table, dict) else ""
     out["plan_energy_kwh"] = plan_energy_kwh(spec) if run.plan_energy else math.nan
+    out["plan_energy_aimed_kwh"] = plan_energy_kwh(spec, aimed=True) if run.plan_energy else math.nan
     return out
 
 

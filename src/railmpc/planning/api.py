@@ -162,15 +162,17 @@ def plan_scenario(
     v_start_mps: float = 0.0,
     v_end_mps: float = 0.0,
     train: Train | None = None,
+    earlier_s: float = 0.0,
 ) -> PlanReport:
     """Plan every section of ``spec`` (``running_time_s``: of each section; default the
-    schedule's allowance). ``v_start`` applies to the first section, ``v_end`` to the last.
-    ``train``: plan for this train instead of ``spec``'s (e.g. a run's true train)."""
+    schedule's allowance, less ``earlier_s``). ``v_start`` applies to the first section,
+    ``v_end`` to the last. ``train``: plan for this train instead of ``spec``'s (e.g. a
+    run's true train)."""
     train, track = train if train is not None else make_train(spec.train), make_track(spec)
     secs = scenario_sections(spec)
     out = []
     for i, sec in enumerate(secs):
-        limit = running_time_s if running_time_s is not None else _finite(sec.allowance_s)
+        limit = running_time_s if running_time_s is not None else _finite(sec.allowance_s - earlier_s)
         passing = tuple(
             PassingPoint(
                 p.position_m,

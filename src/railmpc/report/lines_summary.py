@@ -21,7 +21,7 @@ HEAD = (
     "line", "train", "controller", "runs", "errors", "stops within ±0.3 m", "worst stop [m]",
     "timing points kept", "worst late / early [s]", "max overspeed [m/s]", "both applied [s]", "failed re-solves",
     "safe stop [s]", "at departure [s]", "guard", "energy [kWh]", "plan [kWh]", "vs plan",
-    "solve p50 / p99 [ms]", "wall [s]",
+    "vs aimed plan", "solve p50 / p99 [ms]", "wall [s]",
 )  # fmt: skip
 
 
@@ -53,6 +53,13 @@ def groups(rows: list[dict[str, Any]]) -> dict[tuple[str, str, str], list[dict[s
     return out
 
 
+def _vs(rows: list[dict[str, Any]], key: str) -> float:
+    """The closed-loop energy over the plan ``key``'s, less 1, over the rows that have it."""
+    have = [r for r in rows if math.isfinite(_num(r, key))]
+    ref = _sum(have, key)
+    return _sum(have, "energy_kwh") / ref - 1.0 if have and ref > 0 else math.nan
+
+
 def summary_row(grp: list[dict[str, Any]]) -> dict[str, float]:
     """The figures of one line x train x controller over its runs (seeds)."""
     ok = [r for r in grp if r.get("status") != "error"]
@@ -77,7 +84,8 @@ def summary_row(grp: list[dict[str, Any]]) -> dict[str, float]:
         "guard": _sum(ok, "guard_interventions"),
         "energy": energy / max(len(ok), 1),
         "plan": plan / max(len(planned), 1) if planned else math.nan,
-        "vs_plan": (_sum(planned, "energy_kwh") / plan - 1.0) if planned and plan > 0 else math.nan,
+        "vs_plan": _vs(ok, "plan_energy_kwh"),
+        "vs_aimed": _vs(ok, "plan_energy_aimed_kwh"),
         "p50": float(np.nanmedian([_num(r, "solve_time_median_s") for r in ok])) if ok else math.nan,
         "p99": _max(ok, "solve_time_p99_s"),
         "wall": _sum(grp, "wall_s"),
@@ -101,7 +109,7 @@ def lines_markdown(rows: list[dict[str, Any]], title: str) -> str:
                 f"{_f(s['late'], '.1f')} / {_f(s['early'], '.1f')}", _f(s["overspeed"], "+.2f"), _f(s["both"], ".1f"),
                 f"{s['failed']:.0f} / {s['solves']:.0f} ({100 * s['failed'] / max(s['solves'], 1):.1f} %)",
                 _f(s["fallback"], ".1f"), _f(s["departure"], ".1f"), f"{s['guard']:.0f}", _f(s["energy"], ".1f"),
-                _f(s["plan"], ".1f"), _f(100 * s["vs_plan"], "+.1f") + " %",
+                _f(s["plan"], ".1f"), _f(100 * s["vs_plan"], "+.1f") + " %", _f(100 * s["vs_aimed"], "+.1f") + " %",
                 f"{_f(1e3 * s['p50'], '.0f')} / {_f(1e3 * s['p99'], '.0f')}", _f(s["wall"], ".0f"),
             ]
         )  # fmt: skip
