@@ -42,7 +42,12 @@ from railmpc.formulations.base import (
 )
 from railmpc.formulations.convex.layout import Columns
 from railmpc.formulations.convex.rows import _Rows, reserve_brakes, reserve_speeds
-from railmpc.formulations.convex.settings import LAST_RESERVE_WEIGHT, RELAXATION_OPEN, STOP_SLACK_WEIGHT
+from railmpc.formulations.convex.settings import (
+    BEYOND_LIMIT_WEIGHT,
+    LAST_RESERVE_WEIGHT,
+    RELAXATION_OPEN,
+    STOP_SLACK_WEIGHT,
+)
 from railmpc.formulations.convex.template import FloatArray
 
 _Hats = tuple[FloatArray, FloatArray, FloatArray, FloatArray]  # rho, v_bar, f_bar per interval; v per node
@@ -312,7 +317,7 @@ class ConvexFormulation(_Rows):
             return np.zeros(0)
         brakes = reserve_brakes(hats[2], hats[3])
         one = np.ones(brakes.size)
-        return late * np.concatenate((np.where(brakes, 0.0, 1.0), one, STOP_SLACK_WEIGHT * one))
+        return late * np.concatenate((np.where(brakes, 0.0, 1.0), one, BEYOND_LIMIT_WEIGHT * one))
 
     def _iterate(self, sub: _SubProblem, start_force_n: float) -> tuple[SolveStatus, Any, float, int, _Hats]:
         """Solve, re-linearised at its own plan until consistent (sequential rows only):
@@ -400,7 +405,11 @@ class ConvexFormulation(_Rows):
         sol = clarabel.DefaultSolver(P, q, A, b, cones, self._clarabel_settings).solve()
         status = _status(sol.status)
         spent, iters = float(sol.solve_time), int(sol.iterations)
-        if status is SolveStatus.FAILED:  # numerical trouble on the fast path: retry robustly
+        # numerical trouble on the fast path, or a verdict of infeasibility from it (with
+        # its slacks a re-solve is infeasible only over a hard speed limit, and without
+        # equilibration Clarabel has called feasible problems primal and dual infeasible):
+        # retry robustly
+        if status in (SolveStatus.FAILED, SolveStatus.INFEASIBLE):
             sol = clarabel.DefaultSolver(P, q, A, b, cones, self._robust_settings).solve()
             status = _status(sol.status)
             spent += float(sol.solve_time)

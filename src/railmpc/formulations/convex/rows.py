@@ -208,7 +208,7 @@ class _Rows(_Template):
         v_bar^2 and the convex terms on the right replaced by their tangents at the last
         plan (v_hat), which only understate them (as in :meth:`_braking_energy_cones`).
         xi_k is the speed braked off beyond the reserve (kinetic energy per unit mass over
-        2 v_ref, the last plan's mean speed); zeta_k, beyond B_max, costs much more and keeps
+        2 v_ref, the last plan's mean speed); zeta_k, beyond B_max, costs more (``BEYOND_LIMIT_WEIGHT``) and keeps
         the plan feasible where a poor linearisation point or the train itself leaves no
         plan that stops in time. In the intervals ``brakes`` (the last plan's braking) only.
         """
