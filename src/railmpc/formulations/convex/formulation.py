@@ -407,7 +407,7 @@ class ConvexFormulation(_Rows):
         spent, iters = float(sol.solve_time), int(sol.iterations)
         # numerical trouble on the fast path, or a verdict of infeasibility from it (with
         # its slacks a re-solve is infeasible only over a hard speed limit, and without
-        # equilibration Clarabel has called feasible problems primal and dual infeasible):
+        # equilibration Clarabel can call feasible problems primal or dual infeasible):
         # retry robustly
         if status in (SolveStatus.FAILED, SolveStatus.INFEASIBLE):
             sol = clarabel.DefaultSolver(P, q, A, b, cones, self._robust_settings).solve()
@@ -432,9 +432,8 @@ class ConvexFormulation(_Rows):
         An interval's force is m gamma / rho while the relaxation is tight. Where it is open
         (rho v_bar > 1), the momentum form lets gamma exceed what the force can do over the
         interval's true duration ds / v_bar, and m gamma / rho understates the braking the
-        planned speeds need (a plan at its braking reserve held it into the stop while
-        the train, braked as planned, stopped 1.5 m past). There the force is the one that
-        changes the speed as planned over the distance: multiplying the dynamics by v_bar,
+        planned speeds need. There the force is the one that changes the speed as planned
+        over the distance: multiplying the dynamics by v_bar,
         F / m = (v_k+1^2 - v_k^2) / (2 ds) + resistance = gamma v_bar - (A/m - grade)(rho v_bar
         - 1), down to -B_max. Braking intervals only: a minimum-energy plan opens the
         relaxation where it pulls too, and its pull is not what this corrects.

@@ -200,17 +200,16 @@ class _Rows(_Template):
 
         Its momentum form bounds the impulse, gamma_k >= -B rho_k, so a plan may open the
         relaxation (rho v_bar > 1) to brake harder than the train can, and a plan at the
-        edge of its reserve does that rather than pay for braking beyond it: with noise a
-        FLIRT held its plan's 90 % of B_max into the stop while the relaxation grew to 45,
-        and stopped 1.5 m past. The energy balance of the interval bounds the speed it may
-        lose whatever the force: v_k^2 <= v_k+1^2 + 2 ds ((1 - reserve) B + r_k) + 2 v_ref_k
-        (xi_k + zeta_k), with the resistance r_k = (A/m - grade) + (B/m) v_bar + (C/m)
-        v_bar^2 and the convex terms on the right replaced by their tangents at the last
-        plan (v_hat), which only understate them (as in :meth:`_braking_energy_cones`).
-        xi_k is the speed braked off beyond the reserve (kinetic energy per unit mass over
-        2 v_ref, the last plan's mean speed); zeta_k, beyond B_max, costs more (``BEYOND_LIMIT_WEIGHT``) and keeps
-        the plan feasible where a poor linearisation point or the train itself leaves no
-        plan that stops in time. In the intervals ``brakes`` (the last plan's braking) only.
+        edge of its reserve does that rather than pay for braking beyond it. The energy
+        balance of the interval bounds the speed it may lose whatever the force:
+        v_k^2 <= v_k+1^2 + 2 ds ((1 - reserve) B + r_k) + 2 v_ref_k (xi_k + zeta_k), with
+        the resistance r_k = (A/m - grade) + (B/m) v_bar + (C/m) v_bar^2 and the convex
+        terms on the right replaced by their tangents at the last plan (v_hat), which only
+        understate them (as in :meth:`_braking_energy_cones`). xi_k is the speed braked off
+        beyond the reserve (kinetic energy per unit mass over 2 v_ref, the last plan's mean
+        speed); zeta_k, beyond B_max, costs more (``BEYOND_LIMIT_WEIGHT``) and keeps the
+        plan feasible where a poor linearisation point or the train itself leaves no plan
+        that stops in time. In the intervals ``brakes`` (the last plan's braking) only.
         """
         ks = np.flatnonzero(brakes)
         if ks.size == 0:

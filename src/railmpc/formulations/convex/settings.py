@@ -18,8 +18,8 @@ STOP_SLACK_WEIGHT = 100.0
 LAST_RESERVE_WEIGHT = 10.0
 # the cost of a piecewise-constant plan's braking beyond B_max (its reserve cones' second
 # slack) per m/s, in units of the lateness weight: above LAST_RESERVE_WEIGHT, so that even
-# into the stop the plan spends its reserve first; at 100 Clarabel's fast path (no
-# equilibration) called such re-solves infeasible
+# into the stop the plan spends its reserve first, and low enough for Clarabel's fast path
+# (no equilibration), which at 100 calls such re-solves infeasible
 BEYOND_LIMIT_WEIGHT = 20.0
 # an interval whose |rho v_bar - 1| exceeds this has an open relaxation: its force is taken
 # from the energy balance of its planned speeds (ConvexFormulation._extract)
