@@ -355,7 +355,13 @@ class ConvexFormulation(_Rows):
                 sec_A, sec_b = self._secant_rows(vbar_hat, nx)
                 i_A.append(sec_A)
                 i_b.append(sec_b)
-            status, sol, spent, iters = self._clarabel(sub.P, sub.q, e_A + i_A + s_A, e_b + i_b + s_b, e_A, i_A, n_s)
+            # the reserve's slacks keep a piecewise-constant re-solve feasible but for a hard
+            # speed limit, and without equilibration Clarabel can call such problems primal
+            # or dual infeasible: a verdict of infeasibility is retried too
+            doubt = bool(cols.nr and not cols.ng)
+            status, sol, spent, iters = self._clarabel(
+                sub.P, sub.q, e_A + i_A + s_A, e_b + i_b + s_b, e_A, i_A, n_s, retry_infeasible=doubt
+            )
             solver_time += spent
             iterations += iters
             if status not in (SolveStatus.OPTIMAL, SolveStatus.INACCURATE) and lin and not retried:
@@ -394,9 +400,11 @@ class ConvexFormulation(_Rows):
         eq_A: list[sp.csr_matrix],
         in_A: list[sp.csr_matrix],
         n_soc: int,
+        retry_infeasible: bool = False,
     ) -> tuple[SolveStatus, Any, float, int]:
         """One Clarabel solve of the stacked rows (equalities, inequalities, then 3-row
-        cones); a numerical failure on the fast path is retried with Clarabel's defaults."""
+        cones); a numerical failure on the fast path (with ``retry_infeasible``, a verdict
+        of infeasibility too) is retried with Clarabel's defaults."""
         A = sp.vstack(rows, format="csc")
         b = np.concatenate(rhs)
         n_eq = sum(a.shape[0] for a in eq_A)
@@ -405,11 +413,7 @@ class ConvexFormulation(_Rows):
         sol = clarabel.DefaultSolver(P, q, A, b, cones, self._clarabel_settings).solve()
         status = _status(sol.status)
         spent, iters = float(sol.solve_time), int(sol.iterations)
-        # numerical trouble on the fast path, or a verdict of infeasibility from it (with
-        # its slacks a re-solve is infeasible only over a hard speed limit, and without
-        # equilibration Clarabel can call feasible problems primal or dual infeasible):
-        # retry robustly
-        if status in (SolveStatus.FAILED, SolveStatus.INFEASIBLE):
+        if status is SolveStatus.FAILED or (retry_infeasible and status is SolveStatus.INFEASIBLE):
             sol = clarabel.DefaultSolver(P, q, A, b, cones, self._robust_settings).solve()
             status = _status(sol.status)
             spent += float(sol.solve_time)
