@@ -30,6 +30,7 @@ from typing import Any
 import clarabel
 import numpy as np
 import scipy.sparse as sp
+from numpy.typing import NDArray
 
 from railmpc.formulations.base import (
     PASSING_SPEED_WEIGHT,
@@ -71,6 +72,10 @@ class _SubProblem:
     q: FloatArray
     P: sp.csc_matrix
     hats: _Hats  # the last plan's values, the linearisation point
+    # a piecewise-constant plan's reserve: the intervals given a cone, and the speeds that
+    # turn their kinetic energy into speed braked off (empty without the reserve's slacks)
+    brakes: NDArray[np.bool_]
+    v_ref: FloatArray
 
 
 class ConvexFormulation(_Rows):
@@ -183,6 +188,9 @@ class ConvexFormulation(_Rows):
         if ng:  # the node forces: the same smoothing (against their own odd-even mode)
             P = P + self._node_smoothing(cols.ncols, ng, nx)
         hats = self._sub_hats(v0, k0)
+        cones = bool(cols.nr and not ng)  # a piecewise-constant plan's reserve
+        brakes = reserve_brakes(hats[2], hats[3]) if cones else np.zeros(0, dtype=bool)
+        v_ref = reserve_speeds(hats[1]) if cones else np.zeros(0)
         sub = _SubProblem(
             cols=cols,
             ds=ds_all,
@@ -195,12 +203,14 @@ class ConvexFormulation(_Rows):
             soc_A=[pad(fS), tail[2][0]],
             soc_b=[fS.b, tail[2][1]],
             n_soc=(fS.A.shape[0] + tail[2][0].shape[0]) // 3,
-            q=self._sub_cost(ds0, k0, ds_all, kappa, cols, hats),
+            q=self._sub_cost(ds0, k0, ds_all, kappa, cols, brakes),
             P=P,
             hats=hats,
+            brakes=brakes,
+            v_ref=v_ref,
         )
-        if cols.nr and not ng:
-            res_A, res_b = self._reserve_rows(ds_all, reserve_speeds(hats[1]), cols)
+        if cones:
+            res_A, res_b = self._reserve_rows(ds_all, v_ref, cols)
             sub.in_A.append(res_A)
             sub.in_b.append(res_b)
         if cols.nstop:
@@ -280,10 +290,10 @@ class ConvexFormulation(_Rows):
         return A, np.asarray(b)
 
     def _sub_cost(
-        self, ds0: FloatArray, k0: int, ds_all: FloatArray, kappa: float, cols: Columns, hats: _Hats
+        self, ds0: FloatArray, k0: int, ds_all: FloatArray, kappa: float, cols: Columns, brakes: NDArray[np.bool_]
     ) -> FloatArray:
-        """The linear cost of the sub-problem's columns (``hats``: the last plan, which says
-        where a piecewise-constant plan's reserve cones go)."""
+        """The linear cost of the sub-problem's columns (``brakes``: the intervals given a
+        piecewise-constant plan's reserve cones)."""
         npr = self.n_per
         late = self._late_w * self._qscale
         stop_w = STOP_SLACK_WEIGHT * self._late_w * self._qscale / (2.0 * max(float(ds_all[-1]), 0.1 * self.ds_ref))
@@ -293,7 +303,7 @@ class ConvexFormulation(_Rows):
                 self._cost(ds0)[:npr],
                 self._q_template[npr * k0 :],
                 np.zeros(cols.ng),
-                np.full(cols.nr, late) if cols.ng else self._reserve_cost(hats, late, cols.nr),
+                np.full(cols.nr, late) if cols.ng else self._reserve_cost(brakes, late, cols.nr),
                 # sigma / (2 ds) is the braking it stands for (per unit mass); ds is floored
                 # (a few centimetres from the stop the weight would wreck the scaling:
                 # Clarabel then reports the problem infeasible)
@@ -308,14 +318,13 @@ class ConvexFormulation(_Rows):
         return q
 
     @staticmethod
-    def _reserve_cost(hats: _Hats, late: float, nr: int) -> FloatArray:
+    def _reserve_cost(brakes: NDArray[np.bool_], late: float, nr: int) -> FloatArray:
         """The cost of a piecewise-constant plan's reserve slacks (``nr``: none, or three
         per interval), per metre per second braked off: like lateness, beyond B_max
         ``STOP_SLACK_WEIGHT`` times that; gamma's slack costs nothing where a cone bounds
         the braking instead."""
         if not nr:
             return np.zeros(0)
-        brakes = reserve_brakes(hats[2], hats[3])
         one = np.ones(brakes.size)
         return late * np.concatenate((np.where(brakes, 0.0, 1.0), one, BEYOND_LIMIT_WEIGHT * one))
 
@@ -344,9 +353,8 @@ class ConvexFormulation(_Rows):
                     s_A.append(br[0])
                     s_b.append(br[1])
                     n_s += br[0].shape[0] // 3
-            if cols.nr and not cols.ng:
-                brakes = reserve_brakes(sub.hats[2], sub.hats[3])
-                rc = self._reserve_cones(sub.ds, sub.grades, brakes, vnode_hat, reserve_speeds(sub.hats[1]), cols)
+            if sub.brakes.any():
+                rc = self._reserve_cones(sub.ds, sub.grades, sub.brakes, vnode_hat, sub.v_ref, cols)
                 if rc is not None:
                     s_A.append(rc[0])
                     s_b.append(rc[1])
