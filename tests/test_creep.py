@@ -158,3 +158,23 @@ def test_a_train_whose_plan_ended_before_it_stopped_still_creeps_on() -> None:
     assert m.first_stop_error_m < -0.3  # the short stop this is about
     assert m.creeps >= 1 and not m.creep_failed
     assert abs(m.stop_error_m) <= 0.3
+
+
+def test_an_estimated_crawl_is_not_a_rest() -> None:
+    """An estimated speed of 0.04 m/s is a train crawling on its plan's last traction, not
+    one at rest (at rest the Kalman estimate reads at most about 0.01 m/s): a creep planned
+    from rest on top of such a crawl overshot the stop. A raw reading of 0.04 m/s, whose
+    noise is larger, still counts as at rest."""
+    from railmpc.controllers.filters.creep import CreepFilter
+    from railmpc.controllers.final_approach import FinalApproach
+    from railmpc.estimation import KalmanEstimator, KalmanSettings
+    from railmpc.plant import Measurement
+
+    train = tp1_train()
+    kalman = KalmanEstimator(train, flat_track(200.0, 20.0), 0.1, 2, KalmanSettings(), 0.0)
+    for estimator, v, at_rest in [(kalman, 0.04, False), (kalman, 0.01, True), (None, 0.04, True)]:
+        creep = CreepFilter(FinalApproach(destination_m=100.0), estimator, 0.1, None, 1e5)
+        for k in range(30):
+            creep.track_rest(Measurement(0.1 * k, 99.6, v), plan_done=True)
+        assert creep.at_rest() is at_rest, (estimator, v)
+        assert creep.settled(2.9) is at_rest

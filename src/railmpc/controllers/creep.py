@@ -8,7 +8,8 @@ them ended more than 0.3 m from the mark (docs/robustness.md). A train past the 
 must stay there (it does not reverse), but one short of it can creep on, as metro ATO
 systems do when a train stops short of the platform-door window.
 
-Once the train has read at rest for :data:`SETTLE_S` (the estimate of its position
+Once the train has read at rest (a speed of at most :data:`REST_RAW_MPS` read, or
+:data:`REST_ESTIMATED_MPS` estimated) for :data:`SETTLE_S` (the estimate of its position
 then rests on many measurements) short of the stop by more than the platform-door
 window :data:`STOP_WINDOW_M` less :data:`WINDOW_SIGMAS` standard deviations of that
 estimate (at least :data:`MIN_CREEP_M`), the controller plans a creep from the
@@ -33,6 +34,12 @@ from railmpc.predictor import Predictor
 
 CREEP_ACCEL_MPS2 = 0.1  # the creep's traction beyond the resistance at rest [m/s^2]
 CREEP_DECEL_MPS2 = 0.3  # its braking once the traction is off [m/s^2]
+REST_RAW_MPS = 0.05  # a raw speed reading at most this: the train reads at rest [m/s]
+# the same for an estimated speed. At rest the estimate reads at most 0.011 m/s (thesis
+# sensors, Kalman), and a train crawling at 0.04-0.1 m/s on its plan's last traction reads
+# 0.03-0.05: counted at rest, a creep planned from rest on top of that crawl overshot the
+# stop by 0.67 m
+REST_ESTIMATED_MPS = 0.02
 SETTLE_S = 2.0  # at rest this long before the trip ends or a creep is planned [s]
 REST_WAIT_S = 3.0  # raw sensor: a plan over this long with the train never read at rest: the trip ends [s]
 ESTIMATE_WAIT_S = 30.0  # the same with an estimator, whose speed does read at rest once the train is [s]

@@ -13,6 +13,8 @@ from railmpc.controllers.creep import (
     ESTIMATE_WAIT_S,
     MAX_CREEPS,
     MIN_CREEP_M,
+    REST_ESTIMATED_MPS,
+    REST_RAW_MPS,
     REST_WAIT_S,
     SETTLE_S,
     STOP_WINDOW_M,
@@ -135,7 +137,8 @@ class CreepFilter:
         was first over (``plan_done``: nothing left to plan, or the plan has ended)."""
         self._y = y
         self._moved = self._moved or y.v > 1.0
-        if y.v <= 0.05 and not self.creeping(y.t):  # a rest counts from the creep's end
+        rest_mps = REST_RAW_MPS if self.estimator is None else REST_ESTIMATED_MPS
+        if y.v <= rest_mps and not self.creeping(y.t):  # a rest counts from the creep's end
             if self._rest_since == np.inf:
                 self._rest_since, self._rest_s = y.t, []
             self._rest_s.append(y.s)
