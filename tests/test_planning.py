@@ -224,3 +224,24 @@ def test_passing_point_window_and_speed_bound_are_honoured() -> None:
     assert held.energy_kwh > free.energy_kwh and held.late_s == 0.0
     with pytest.raises(PlanError, match="convex planner only"):
         plan(train, track, SectionRequest(2631.0, 3906.0, Objective.MIN_ENERGY, 110.0, passing=(pp,)), "nonconvex")
+
+
+def test_plan_nodes_leave_no_sliver_interval_and_keep_every_cut() -> None:
+    """A limit change a rounding error from a grid node (2e-13 m on a TTOBench line:
+    Clarabel stalled on the sliver) and two changes 1 m apart: the nodes hold every change
+    and no grid node within a tenth of an interval of one."""
+    from railmpc.planning.planner import plan_nodes
+
+    near = 1000.0 + 2e-13  # the grid node at 1000 m, rounded
+    track = Track(
+        3000.0,
+        PiecewiseConstant((0.0, 2001.0), (0.0, 0.005)),
+        PiecewiseConstant((0.0, near, 2000.0), (20.0, 15.0, 10.0)),
+    )
+    nodes = plan_nodes(track, 0.0, 3000.0, 30)
+    assert {near, 2000.0, 2001.0} <= set(nodes.tolist())
+    gaps = np.diff(nodes)
+    assert gaps.min() == pytest.approx(1.0)  # the two real changes, 1 m apart
+    cuts = np.array([near, 2000.0, 2001.0])
+    grid = [x for x in nodes if x not in cuts and 0.0 < x < 3000.0]
+    assert min(np.abs(np.subtract.outer(grid, cuts)).min(axis=1)) >= 10.0

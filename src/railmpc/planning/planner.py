@@ -143,16 +143,17 @@ def plan_nodes(
     ``extra_m`` positions (passing points)."""
     grid = np.linspace(from_m, to_m, intervals + 1)
     marks = (*track.speed_limit.starts_m, *track.gradient.starts_m, *(extra_m or []))
-    cuts = [x for x in marks if from_m + 0.5 < x < to_m - 0.5]
-    nodes = np.unique(np.concatenate((grid, cuts)))
-    # drop grid nodes closer than a tenth of an interval to a cut (no sliver intervals)
+    cuts = np.unique([x for x in marks if from_m + 0.5 < x < to_m - 0.5])
+    cuts = cuts[np.concatenate(([True], np.diff(cuts) > 1e-6))] if cuts.size else cuts
+    # drop the grid nodes closer than a tenth of an interval to a cut, one a rounding error
+    # away included (no sliver intervals: one of 2e-13 m stalled Clarabel); every cut stays
     gap = 0.1 * (to_m - from_m) / intervals
-    near = np.zeros(nodes.size, dtype=bool)
-    for x in cuts:
-        near |= (np.abs(nodes - x) < gap) & (np.abs(nodes - x) > 1e-9)
-    near[[0, -1]] = False
-    near[np.isin(nodes, extra_m or [])] = False  # a passing point is always a node
-    return nodes[~near]
+    inner = grid[1:-1]
+    if cuts.size:
+        j = np.searchsorted(cuts, inner)
+        left, right = cuts[np.maximum(j - 1, 0)], cuts[np.minimum(j, cuts.size - 1)]
+        inner = inner[np.minimum(np.abs(inner - left), np.abs(inner - right)) >= gap]
+    return np.unique(np.concatenate(([from_m], inner, cuts, [to_m])))
 
 
 def plan_nonconvex(train: Train, track: Track, req: SectionRequest) -> PlannedSection:
