@@ -7,11 +7,12 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
+import pytest
 from typer.testing import CliRunner
 
 from railmpc.cli import app
 from railmpc.lines import LINE_FIELDS
-from railmpc.scenario import ttobench
+from railmpc.scenario import load_scenario, ttobench
 from railmpc.sweep import expand, load_sweep, read_results
 
 runner = CliRunner()
@@ -56,6 +57,7 @@ def test_a_small_lines_campaign_writes_every_line_field(tmp_path: Path) -> None:
         assert r["stops_within_0_3_m"] == 2 and r["worst_stop_error_m"] <= 0.3
         assert r["timing_points_kept"] == 4 and r["max_overspeed_mps"] <= 0.0 and r["both_applied_s"] == 0.0
         assert math.isfinite(r["plan_energy_kwh"]) and r["plan_energy_kwh"] > 0 and r["energy_kwh"] > 0
+        assert r["plan_error"] == ""
     text = (tmp_path / "out" / "lines.md").read_text()
     assert text.count("| CN_Songjiazhuang_Yizhuang | CN_Beijing_Subway |") == 2
     assert (tmp_path / "out" / "lines.png").read_bytes()[:4] == b"\x89PNG"
@@ -88,3 +90,23 @@ def test_the_plan_energy_is_the_run_trains() -> None:
     data["simulation"]["mass_error"] = 0.05
     heavy = plan_energy_kwh(scenario_from_dict(data, "heavy"))
     assert nominal < heavy <= 1.05 * nominal
+
+
+def test_a_plan_that_fails_is_reported_not_left_blank(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Where the open-loop planner fails, the row says why (``plan_error``) and lines.md
+    lists it under the table, instead of a bare dash in the energy columns."""
+    import railmpc.planning.api as planning_api
+    from railmpc.lines import plan_energies
+    from railmpc.planning.planner import PlanError
+    from railmpc.report.lines_summary import lines_markdown
+
+    def fails(*args: object, **kwargs: object) -> None:
+        raise PlanError("the convex planner failed on 0-20000 m: Clarabel InsufficientProgress")
+
+    monkeypatch.setattr(planning_api, "plan_scenario", fails)
+    out = plan_energies(load_scenario(str(EXAMPLES / "lines-base.toml")))
+    assert math.isnan(out["plan_energy_kwh"]) and math.isnan(out["plan_energy_aimed_kwh"])
+    assert "plan: the convex planner failed on 0-20000 m: Clarabel InsufficientProgress" in out["plan_error"]
+    row = {"track_id": "T", "train_id": "R", "controller_id": "C", "seed": 0, "status": "arrived", **out}
+    text = lines_markdown([row], "test")
+    assert "- T, R, C, seed 0: plan: the convex planner failed" in text

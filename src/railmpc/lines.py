@@ -42,6 +42,7 @@ LINE_FIELDS = (
     "energy_kwh",
     "plan_energy_kwh",
     "plan_energy_aimed_kwh",
+    "plan_error",
     "solve_time_median_s",
     "solve_time_p99_s",
     "solve_time_max_s",
@@ -124,14 +125,29 @@ def plan_energy_kwh(spec: Any, aimed: bool = False) -> float:
     scheduled running time; ``aimed``: in the running time the controller aims at, its
     ``arrival_allowance_s`` inside the window) for the train the run drives: the model with
     the run's drawn mass and Davis errors (``scenario.build.true_train_of``), which its
-    Kalman filter learns; NaN if the planner fails."""
+    Kalman filter learns. Raises the planner's error if it fails."""
     from railmpc.planning.api import plan_scenario
-    from railmpc.planning.planner import Objective, PlanError
+    from railmpc.planning.planner import Objective
     from railmpc.scenario.build import make_train, true_train_of
 
     earlier = spec.controller.arrival_allowance_s if aimed else 0.0
-    try:
-        train = true_train_of(spec, make_train(spec.train))
-        return float(plan_scenario(spec, "convex", Objective.MIN_ENERGY, train=train, earlier_s=earlier).energy_kwh)
-    except (PlanError, ValueError):
-        return math.nan
+    train = true_train_of(spec, make_train(spec.train))
+    return float(plan_scenario(spec, "convex", Objective.MIN_ENERGY, train=train, earlier_s=earlier).energy_kwh)
+
+
+def plan_energies(spec: Any) -> dict[str, Any]:
+    """A campaign row's plan fields: ``plan_energy_kwh`` and ``plan_energy_aimed_kwh``
+    (:func:`plan_energy_kwh`; NaN where the planner fails) and ``plan_error`` (what the
+    planner said where it failed, else empty)."""
+    from railmpc.planning.planner import PlanError
+
+    out: dict[str, Any] = {"plan_error": ""}
+    errors = []
+    for key, aimed in (("plan_energy_kwh", False), ("plan_energy_aimed_kwh", True)):
+        try:
+            out[key] = plan_energy_kwh(spec, aimed)
+        except (PlanError, ValueError) as e:
+            out[key] = math.nan
+            errors.append(f"{'aimed plan' if aimed else 'plan'}: {e}")
+    out["plan_error"] = "; ".join(errors)
+    return out

@@ -174,7 +174,7 @@ def _measured(run: SweepRun) -> dict[str, Any]:
     """The run's metrics (a journey's: its totals) and its line fields (:mod:`railmpc.lines`)."""
     from railmpc.api import run as run_trip
     from railmpc.journey import run_journey
-    from railmpc.lines import line_row, plan_energy_kwh
+    from railmpc.lines import line_row, plan_energies
 
     spec = scenario_from_dict(run.data, f"run {run.run_id}")
     out: dict[str, Any] = {}
@@ -194,8 +194,10 @@ def _measured(run: SweepRun) -> dict[str, Any]:
     for key, kind in (("track_id", "track"), ("train_id", "train")):
         table = run.data.get(kind)
         out[key] = table.get("ttobench", "") if isinstance(table, dict) else ""
-    out["plan_energy_kwh"] = plan_energy_kwh(spec) if run.plan_energy else math.nan
-    out["plan_energy_aimed_kwh"] = plan_energy_kwh(spec, aimed=True) if run.plan_energy else math.nan
+    if run.plan_energy:
+        out.update(plan_energies(spec))
+    else:
+        out.update(plan_energy_kwh=math.nan, plan_energy_aimed_kwh=math.nan, plan_error="")
     return out
 
 

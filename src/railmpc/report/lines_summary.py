@@ -60,6 +60,11 @@ def _vs(rows: list[dict[str, Any]], key: str) -> float:
     return _sum(have, "energy_kwh") / ref - 1.0 if have and ref > 0 else math.nan
 
 
+def _median(values: list[float]) -> float:
+    finite = [v for v in values if math.isfinite(v)]
+    return float(np.median(finite)) if finite else math.nan
+
+
 def summary_row(grp: list[dict[str, Any]]) -> dict[str, float]:
     """The figures of one line x train x controller over its runs (seeds)."""
     ok = [r for r in grp if r.get("status") != "error"]
@@ -86,7 +91,7 @@ def summary_row(grp: list[dict[str, Any]]) -> dict[str, float]:
         "plan": plan / max(len(planned), 1) if planned else math.nan,
         "vs_plan": _vs(ok, "plan_energy_kwh"),
         "vs_aimed": _vs(ok, "plan_energy_aimed_kwh"),
-        "p50": float(np.nanmedian([_num(r, "solve_time_median_s") for r in ok])) if ok else math.nan,
+        "p50": _median([_num(r, "solve_time_median_s") for r in ok]),
         "p99": _max(ok, "solve_time_p99_s"),
         "wall": _sum(grp, "wall_s"),
     }
@@ -128,6 +133,14 @@ def lines_markdown(rows: list[dict[str, Any]], title: str) -> str:
         "|" + "---|" * len(HEAD),
     ]
     lines += ["| " + " | ".join(r) + " |" for r in rows_out]
+    failed = [r for r in rows if r.get("plan_error")]
+    if failed:
+        lines += ["", "Open-loop plans that failed (no energy against the plan for these runs):", ""]
+        lines += [
+            f"- {r.get('track_id', '')}, {r.get('train_id', '')}, {r.get('controller_id', '')}, seed "
+            f"{r.get('seed', '')}: {r['plan_error']}"
+            for r in failed
+        ]
     return "\n".join(lines) + "\n"
 
 
