@@ -159,3 +159,15 @@ def test_no_help_text_loses_its_brackets() -> None:
                 assert " ".join(bracket.split()) in shown, (path, bracket)
                 checked += 1
     assert checked >= 10
+
+
+@pytest.mark.parametrize(("value", "hint"), [(1.06, "then write 0.06"), (3.0, "so 6 % of rotating mass is 0.06")])
+def test_a_rotating_mass_factor_that_is_not_a_fraction_is_explained(tmp_path: Path, value: float, hint: str) -> None:
+    """1.06, the convention of several TTOBench users (inertia = mass x 1.06), is refused
+    with the fraction it means, not with a bare bound."""
+    data = _data()
+    data["train"]["rotating_mass_factor"] = value
+    path = _write(tmp_path, data)
+    line = _refused(["run", str(path), "--check"])
+    assert str(path) in line and "train.rotating_mass_factor" in line and hint in line
+    assert "is not a fraction" in line

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 Positive = Annotated[float, Field(gt=0)]
 NonNegative = Annotated[float, Field(ge=0)]
@@ -78,7 +78,7 @@ class TunnelResistance(Strict):
 class TrainSpec(Strict):
     mass_kg: Positive
     rotating_mass_factor: float = Field(
-        0.0, ge=0.0, le=1.0, description="inertia = mass_kg * (1 + factor) (TTOBench rho, as a fraction)"
+        0.0, ge=0.0, description="inertia = mass_kg * (1 + factor) (TTOBench rho, as a fraction)"
     )
     davis_a_n: NonNegative = Field(description="constant resistance A [N]")
     davis_b_n_per_mps: NonNegative = Field(description="linear resistance B [N s/m]")
@@ -106,6 +106,17 @@ class TrainSpec(Strict):
         description="mode-dependent delays: the braking delay when braking follows traction (cut-off plus "
         "build-up; metro interfaces: <= 3.5 s in total); braking_delay_s is then the delay from coasting",
     )
+
+    @field_validator("rotating_mass_factor")
+    @classmethod
+    def _fraction(cls, value: float) -> float:
+        if value > 1.0:
+            hint = f" (a mass factor 1 + rho? then write {value - 1.0:.4g})" if value <= 2.0 else ""
+            raise ValueError(
+                f"{value:g} is not a fraction: the inertia is mass_kg * (1 + rotating_mass_factor), "
+                f"so 6 % of rotating mass is 0.06{hint}"
+            )
+        return value
 
     @model_validator(mode="after")
     def _check(self) -> TrainSpec:
