@@ -99,9 +99,10 @@ def test_energy_optimal_profile_has_the_classic_phases() -> None:
     f, v, s = p.force_n, p.v_mps, p.s_m
     vbar = 0.5 * (v[:-1] + v[1:])
     model = fast_model(train, track)
-    # 1. maximum traction min(U, P / v) from the start up to 95 % of the top speed
+    # 1. maximum traction from the start up to 95 % of the top speed: the most the train
+    # gives over the whole interval, min(U, P / v) at its faster node
     start = np.flatnonzero(vbar[: int(np.argmax(vbar))] < 0.95 * vbar.max())
-    cap = np.array([model.max_traction(x) for x in vbar[start]])
+    cap = np.array([model.max_traction(x) for x in np.maximum(v[:-1], v[1:])[start]])
     assert start.size > 5 and f[start] == pytest.approx(cap, rel=2e-3)
     # 2. a cruise: speed constant over at least a fifth of the run, force = C(v) there
     flat = np.abs(np.diff(v)) < 1e-4
@@ -194,7 +195,7 @@ def test_plan_and_runtime_commands(tmp_path: Path) -> None:
     assert {"trip_time_s", "energy_j", "energy_kwh"} <= set(pj)
     assert pj["trip_time_s"] == pytest.approx(1250.0, rel=1e-5)
     header = (out / "plan.csv").read_text().splitlines()[0]
-    assert header == "section,s_m,t_s,v_mps,force_n"
+    assert header == "section,s_m,t_s,v_mps,force_n,force_acts"
     assert (out / "plan.png").read_bytes()[:4] == b"\x89PNG"
     for args, msg in (
         (["plan", "flirt-fribourg-bern", "--formulation", "socp"], "--formulation"),

@@ -115,17 +115,21 @@ def plan_convex(train: Train, track: Track, req: SectionRequest) -> PlannedSecti
         limit = math.inf
     # (a coarse envelope is enough for a tangent point)
     env = max_effort(model, track, req.from_m, req.to_m, req.v_start_mps, req.v_end_mps, (req.to_m - req.from_m) / 2000)
-    mid = 0.5 * (nodes[:-1] + nodes[1:])
-    e_hat = np.interp(mid, env.s_m, env.v_mps) ** 2  # the first tangent point of the Davis a1 v term
+    b_hat = np.interp(nodes, env.s_m, env.v_mps) ** 2  # the first tangent points (Davis a1 v, power)
     build_s = time.perf_counter() - build0
     try:
-        res = plan_socp(model, track, nodes, req.v_start_mps, req.v_end_mps, w_t, w_e, limit, e_hat, req.passing)
+        res = plan_socp(model, track, nodes, req.v_start_mps, req.v_end_mps, w_t, w_e, limit, b_hat, req.passing)
     except ValueError as e:
         raise PlanError(str(e)) from None
     if not res.ok:
         raise PlanError(f"the convex planner failed on {req.from_m:g}-{req.to_m:g} m: Clarabel {res.status}")
     trk = float(np.sum(np.maximum(res.force_n, 0.0) * np.diff(nodes)))
-    regen = float(np.sum(np.minimum(res.electric_braking_n, np.maximum(-res.force_n, 0.0)) * np.diff(nodes)))
+    # the electric brake's share as the train blends it (electric first, up to its force and
+    # power limits, trapezoidal between the nodes), not the solver's electric share, which is
+    # arbitrary wherever energy has no price (a minimum-time plan reported a third of it)
+    brk = np.maximum(-res.force_n, 0.0)
+    blended = 0.5 * (model.regenerated(brk, res.v_mps[:-1]) + model.regenerated(brk, res.v_mps[1:]))
+    regen = float(np.sum(blended * np.diff(nodes)))
     late = max(0.0, float(res.t_s[-1]) - limit) if math.isfinite(limit) else 0.0
     status = SolveStatus.OPTIMAL if res.status == "Solved" else SolveStatus.INACCURATE
     return PlannedSection(

@@ -8,8 +8,8 @@ Per interval k of length ds (nodes k, k + 1), per kilogram of inertia::
     (b_{k+1} - b_k) / (2 ds) = f_k - u_k - a0 - a1 w_k - a2 (b_k + b_{k+1}) / 2 + g_k     b = v^2
     sigma_k <= sqrt(b_k)          (cone: sigma^2 <= b)
     rho_k (sigma_k + sigma_{k+1}) >= 2                     (cone; the time of the interval is ds rho)
-    0 <= f_k <= F_max,   f_k <= P rho_k                    (traction: force and power)
-    0 <= r_k <= u_k <= B_max,  u_k - r_k <= F_pn,  r_k <= F_reg,  r_k <= P_reg rho_k   (brakes)
+    0 <= f_k <= F_max,   f_k <= P rho_k,   f_k v_j <= P  (j = k, k + 1)   (traction: force and power)
+    0 <= r_k <= u_k <= B_max,  u_k - r_k <= F_pn,  r_k <= F_reg,  r_k <= P_reg rho_k,  r_k v_j <= P_reg   (brakes)
     b_k <= v_max(s_k)^2
 
 ``f`` is traction, ``u`` braking, ``r`` its electric share. The energy at the pantograph is
@@ -18,8 +18,11 @@ Per interval k of length ds (nodes k, k + 1), per kilogram of inertia::
 cones hold it as an inequality, tight wherever time has a price (the gap is reported).
 The Davis term ``a1 v`` (small beside ``a2 v^2``) is linear in b only by its tangent
 ``w_k = sqrt(E) / 2 + E / (2 sqrt(E))`` at the mean ``E`` of a previous plan's (b_k + b_{k+1}) / 2
-(the max-effort envelope's first); the program is solved again from its own plan until the
-speeds settle (two or three solves).
+(the max-effort envelope's first). The power at a node, ``f v <= P``, is not convex in
+(f, b); it is kept by the tangent of ``P / sqrt(b)`` (convex in b, so the tangent lies below
+it) at the previous plan's b_j where that plan drives, at the envelope's elsewhere
+(:func:`_node_power_rows`). The program is solved again from its own plan until the speeds
+settle (at most :data:`MAX_SOLVES` solves).
 """
 
 from __future__ import annotations
@@ -110,14 +113,15 @@ def plan_socp(
     w_time: float,
     w_energy: float,
     running_time_s: float,
-    e_hat: FloatArray,
+    b_hat: FloatArray,
     passing: tuple[PassingPoint, ...] = (),
 ) -> SocpResult:
     """Minimise ``w_time * T + w_energy * E_pantograph [J]`` from ``v_start`` to ``v_end``
     [m/s] over ``nodes`` [m] (``passing`` points must be nodes: their time windows and speed
     bounds are hard), arriving within ``running_time_s`` (inf: no limit; soft, the
-    lateness priced far above either term). ``e_hat``: a first guess of the mean v^2 of each
-    interval (the Davis a1 v tangent)."""
+    lateness priced far above either term). ``b_hat``: v^2 at the nodes of a profile at
+    least as fast as any plan (the max-effort envelope): the first tangent points of the
+    Davis a1 v term and of the power limits at the nodes."""
     env = train.traction
     if env.kind not in (EnvelopeKind.CONSTANT, EnvelopeKind.CONSTANT_POWER):
         raise ValueError(
@@ -142,18 +146,21 @@ def plan_socp(
     settings.verbose = False
     settings.tol_gap_abs = settings.tol_gap_rel = settings.tol_feas = 1e-8
     P = sp.csc_matrix((cols.nx, cols.nx))
-    e_lin = np.maximum(np.asarray(e_hat, dtype=float), 1.0)
+    b_env = np.maximum(np.asarray(b_hat, dtype=float), 0.0)
+    e_lin = np.maximum(0.5 * (b_env[:-1] + b_env[1:]), 1.0)
+    b_trk, b_reg = b_env, b_env  # the tangent points of the power limits at the nodes
     solve_s, solves = 0.0, 0
     x = np.zeros(cols.nx)
     status = ""
     ib = cols.b
     for _ in range(MAX_SOLVES):
         eq_A, eq_b = _dynamics_rows(train, track, nodes, v_start, v_end, e_lin, cols)
-        A = sp.vstack((eq_A, in_A, cone_A), format="csc")
-        b = np.concatenate((eq_b, in_b, cone_b))
+        pw_A, pw_b = _stack(_node_power_rows(train, b_trk, b_reg, cols), cols.nx)
+        A = sp.vstack((eq_A, in_A, pw_A, cone_A), format="csc")
+        b = np.concatenate((eq_b, in_b, pw_b, cone_b))
         cones = [
             clarabel.ZeroConeT(eq_A.shape[0]),
-            clarabel.NonnegativeConeT(in_A.shape[0]),
+            clarabel.NonnegativeConeT(in_A.shape[0] + pw_A.shape[0]),
             *[clarabel.SecondOrderConeT(3)] * n_cone,
         ]
         t0 = time.perf_counter()
@@ -168,6 +175,17 @@ def plan_socp(
         e_new = np.maximum(0.5 * (bn[:-1] + bn[1:]), 1.0)
         moved = float(np.max(np.abs(np.sqrt(e_new) - np.sqrt(e_lin))))
         e_lin = e_new
+        # the power tangents at this plan's speeds where it drives (brakes), at the
+        # envelope's elsewhere (a tangent of P / v in b caps b at 3 times its point: from
+        # the envelope, the fastest profile, that never binds)
+        trk = np.zeros(n + 1, dtype=bool)
+        reg = np.zeros(n + 1, dtype=bool)
+        f_on, r_on = x[cols.f : cols.f + n] > 1e-9, x[cols.r : cols.r + n] > 1e-9
+        trk[:-1] |= f_on
+        trk[1:] |= f_on
+        reg[:-1] |= r_on
+        reg[1:] |= r_on
+        b_trk, b_reg = np.where(trk, bn, b_env), np.where(reg, bn, b_env)
         if moved < 1e-4:
             break
     ok = status.endswith("Solved")
@@ -236,6 +254,29 @@ def _limit_rows(train: Train, vmax: FloatArray, cols: _Columns) -> _Rows:
     _ineq(rows, [cols.b + node], [-1.0], 0.0, n + 1)
     _ineq(rows, [cols.sigma + node], [-1.0], 0.0, n + 1)
     _ineq(rows, [cols.late + np.zeros(1, dtype=np.int64)], [-1.0], 0.0, 1)
+    return rows
+
+
+def _node_power_rows(train: Train, b_trk: FloatArray, b_reg: FloatArray, cols: _Columns) -> _Rows:
+    """The power limits at both nodes of every interval: ``f_k v_j <= P`` for j = k, k + 1,
+    and the same for the electric brake's ``r_k``. ``P / v = P b^(-1/2)`` is convex in
+    b = v^2, so its tangent at ``b_hat`` lies below it: ``f_k + P b_hat^(-3/2) b_j / 2 <=
+    3 P b_hat^(-1/2) / 2`` keeps the limit wherever b_j is not ``b_hat`` and is exact where
+    it is. Tangent points under the speed where the force limit takes over from the power
+    limit are moved up to it (below it the row does not bind)."""
+    env, m, n = train.traction, train.inertial_mass_kg, cols.n
+    k = np.arange(n)
+    rows: _Rows = []
+    limits = []
+    if env.kind is EnvelopeKind.CONSTANT_POWER and env.power_w is not None:
+        limits.append((cols.f, env.power_w / m, env.max_force_n / m, b_trk))
+    if train.regen_power_w is not None and train.regen_max_force_n is not None and train.regen_efficiency > 0:
+        limits.append((cols.r, train.regen_power_w / m, train.regen_max_force_n / m, b_reg))
+    for col, p, f_max, b_hat in limits:
+        beta = np.maximum(b_hat, (p / f_max) ** 2)
+        for j in (k, k + 1):
+            bj = beta[j]
+            _ineq(rows, [col + k, cols.b + j], [1.0, 0.5 * p * bj**-1.5], 1.5 * p * bj**-0.5, n)
     return rows
 
 
