@@ -132,7 +132,8 @@ def plan_energy_kwh(spec: Any, aimed: bool = False) -> float:
 
     earlier = spec.controller.arrival_allowance_s if aimed else 0.0
     train = true_train_of(spec, make_train(spec.train))
-    return float(plan_scenario(spec, "convex", Objective.MIN_ENERGY, train=train, earlier_s=earlier).energy_kwh)
+    report = plan_scenario(spec, "convex", Objective.MIN_ENERGY, train=train, earlier_s=earlier, replay=False)
+    return float(report.energy_kwh)
 
 
 def plan_energies(spec: Any) -> dict[str, Any]:

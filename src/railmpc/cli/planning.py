@@ -129,6 +129,18 @@ def plan_cmd(
             f"{p.request.running_time_s:g} s: the plan is {p.late_s:.1f} s late",
             highlight=False,
         )
+    for i in report.flagged:
+        p, r = report.sections[i], report.replays[i]
+        arrival = f"arrives at {r.arrival_s:.1f} s" if math.isfinite(r.arrival_s) else "does not arrive"
+        if p.request.v_end_mps > 0:
+            end = f"passes the end at {r.end_speed_mps:.2f} m/s (the plan: {p.request.v_end_mps:g} m/s)"
+        else:
+            end = f"comes to rest {r.end_position_m - p.request.to_m:+.2f} m from the stop"
+        err.print(
+            f"[bold yellow]warning:[/] section {p.request.from_m:g}-{p.request.to_m:g} m: the train driven by the "
+            f"plan's forces {arrival} (the plan: {p.trip_time_s:.1f} s) and {end}",
+            highlight=False,
+        )
 
 
 def _plan_table(report: PlanReport, title: str, obj: Objective) -> Table:
@@ -145,6 +157,7 @@ def _plan_table(report: PlanReport, title: str, obj: Objective) -> Table:
         "wheel [MJ]",
         "pantograph [kWh]",
         "solve [s]",
+        "replayed [s]",
     ):
         table.add_column(escape(col), justify="right")
     for i, p in enumerate(report.sections, start=1):
@@ -152,7 +165,7 @@ def _plan_table(report: PlanReport, title: str, obj: Objective) -> Table:
         table.add_row(
             str(i), f"{p.request.from_m:.1f}", f"{p.request.to_m:.1f}", f"{p.trip_time_s:.1f}",
             "-" if lim is None or obj is Objective.MIN_TIME else f"{lim:.1f}", f"{p.energy_j / 1e6:.2f}",
-            f"{p.energy_kwh:.2f}", f"{p.build_s + p.solve_s:.2f}",
+            f"{p.energy_kwh:.2f}", f"{p.build_s + p.solve_s:.2f}", _replayed(report, i - 1),
         )  # fmt: skip
     table.add_row(
         "total",
@@ -163,5 +176,15 @@ def _plan_table(report: PlanReport, title: str, obj: Objective) -> Table:
         f"{report.energy_j / 1e6:.2f}",
         f"{report.energy_kwh:.2f}",
         "",
+        "",
     )
     return table
+
+
+def _replayed(report: PlanReport, i: int) -> str:
+    """Section ``i``'s replayed arrival, marked when the replay is flagged."""
+    if not report.replays:
+        return "-"
+    r = report.replays[i]
+    shown = f"{r.arrival_s:.1f}" if math.isfinite(r.arrival_s) else "no arrival"
+    return f"{shown} (flagged)" if r.flagged else shown

@@ -6,6 +6,7 @@ from __future__ import annotations
 import csv
 import io
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -14,6 +15,8 @@ import numpy as np
 from railmpc.outputs import staged, write_atomic
 from railmpc.plain import json_text
 from railmpc.planning.planner import Objective, PlannedSection, SectionRequest, plan
+from railmpc.planning.replay import Replay
+from railmpc.planning.replay import replay as replay_plan
 from railmpc.planning.runtime import Envelope, max_effort
 from railmpc.planning.sections import Section, scenario_sections
 from railmpc.planning.socp import PassingPoint
@@ -62,12 +65,13 @@ def min_running_times(spec: ScenarioSpec, step_m: float = 1.0) -> RuntimeReport:
     )
 
 
-def _profile_csv(rows: list[tuple[int, object, object, object, object]], header: list[str]) -> str:
+def _profile_csv(rows: Sequence[tuple[object, ...]], header: list[str]) -> str:
+    """A section column, numbers as %.6g, and text as it is."""
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(header)
     for r in rows:
-        w.writerow([r[0], *(f"{float(x):.6g}" for x in r[1:])])  # type: ignore[arg-type]
+        w.writerow([r[0], *(x if isinstance(x, str) else f"{float(x):.6g}" for x in r[1:])])  # type: ignore[arg-type]
     return buf.getvalue()
 
 
@@ -87,7 +91,7 @@ def write_runtime(report: RuntimeReport, out_dir: Path, figures: bool = True) ->
             for i, (_, env) in enumerate(report.sections)
             for s, v, t in zip(env.s_m[::10], env.v_mps[::10], env.t_s[::10], strict=True)
         ]
-        write_atomic(names[1], _profile_csv(rows, ["section", "s_m", "v_mps", "t_s"]))  # type: ignore[arg-type]
+        write_atomic(names[1], _profile_csv(rows, ["section", "s_m", "v_mps", "t_s"]))
         if figures:
             spec = report.spec
             profiles = [
@@ -106,10 +110,19 @@ def write_runtime(report: RuntimeReport, out_dir: Path, figures: bool = True) ->
 
 @dataclass(frozen=True)
 class PlanReport:
+    """The plans of a scenario's sections, and (``replays``) each replayed through the plant
+    model (:mod:`railmpc.planning.replay`; empty if not asked for)."""
+
     spec: ScenarioSpec
     formulation: str
     objective: Objective
     sections: list[PlannedSection]
+    replays: tuple[Replay, ...] = ()
+
+    @property
+    def flagged(self) -> list[int]:
+        """The sections (0-based) whose replay is flagged."""
+        return [i for i, r in enumerate(self.replays) if r.flagged]
 
     @property
     def trip_time_s(self) -> float:
@@ -146,9 +159,11 @@ class PlanReport:
                     "build_s": p.build_s,
                     "solve_s": p.solve_s,
                     "relaxation_gap": _finite(p.relaxation_gap),
+                    **({"replay": self.replays[i].to_dict()} if self.replays else {}),
                 }
-                for p in self.sections
+                for i, p in enumerate(self.sections)
             ],
+            **({"replay": self.replays[0].to_dict()} if len(self.replays) == 1 else {}),
         }
 
 
@@ -163,11 +178,13 @@ def plan_scenario(
     v_end_mps: float = 0.0,
     train: Train | None = None,
     earlier_s: float = 0.0,
+    replay: bool = True,
 ) -> PlanReport:
     """Plan every section of ``spec`` (``running_time_s``: of each section; default the
     schedule's allowance, less ``earlier_s``). ``v_start`` applies to the first section,
     ``v_end`` to the last. ``train``: plan for this train instead of ``spec``'s (e.g. a
-    run's true train)."""
+    run's true train). ``replay``: replay each plan through the plant model, integrated
+    as the scenario's simulation integrates (:func:`railmpc.planning.replay.replay`)."""
     train, track = train if train is not None else make_train(spec.train), make_track(spec)
     secs = scenario_sections(spec)
     out = []
@@ -195,7 +212,11 @@ def plan_scenario(
             passing,
         )
         out.append(plan(train, track, req, formulation))
-    return PlanReport(spec, formulation, objective, out)
+    replays: tuple[Replay, ...] = ()
+    if replay:
+        h_max = spec.simulation.period_s / spec.simulation.substeps
+        replays = tuple(replay_plan(train, track, p, h_max) for p in out)
+    return PlanReport(spec, formulation, objective, out, replays)
 
 
 def write_plan(report: PlanReport, out_dir: Path, figures: bool = True) -> list[Path]:
@@ -206,10 +227,14 @@ def write_plan(report: PlanReport, out_dir: Path, figures: bool = True) -> list[
         write_atomic(names[0], json_text(report.to_dict()))
         rows = []
         for i, p in enumerate(report.sections):
-            # the convex plan's force holds from its node to the next (the last node has none)
-            f = p.force_n if p.force_n.size == p.s_m.size else np.append(p.force_n, np.nan)
-            rows += [(i, s, t, v, x) for s, t, v, x in zip(p.s_m, p.t_s, p.v_mps, f, strict=True)]
-        write_atomic(names[1], _profile_csv(rows, ["section", "s_m", "t_s", "v_mps", "force_n"]))
+            # force_acts says where each row's force belongs: a convex plan's holds from its
+            # node to the next (the last node has none), a nonconvex plan's is the force at
+            # its node, linear in time to the next
+            at_node = p.force_n.size == p.s_m.size
+            f = p.force_n if at_node else np.append(p.force_n, np.nan)
+            acts = "at_node" if at_node else "to_next_node"
+            rows += [(i, s, t, v, x, acts) for s, t, v, x in zip(p.s_m, p.t_s, p.v_mps, f, strict=True)]
+        write_atomic(names[1], _profile_csv(rows, ["section", "s_m", "t_s", "v_mps", "force_n", "force_acts"]))
         if figures:
             spec = report.spec
             profiles = [

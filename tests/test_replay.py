@@ -1,0 +1,84 @@
+"""Plans the train can drive: the power limit at both nodes of every interval, the energy
+the train would recover, and every plan replayed through the plant model (an independent
+integration: RK4 in time, forces clipped to the envelope)."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from railmpc.planning.api import plan_scenario
+from railmpc.planning.planner import Objective
+from railmpc.planning.replay import replay
+from railmpc.scenario import scenario_from_dict
+from railmpc.scenario.build import make_track, make_train
+
+EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
+
+
+def _virm6_on_limit_100() -> object:
+    """The VIRM6 (2157 kW, 213.9 kN) on TTOBench's 48.5 km 00_var_speed_limit_100, to the
+    lines campaign's timetable (20 % over its minimum running time)."""
+    import tomllib
+
+    data = tomllib.loads((EXAMPLES / "lines-base.toml").read_text())
+    data["train"]["ttobench"] = "NL_Intercity_VIRM6"
+    data["track"]["ttobench"] = "00_var_speed_limit_100"
+    return scenario_from_dict(data, "virm6 on 00_var_speed_limit_100")
+
+
+@pytest.mark.parametrize("objective", [Objective.MIN_TIME, Objective.MIN_ENERGY])
+@pytest.mark.parametrize("intervals", [100, 300])
+def test_the_plan_keeps_the_power_limit_at_both_nodes(objective: Objective, intervals: int) -> None:
+    """F v <= P at the faster node of every interval, within 0.5 %. Kept only at the mean
+    speed, the same plans asked for up to 1.91 P (N = 100) and 1.26 P (N = 300)."""
+    spec = _virm6_on_limit_100()
+    train = make_train(spec.train)  # type: ignore[attr-defined]
+    p = plan_scenario(spec, "convex", objective, intervals=intervals, replay=False).sections[0]  # type: ignore[arg-type]
+    v_fast = np.maximum(p.v_mps[:-1], p.v_mps[1:])
+    power = np.maximum(p.force_n, 0.0) * v_fast
+    assert train.traction.power_w is not None
+    assert power.max() / train.traction.power_w <= 1.005
+    assert power.max() / train.traction.power_w >= 0.99  # (the limit binds: this is a test of it)
+
+
+def test_a_minimum_time_plan_reports_the_energy_its_train_recovers() -> None:
+    """Where energy has no price the solver's electric share of the braking is arbitrary;
+    the plan's regenerated energy is the blended brake's (electric first), as the plant
+    recovers it: the plan's pantograph energy and its replay's agree within 0.1 % (they
+    were 4 % apart)."""
+    spec = _virm6_on_limit_100()
+    rep = plan_scenario(spec, "convex", Objective.MIN_TIME, intervals=300)  # type: ignore[arg-type]
+    assert rep.replays[0].energy_kwh == pytest.approx(rep.sections[0].energy_kwh, rel=1e-3)
+
+
+@pytest.mark.parametrize("intervals", [300, 1000])
+def test_a_drivable_plan_is_driven_as_planned(intervals: int) -> None:
+    """Replayed through the plant model, the minimum-time plan arrives within 0.5 s of its
+    own arrival and comes to rest within 0.3 m of the stop, never over a limit by more than
+    a centimetre a second, with the energy the plan says."""
+    spec = _virm6_on_limit_100()
+    rep = plan_scenario(spec, "convex", Objective.MIN_TIME, intervals=intervals)  # type: ignore[arg-type]
+    p, r = rep.sections[0], rep.replays[0]
+    assert not r.flagged
+    assert abs(r.arrival_s - p.trip_time_s) <= 0.5
+    assert abs(r.end_position_m - p.request.to_m) <= 0.3
+    assert r.max_overspeed_mps <= 0.01
+    assert r.max_power_ratio <= 1.005
+    assert rep.to_dict()["replay"]["flagged"] is False
+
+
+def test_a_plan_that_asks_for_more_than_the_train_has_is_flagged() -> None:
+    """The same plan with 30 % more traction in its first kilometre: the envelope clips
+    it where it binds, the replayed train no longer follows the plan, and the replay is
+    flagged."""
+    spec = _virm6_on_limit_100()
+    rep = plan_scenario(spec, "convex", Objective.MIN_TIME, intervals=300, replay=False)  # type: ignore[arg-type]
+    p = rep.sections[0]
+    boosted = np.where((p.s_m[:-1] < 1000.0) & (p.force_n > 0), 1.3 * p.force_n, p.force_n)
+    r = replay(make_train(spec.train), make_track(spec), replace(p, force_n=boosted))  # type: ignore[attr-defined]
+    assert r.max_power_ratio > 1.2
+    assert r.flagged
