@@ -82,3 +82,23 @@ def test_a_plan_that_asks_for_more_than_the_train_has_is_flagged() -> None:
     r = replay(make_train(spec.train), make_track(spec), replace(p, force_n=boosted))  # type: ignore[attr-defined]
     assert r.max_power_ratio > 1.2
     assert r.flagged
+
+
+def test_the_outer_loop_settles_in_three_solves_and_stopping_there_costs_nothing(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """The Davis and power tangents settle (no node speed moves 0.01 m/s) by the third
+    solve, and says so; solving on to the old 1e-4 m/s (or eight solves) changes the
+    energy by less than 0.01 % and the running time not at all."""
+    import railmpc.planning.socp as socp
+
+    spec = _virm6_on_limit_100()
+    p = plan_scenario(spec, "convex", Objective.MIN_ENERGY, intervals=300, replay=False).sections[0]  # type: ignore[arg-type]
+    assert p.converged and p.solves <= 3
+    monkeypatch.setattr(socp, "SETTLED_MPS", 0.0)
+    q = plan_scenario(spec, "convex", Objective.MIN_ENERGY, intervals=300, replay=False).sections[0]  # type: ignore[arg-type]
+    assert q.solves > p.solves
+    assert q.energy_kwh == pytest.approx(p.energy_kwh, rel=1e-4)
+    assert q.trip_time_s == pytest.approx(p.trip_time_s, abs=0.01)
+    sec = plan_scenario(spec, "convex", Objective.MIN_TIME, intervals=100, replay=False).to_dict()["sections"][0]  # type: ignore[arg-type,index]
+    assert sec["converged"] is True and sec["solves"] >= 2

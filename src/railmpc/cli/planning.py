@@ -129,6 +129,13 @@ def plan_cmd(
             f"{p.request.running_time_s:g} s: the plan is {p.late_s:.1f} s late",
             highlight=False,
         )
+    for p in report.sections:
+        if not p.converged:
+            err.print(
+                f"[bold yellow]warning:[/] section {p.request.from_m:g}-{p.request.to_m:g} m: the plan's speeds did "
+                f"not settle in {p.solves} solves (the Davis and power tangents); it may be off its optimum",
+                highlight=False,
+            )
     for i in report.flagged:
         p, r = report.sections[i], report.replays[i]
         arrival = f"arrives at {r.arrival_s:.1f} s" if math.isfinite(r.arrival_s) else "does not arrive"

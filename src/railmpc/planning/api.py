@@ -159,6 +159,8 @@ class PlanReport:
                     "build_s": p.build_s,
                     "solve_s": p.solve_s,
                     "relaxation_gap": _finite(p.relaxation_gap),
+                    "converged": p.converged,
+                    "solves": p.solves,
                     **({"replay": self.replays[i].to_dict()} if self.replays else {}),
                 }
                 for i, p in enumerate(self.sections)

@@ -84,6 +84,8 @@ class PlannedSection:
     solve_s: float
     relaxation_gap: float  # convex: max |rho v_bar - 1|; NaN for the nonconvex planner
     late_s: float  # planned arrival past the running time (0 if met)
+    converged: bool = True  # convex: its outer loop settled (socp.SETTLED_MPS); nonconvex: IPOPT's own verdict
+    solves: int = 1  # convex: the SOCPs solved
 
     @property
     def trip_time_s(self) -> float:
@@ -134,7 +136,7 @@ def plan_convex(train: Train, track: Track, req: SectionRequest) -> PlannedSecti
     status = SolveStatus.OPTIMAL if res.status == "Solved" else SolveStatus.INACCURATE
     return PlannedSection(
         req, "convex", status, res.s_m, res.t_s, res.v_mps, res.force_n, trk, regen,
-        pantograph_kwh(model, trk, regen), build_s, res.solve_s, res.relaxation_gap, late,
+        pantograph_kwh(model, trk, regen), build_s, res.solve_s, res.relaxation_gap, late, res.converged, res.solves,
     )  # fmt: skip
 
 

@@ -22,7 +22,8 @@ The Davis term ``a1 v`` (small beside ``a2 v^2``) is linear in b only by its tan
 (f, b); it is kept by the tangent of ``P / sqrt(b)`` (convex in b, so the tangent lies below
 it) at the previous plan's b_j where that plan drives, at the envelope's elsewhere
 (:func:`_node_power_rows`). The program is solved again from its own plan until the speeds
-settle (at most :data:`MAX_SOLVES` solves).
+settle: no node speed moves more than :data:`SETTLED_MPS` (three solves on the shipped
+lines), at most :data:`MAX_SOLVES` (``converged`` says whether they settled).
 """
 
 from __future__ import annotations
@@ -43,6 +44,10 @@ from railmpc.train import EnvelopeKind, Train
 FloatArray = NDArray[np.float64]
 
 MAX_SOLVES = 8
+# the plan has settled once no node speed moved more than this since the last solve [m/s]:
+# on the shipped lines the moves fall from about 0.1 m/s to 0.005 at the third solve and
+# then wander at 1e-4 to 1e-3 m/s, the optimum's flatness and the solver's tolerance
+SETTLED_MPS = 0.01
 
 
 @dataclass(frozen=True)
@@ -56,8 +61,10 @@ class SocpResult:
     electric_braking_n: FloatArray  # per interval
     solve_s: float  # Clarabel's time, all solves
     solves: int
+    changes_mps: tuple[float, ...]  # per solve after the first: the most a node speed moved
     relaxation_gap: float  # max |rho_k (v_k + v_{k+1}) / 2 - 1|
     late_s: float
+    converged: bool  # the speeds settled (SETTLED_MPS) within MAX_SOLVES solves
 
 
 @dataclass(frozen=True)
@@ -150,9 +157,12 @@ def plan_socp(
     e_lin = np.maximum(0.5 * (b_env[:-1] + b_env[1:]), 1.0)
     b_trk, b_reg = b_env, b_env  # the tangent points of the power limits at the nodes
     solve_s, solves = 0.0, 0
+    changes: list[float] = []
+    b_prev = b_env
     x = np.zeros(cols.nx)
     status = ""
     ib = cols.b
+    converged = False
     for _ in range(MAX_SOLVES):
         eq_A, eq_b = _dynamics_rows(train, track, nodes, v_start, v_end, e_lin, cols)
         pw_A, pw_b = _stack(_node_power_rows(train, b_trk, b_reg, cols), cols.nx)
@@ -174,6 +184,9 @@ def plan_socp(
         bn = np.maximum(x[ib : ib + n + 1], 0.0)
         e_new = np.maximum(0.5 * (bn[:-1] + bn[1:]), 1.0)
         moved = float(np.max(np.abs(np.sqrt(e_new) - np.sqrt(e_lin))))
+        if solves > 1:
+            changes.append(float(np.max(np.abs(np.sqrt(bn) - np.sqrt(b_prev)))))
+        b_prev = bn
         e_lin = e_new
         # the power tangents at this plan's speeds where it drives (brakes), at the
         # envelope's elsewhere (a tangent of P / v in b caps b at 3 times its point: from
@@ -186,7 +199,8 @@ def plan_socp(
         reg[:-1] |= r_on
         reg[1:] |= r_on
         b_trk, b_reg = np.where(trk, bn, b_env), np.where(reg, bn, b_env)
-        if moved < 1e-4:
+        if moved < 1e-4 or (changes and changes[-1] < SETTLED_MPS):
+            converged = True
             break
     ok = status.endswith("Solved")
     v = np.sqrt(np.maximum(x[ib : ib + n + 1], 0.0))
@@ -196,7 +210,21 @@ def plan_socp(
     vbar = 0.5 * (v[:-1] + v[1:])
     gap = float(np.max(np.abs(rho * vbar - 1.0))) if ok else math.nan
     regen = m * x[cols.r : cols.r + n]
-    return SocpResult(ok, status, nodes.copy(), v, t, force, regen, solve_s, solves, gap, float(x[cols.late]))
+    return SocpResult(
+        ok,
+        status,
+        nodes.copy(),
+        v,
+        t,
+        force,
+        regen,
+        solve_s,
+        solves,
+        tuple(changes),
+        gap,
+        float(x[cols.late]),
+        converged,
+    )
 
 
 def _cost(train: Train, ds: FloatArray, w_time: float, w_energy: float, cols: _Columns) -> FloatArray:
