@@ -15,7 +15,7 @@ from railmpc.plain import json_text
 
 if TYPE_CHECKING:
     from railmpc.planning.api import PlanReport
-    from railmpc.planning.planner import Objective
+    from railmpc.planning.planner import Objective, PlannedSection
 
 
 JsonOption = Annotated[bool, typer.Option("--json", help="Print the result as JSON on stdout.")]
@@ -123,6 +123,12 @@ def plan_cmd(
         table = _plan_table(report, f"{spec.name}: {formulation} plan, {obj.value}", obj)
         out.print(table)
         out.print(f"wrote {', '.join(str(p) for p in paths)}", highlight=False, soft_wrap=True)
+    _warn(report, late)
+
+
+def _warn(report: PlanReport, late: list[PlannedSection]) -> None:
+    """The warnings of a plan: sections that cannot be run in their time, outer loops that
+    did not settle, replays that did not follow the plan."""
     for p in late:
         err.print(
             f"[bold yellow]warning:[/] section {p.request.from_m:g}-{p.request.to_m:g} m cannot be run in "

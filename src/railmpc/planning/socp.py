@@ -31,6 +31,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
+from typing import Any
 
 import clarabel
 import numpy as np
@@ -149,10 +150,6 @@ def plan_socp(
     rows_in += _time_rows(nodes, ds, running_time_s, passing, cols)
     cone_A, cone_b, n_cone = _cones(cols)
     in_A, in_b = _stack(rows_in, cols.nx)
-    settings = clarabel.DefaultSettings()
-    settings.verbose = False
-    settings.tol_gap_abs = settings.tol_gap_rel = settings.tol_feas = 1e-8
-    P = sp.csc_matrix((cols.nx, cols.nx))
     b_env = np.maximum(np.asarray(b_hat, dtype=float), 0.0)
     e_lin = np.maximum(0.5 * (b_env[:-1] + b_env[1:]), 1.0)
     b_trk, b_reg = b_env, b_env  # the tangent points of the power limits at the nodes
@@ -166,15 +163,8 @@ def plan_socp(
     for _ in range(MAX_SOLVES):
         eq_A, eq_b = _dynamics_rows(train, track, nodes, v_start, v_end, e_lin, cols)
         pw_A, pw_b = _stack(_node_power_rows(train, b_trk, b_reg, cols), cols.nx)
-        A = sp.vstack((eq_A, in_A, pw_A, cone_A), format="csc")
-        b = np.concatenate((eq_b, in_b, pw_b, cone_b))
-        cones = [
-            clarabel.ZeroConeT(eq_A.shape[0]),
-            clarabel.NonnegativeConeT(in_A.shape[0] + pw_A.shape[0]),
-            *[clarabel.SecondOrderConeT(3)] * n_cone,
-        ]
         t0 = time.perf_counter()
-        sol = clarabel.DefaultSolver(P, q, A, b, cones, settings).solve()
+        sol = _solve(q, (eq_A, eq_b), (sp.vstack((in_A, pw_A)), np.concatenate((in_b, pw_b))), (cone_A, cone_b, n_cone))
         solve_s += time.perf_counter() - t0
         solves += 1
         status = str(sol.status)
@@ -186,45 +176,74 @@ def plan_socp(
         moved = float(np.max(np.abs(np.sqrt(e_new) - np.sqrt(e_lin))))
         if solves > 1:
             changes.append(float(np.max(np.abs(np.sqrt(bn) - np.sqrt(b_prev)))))
-        b_prev = bn
-        e_lin = e_new
-        # the power tangents at this plan's speeds where it drives (brakes), at the
-        # envelope's elsewhere (a tangent of P / v in b caps b at 3 times its point: from
-        # the envelope, the fastest profile, that never binds)
-        trk = np.zeros(n + 1, dtype=bool)
-        reg = np.zeros(n + 1, dtype=bool)
-        f_on, r_on = x[cols.f : cols.f + n] > 1e-9, x[cols.r : cols.r + n] > 1e-9
-        trk[:-1] |= f_on
-        trk[1:] |= f_on
-        reg[:-1] |= r_on
-        reg[1:] |= r_on
-        b_trk, b_reg = np.where(trk, bn, b_env), np.where(reg, bn, b_env)
+        b_prev, e_lin = bn, e_new
+        b_trk, b_reg = _power_points(x, bn, b_env, cols)
         if moved < 1e-4 or (changes and changes[-1] < SETTLED_MPS):
             converged = True
             break
+    return _result(x, cols, nodes, m, status, (solve_s, solves, tuple(changes), converged))
+
+
+def _result(
+    x: FloatArray,
+    cols: _Columns,
+    nodes: FloatArray,
+    m: float,
+    status: str,
+    loop: tuple[float, int, tuple[float, ...], bool],
+) -> SocpResult:
+    """The plan in ``x`` (per unit mass) in newtons, seconds and metres per second;
+    ``loop``: the outer loop's solve time, solves, speed changes and whether it settled."""
+    n, ds = cols.n, np.diff(nodes)
     ok = status.endswith("Solved")
-    v = np.sqrt(np.maximum(x[ib : ib + n + 1], 0.0))
+    v = np.sqrt(np.maximum(x[cols.b : cols.b + n + 1], 0.0))
     rho = x[cols.rho : cols.rho + n]
     force = m * (x[cols.f : cols.f + n] - x[cols.u : cols.u + n])
     t = np.concatenate(([0.0], np.cumsum(ds * rho)))
-    vbar = 0.5 * (v[:-1] + v[1:])
-    gap = float(np.max(np.abs(rho * vbar - 1.0))) if ok else math.nan
+    gap = float(np.max(np.abs(rho * 0.5 * (v[:-1] + v[1:]) - 1.0))) if ok else math.nan
+    solve_s, solves, changes, converged = loop
     regen = m * x[cols.r : cols.r + n]
     return SocpResult(
-        ok,
-        status,
-        nodes.copy(),
-        v,
-        t,
-        force,
-        regen,
-        solve_s,
-        solves,
-        tuple(changes),
-        gap,
-        float(x[cols.late]),
-        converged,
+        ok, status, nodes.copy(), v, t, force, regen, solve_s, solves, changes, gap, float(x[cols.late]), converged
     )
+
+
+def _solve(
+    q: FloatArray,
+    eq: tuple[sp.csr_matrix, FloatArray],
+    ineq: tuple[sp.csr_matrix, FloatArray],
+    cones: tuple[sp.csr_matrix, FloatArray, int],
+) -> Any:
+    """One Clarabel solve of ``min q x`` subject to the equalities, inequalities (``A x <= b``)
+    and 3-dimensional second-order cones, each given as (A, b)."""
+    settings = clarabel.DefaultSettings()
+    settings.verbose = False
+    settings.tol_gap_abs = settings.tol_gap_rel = settings.tol_feas = 1e-8
+    (eq_A, eq_b), (in_A, in_b), (cone_A, cone_b, n_cone) = eq, ineq, cones
+    A = sp.vstack((eq_A, in_A, cone_A), format="csc")
+    b = np.concatenate((eq_b, in_b, cone_b))
+    kinds = [
+        clarabel.ZeroConeT(eq_A.shape[0]),
+        clarabel.NonnegativeConeT(in_A.shape[0]),
+        *[clarabel.SecondOrderConeT(3)] * n_cone,
+    ]
+    return clarabel.DefaultSolver(sp.csc_matrix((q.size, q.size)), q, A, b, kinds, settings).solve()
+
+
+def _power_points(x: FloatArray, bn: FloatArray, b_env: FloatArray, cols: _Columns) -> tuple[FloatArray, FloatArray]:
+    """The next tangent points of the node power limits (traction, electric brake): this
+    plan's v^2 ``bn`` at the nodes of the intervals where it drives (brakes electrically), the
+    envelope's ``b_env`` elsewhere (a tangent of P / v in b caps b at 3 times its point: from
+    the envelope, the fastest profile, that never binds)."""
+    n = cols.n
+    out = []
+    for col in (cols.f, cols.r):
+        on = x[col : col + n] > 1e-9
+        at = np.zeros(n + 1, dtype=bool)
+        at[:-1] |= on
+        at[1:] |= on
+        out.append(np.where(at, bn, b_env))
+    return out[0], out[1]
 
 
 def _cost(train: Train, ds: FloatArray, w_time: float, w_energy: float, cols: _Columns) -> FloatArray:
