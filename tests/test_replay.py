@@ -55,19 +55,23 @@ def test_a_minimum_time_plan_reports_the_energy_its_train_recovers() -> None:
     assert rep.replays[0].energy_kwh == pytest.approx(rep.sections[0].energy_kwh, rel=1e-3)
 
 
-@pytest.mark.parametrize("intervals", [300, 1000])
-def test_a_drivable_plan_is_driven_as_planned(intervals: int) -> None:
-    """Replayed through the plant model, the minimum-time plan arrives within 0.5 s of its
-    own arrival and comes to rest within 0.3 m of the stop, never over a limit by more than
-    a centimetre a second, with the energy the plan says."""
+@pytest.mark.parametrize(
+    ("objective", "intervals"), [(Objective.MIN_TIME, 300), (Objective.MIN_TIME, 1000), (Objective.MIN_ENERGY, 300)]
+)
+def test_a_drivable_plan_is_driven_as_planned(objective: Objective, intervals: int) -> None:
+    """Replayed through the plant model, the plan arrives within 0.5 s of its own arrival
+    and comes to rest within 0.3 m of the stop, never over a limit by more than a centimetre
+    a second, with the energy the plan says. (With the Davis B v term at the tangent of
+    sqrt, the minimum-energy replay ran 0.52 s ahead.)"""
     spec = _virm6_on_limit_100()
-    rep = plan_scenario(spec, "convex", Objective.MIN_TIME, intervals=intervals)  # type: ignore[arg-type]
+    rep = plan_scenario(spec, "convex", objective, intervals=intervals)  # type: ignore[arg-type]
     p, r = rep.sections[0], rep.replays[0]
     assert not r.flagged
     assert abs(r.arrival_s - p.trip_time_s) <= 0.5
     assert abs(r.end_position_m - p.request.to_m) <= 0.3
     assert r.max_overspeed_mps <= 0.01
     assert r.max_power_ratio <= 1.005
+    assert r.energy_kwh == pytest.approx(p.energy_kwh, rel=2e-3)
     assert rep.to_dict()["replay"]["flagged"] is False
 
 

@@ -16,9 +16,12 @@ Per interval k of length ds (nodes k, k + 1), per kilogram of inertia::
 ``m sum ds (f_k / eta_trk - eta_reg r_k)``: exact for a constant force over the interval.
 ``2 / (v_k + v_{k+1})`` is the exact inverse mean speed of a constant acceleration; the
 cones hold it as an inequality, tight wherever time has a price (the gap is reported).
-The Davis term ``a1 v`` (small beside ``a2 v^2``) is linear in b only by its tangent
-``w_k = sqrt(E) / 2 + E / (2 sqrt(E))`` at the mean ``E`` of a previous plan's (b_k + b_{k+1}) / 2
-(the max-effort envelope's first). The power at a node, ``f v <= P``, is not convex in
+The Davis term ``a1 v`` (small beside ``a2 v^2``) is linear in b only by a tangent: the
+slope ``1 / (2 sqrt(E))`` at the mean ``E`` of a previous plan's (b_k + b_{k+1}) / 2 (the
+max-effort envelope's first), through the exact mean of v over an interval whose v^2 is
+linear in s, ``2 (v_k^2 + v_k v_{k+1} + v_{k+1}^2) / (3 (v_k + v_{k+1}))``, at that plan's
+speeds (the tangent of sqrt at E overstated the resistance where v changes much over an
+interval, and the replayed train ran 0.5 s ahead of a 48.5 km plan). The power at a node, ``f v <= P``, is not convex in
 (f, b); it is kept by the tangent of ``P / sqrt(b)`` (convex in b, so the tangent lies below
 it) at the previous plan's b_j where that plan drives, at the envelope's elsewhere
 (:func:`_node_power_rows`). The program is solved again from its own plan until the speeds
@@ -161,7 +164,7 @@ def plan_socp(
     ib = cols.b
     converged = False
     for _ in range(MAX_SOLVES):
-        eq_A, eq_b = _dynamics_rows(train, track, nodes, v_start, v_end, e_lin, cols)
+        eq_A, eq_b = _dynamics_rows(train, track, nodes, v_start, v_end, e_lin, cols, b_prev if solves else None)
         pw_A, pw_b = _stack(_node_power_rows(train, b_trk, b_reg, cols), cols.nx)
         t0 = time.perf_counter()
         sol = _solve(q, (eq_A, eq_b), (sp.vstack((in_A, pw_A)), np.concatenate((in_b, pw_b))), (cone_A, cone_b, n_cone))
@@ -400,9 +403,12 @@ def _dynamics_rows(
     v_end: float,
     e_lin: FloatArray,
     cols: _Columns,
+    b_nodes: FloatArray | None = None,
 ) -> tuple[sp.csr_matrix, FloatArray]:
-    """The equalities: the boundary speeds and the dynamics, with the Davis a1 v term at its
-    tangent in the interval's mean v^2 ``e_lin``."""
+    """The equalities: the boundary speeds and the dynamics, with the Davis a1 v term linear
+    in the interval's mean v^2, of slope that of sqrt at ``e_lin``, through the exact mean v
+    at the previous plan's node v^2 ``b_nodes`` (the tangent at ``e_lin`` itself for the
+    first solve)."""
     n, m = cols.n, train.inertial_mass_kg
     ds, k = np.diff(nodes), np.arange(n)
     a0, a1, a2 = train.davis_a_n / m, train.davis_b_n_per_mps / m, train.davis_c_n_per_mps2 / m
@@ -411,6 +417,10 @@ def _dynamics_rows(
     root = np.sqrt(e_lin)
     c1 = 0.5 / root  # d sqrt(E) / dE
     c0 = 0.5 * root  # sqrt(E) - E c1
+    if b_nodes is not None:  # through the exact mean of v over an interval whose v^2 is linear in s
+        v0, v1 = np.sqrt(b_nodes[:-1]), np.sqrt(b_nodes[1:])
+        mean_v = (2.0 / 3.0) * (v0 * v0 + v0 * v1 + v1 * v1) / np.maximum(v0 + v1, 1e-9)
+        c0 = mean_v - c1 * e_lin
     er = [0, 1, 2, 3]
     ec = [ib, ib + n, isg, isg + n]
     ev = [1.0, 1.0, 1.0, 1.0]
