@@ -13,13 +13,13 @@ import pytest
 from railmpc.planning.api import plan_scenario
 from railmpc.planning.planner import Objective
 from railmpc.planning.replay import replay
-from railmpc.scenario import scenario_from_dict
+from railmpc.scenario import ScenarioSpec, scenario_from_dict
 from railmpc.scenario.build import make_track, make_train
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 
 
-def _virm6_on_limit_100() -> object:
+def _virm6_on_limit_100() -> ScenarioSpec:
     """The VIRM6 (2157 kW, 213.9 kN) on TTOBench's 48.5 km 00_var_speed_limit_100, to the
     lines campaign's timetable (20 % over its minimum running time)."""
     import tomllib
@@ -36,8 +36,8 @@ def test_the_plan_keeps_the_power_limit_at_both_nodes(objective: Objective, inte
     """F v <= P at the faster node of every interval, within 0.5 %. Kept only at the mean
     speed, the same plans asked for up to 1.91 P (N = 100) and 1.26 P (N = 300)."""
     spec = _virm6_on_limit_100()
-    train = make_train(spec.train)  # type: ignore[attr-defined]
-    p = plan_scenario(spec, "convex", objective, intervals=intervals, replay=False).sections[0]  # type: ignore[arg-type]
+    train = make_train(spec.train)
+    p = plan_scenario(spec, "convex", objective, intervals=intervals, replay=False).sections[0]
     v_fast = np.maximum(p.v_mps[:-1], p.v_mps[1:])
     power = np.maximum(p.force_n, 0.0) * v_fast
     assert train.traction.power_w is not None
@@ -51,7 +51,7 @@ def test_a_minimum_time_plan_reports_the_energy_its_train_recovers() -> None:
     recovers it: the plan's pantograph energy and its replay's agree within 0.1 % (they
     were 4 % apart)."""
     spec = _virm6_on_limit_100()
-    rep = plan_scenario(spec, "convex", Objective.MIN_TIME, intervals=300)  # type: ignore[arg-type]
+    rep = plan_scenario(spec, "convex", Objective.MIN_TIME, intervals=300)
     assert rep.replays[0].energy_kwh == pytest.approx(rep.sections[0].energy_kwh, rel=1e-3)
 
 
@@ -64,7 +64,7 @@ def test_a_drivable_plan_is_driven_as_planned(objective: Objective, intervals: i
     a second, with the energy the plan says. (With the Davis B v term at the tangent of
     sqrt, the minimum-energy replay ran 0.52 s ahead.)"""
     spec = _virm6_on_limit_100()
-    rep = plan_scenario(spec, "convex", objective, intervals=intervals)  # type: ignore[arg-type]
+    rep = plan_scenario(spec, "convex", objective, intervals=intervals)
     p, r = rep.sections[0], rep.replays[0]
     assert not r.flagged
     assert abs(r.arrival_s - p.trip_time_s) <= 0.5
@@ -80,10 +80,10 @@ def test_a_plan_that_asks_for_more_than_the_train_has_is_flagged() -> None:
     it where it binds, the replayed train no longer follows the plan, and the replay is
     flagged."""
     spec = _virm6_on_limit_100()
-    rep = plan_scenario(spec, "convex", Objective.MIN_TIME, intervals=300, replay=False)  # type: ignore[arg-type]
+    rep = plan_scenario(spec, "convex", Objective.MIN_TIME, intervals=300, replay=False)
     p = rep.sections[0]
     boosted = np.where((p.s_m[:-1] < 1000.0) & (p.force_n > 0), 1.3 * p.force_n, p.force_n)
-    r = replay(make_train(spec.train), make_track(spec), replace(p, force_n=boosted))  # type: ignore[attr-defined]
+    r = replay(make_train(spec.train), make_track(spec), replace(p, force_n=boosted))
     assert r.max_power_ratio > 1.2
     assert r.flagged
 
@@ -97,12 +97,12 @@ def test_the_outer_loop_settles_in_three_solves_and_stopping_there_costs_nothing
     import railmpc.planning.socp as socp
 
     spec = _virm6_on_limit_100()
-    p = plan_scenario(spec, "convex", Objective.MIN_ENERGY, intervals=300, replay=False).sections[0]  # type: ignore[arg-type]
+    p = plan_scenario(spec, "convex", Objective.MIN_ENERGY, intervals=300, replay=False).sections[0]
     assert p.converged and p.solves <= 3
     monkeypatch.setattr(socp, "SETTLED_MPS", 0.0)
-    q = plan_scenario(spec, "convex", Objective.MIN_ENERGY, intervals=300, replay=False).sections[0]  # type: ignore[arg-type]
+    q = plan_scenario(spec, "convex", Objective.MIN_ENERGY, intervals=300, replay=False).sections[0]
     assert q.solves > p.solves
     assert q.energy_kwh == pytest.approx(p.energy_kwh, rel=1e-4)
     assert q.trip_time_s == pytest.approx(p.trip_time_s, abs=0.01)
-    sec = plan_scenario(spec, "convex", Objective.MIN_TIME, intervals=100, replay=False).to_dict()["sections"][0]  # type: ignore[arg-type,index]
+    sec = plan_scenario(spec, "convex", Objective.MIN_TIME, intervals=100, replay=False).to_dict()["sections"][0]  # type: ignore[index]
     assert sec["converged"] is True and sec["solves"] >= 2

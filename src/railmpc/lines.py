@@ -142,7 +142,7 @@ def plan_energies(spec: Any) -> dict[str, Any]:
     planner said where it failed, else empty)."""
     from railmpc.planning.planner import PlanError
 
-    out: dict[str, Any] = {"plan_error": ""}
+    out: dict[str, Any] = {}
     errors = []
     for key, aimed in (("plan_energy_kwh", False), ("plan_energy_aimed_kwh", True)):
         try:
