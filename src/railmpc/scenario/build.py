@@ -235,6 +235,7 @@ def build(spec: ScenarioSpec) -> Built:
         braking_reserve=ctl.braking_reserve,
         speed_margin_mps=plan_speed_margin(spec),
         passing=passing,
+        node_power_limits=ctl.node_power_limits,
     )
     formulation = ConvexFormulation(ctl_model, track, nodes, envelope, settings)
     predictor = Predictor(ctl_model, track, sim.period_s, sim.substeps)

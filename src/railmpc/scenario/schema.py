@@ -53,6 +53,11 @@ class ControllerSpec(Strict):
     )
     regen_factor: float = Field(0.0, ge=0.0, lt=1.0, description="sigma: recovered share of braking")
     envelope_pieces: int = Field(3, ge=1, le=12, description="quadratics under a non-quadratic traction curve")
+    node_power_limits: bool = Field(
+        True,
+        description="convex: keep a constant-power limit (traction, electric brake) at both nodes of every interval; "
+        "false: at its mean speed only (thesis Eq. 5.2.1.17)",
+    )
     solver_tol: float = Field(1e-8, gt=0, le=1e-3)
     braking_reserve: float = Field(
         0.0,

@@ -42,6 +42,7 @@ from railmpc.formulations.base import (
     SolveStatus,
 )
 from railmpc.formulations.convex.layout import Columns
+from railmpc.formulations.convex.power import interval_power_rows, node_force_power_rows
 from railmpc.formulations.convex.rows import _Rows, reserve_brakes, reserve_speeds
 from railmpc.formulations.convex.settings import (
     BEYOND_LIMIT_WEIGHT,
@@ -363,6 +364,11 @@ class ConvexFormulation(_Rows):
                 sec_A, sec_b = self._secant_rows(vbar_hat, nx)
                 i_A.append(sec_A)
                 i_b.append(sec_b)
+            if lin and self._power_limits:
+                pw = node_force_power_rows if cols.ng else interval_power_rows
+                pw_A, pw_b = pw(self._power_limits, vnode_hat, cols)
+                i_A.append(pw_A)
+                i_b.append(pw_b)
             # the reserve's slacks keep a piecewise-constant re-solve feasible but for a hard
             # speed limit, and without equilibration Clarabel can call such problems primal
             # or dual infeasible: a verdict of infeasibility is retried too
@@ -391,7 +397,7 @@ class ConvexFormulation(_Rows):
             # consistent: inverse speeds within 5 % of the linearisation point, and speeds
             # inside the windows of the secants they were given
             done = lin and float(np.max(np.abs(rho / rho_hat - 1.0))) <= 0.05
-            if done and self._secants:
+            if done and (self._secants or self._power_limits):
                 v_moved = float(np.max(np.abs(vbar / np.maximum(vbar_hat, 1e-6) - 1.0)))
                 done = v_moved <= s.secant_halfwidth
             rho_hat, vbar_hat = rho, vbar

@@ -66,6 +66,9 @@ class ConvexSettings:
         ``NonconvexSettings.braking_reserve``).
     passing: passing points (each at a node): their time windows are soft like the
         arrival's, their speed bounds soft at ``PASSING_SPEED_WEIGHT``.
+    node_power_limits: keep a constant-power limit (traction, electric brake) at both
+        nodes of every interval (``power.py``); False: at the interval's mean speed only,
+        through the envelope pieces (thesis Eq. 5.2.1.17).
     """
 
     w_rho: float = 1000.0
@@ -86,3 +89,4 @@ class ConvexSettings:
     secant_halfwidth: float = 0.05
     speed_margin_mps: float = 0.0
     passing: tuple[PassingPoint, ...] = ()
+    node_power_limits: bool = True

@@ -12,6 +12,7 @@ import numpy as np
 import scipy.sparse as sp
 from numpy.typing import NDArray
 
+from railmpc.formulations.convex.power import power_limits
 from railmpc.formulations.convex.settings import ConvexSettings, EnergyTerm
 from railmpc.formulations.envelope_fit import EnvelopeFit, braking_envelope
 from railmpc.track import Track
@@ -81,6 +82,8 @@ class _Template:
             if self.braking_fit is not None and model.braking_speed_dependent(envelope.v_top_mps)
             else []
         )
+        # the power limits kept at both nodes of every interval (power.py)
+        self._power_limits = power_limits(model, bool(self._bpieces)) if settings.node_power_limits else ()
         self._use_e = settings.w_e != 0.0
         self.n_per = 4 if self._use_e else 3
         self.ds_ref = float((nodes[-1] - nodes[0]) / (nodes.size - 1))
@@ -117,7 +120,7 @@ class _Template:
                 for (a, b, c), p in zip(self._bpieces, self.braking_fit.pieces, strict=True)
                 if a > 0.0
             ]
-        self._sequential = settings.rate_limit_n_per_s is not None or bool(self._secants)
+        self._sequential = settings.rate_limit_n_per_s is not None or bool(self._secants or self._power_limits)
         # a piecewise-constant plan's reserve cones linearise at the last plan too
         self._keeps_hats = self._sequential or settings.braking_reserve > 0
 
