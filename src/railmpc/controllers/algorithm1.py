@@ -63,10 +63,11 @@ def algorithm1(
     final_replan_s, stop_tolerance_m: the final approach (:class:`FinalApproach`).
     """
     blind = mode is DelayMode.IGNORE
+    comfort_stop = predictor.model.max_deceleration_mps2 is not None  # it comes to rest within it
     return EmpcController(
         formulation,
         predictor,
-        IntervalReader(period_s, hold_brake_n, rate_limit_n_per_s),
+        IntervalReader(period_s, hold_brake_n, rate_limit_n_per_s, comfort_stop),
         nodes_m,
         period_s,
         hold_brake_n,
@@ -77,4 +78,5 @@ def algorithm1(
         safe_stop=safe_stop,
         faults=faults,
         padding=padding,
+        comfort_stop=comfort_stop,
     )

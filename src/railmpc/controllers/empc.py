@@ -41,6 +41,7 @@ from railmpc.predictor import Predictor
 from railmpc.records import SolveRecord
 
 FINISH_GRACE_S = 2.0  # the trip is over this long after the plan ends [s]
+STOPPED_MPS = 0.05  # a predicted train slower than this is taken to be at rest (FinalApproach.done)
 
 
 class EmpcController:
@@ -61,6 +62,10 @@ class EmpcController:
     safe_stop: if set, drives the train when the re-solves fail and no valid plan is left.
     faults: if set, makes a share of the re-solves fail (fault injection).
     padding: if set, delays the shorter channel to the longer delay (equalising).
+    comfort_stop: a re-plan with nothing left to plan while the train is predicted still
+        moving leaves the last plan in force (its reader brakes past its end as it ends,
+        see ``IntervalReader``) instead of holding the train at once: the holding brake
+        then comes when the train rests at the stop, not in its last moments of motion.
     """
 
     def __init__(
@@ -78,8 +83,10 @@ class EmpcController:
         safe_stop: SafeStopFilter | None = None,
         faults: FaultInjector | None = None,
         padding: Padding | None = None,
+        comfort_stop: bool = False,
     ) -> None:
         self.formulation = formulation
+        self.comfort_stop = comfort_stop
         self.predictor = predictor
         self.reader = reader
         self.triggers = np.asarray(triggers_m, dtype=float)
@@ -238,7 +245,7 @@ class EmpcController:
         self.solves.append(SolveRecord.of(y, pred, res, nodes))
         self._solved(res.ok or res.status is SolveStatus.NOTHING_TO_PLAN)
         if res.status is SolveStatus.NOTHING_TO_PLAN:
-            self.plan_over = True
+            self.plan_over = not (self.comfort_stop and self.plan is not None and pred.v > STOPPED_MPS)
         elif res.ok:
             self.plan = res.plan
         # on failure the last good plan stays in force (it is read further along in time)

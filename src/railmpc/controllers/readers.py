@@ -29,17 +29,25 @@ class IntervalReader:
     period_s: T_S [s].
     hold_brake_n: braking [N] past the plan's end (holding the train).
     rate_limit_n_per_s: the actuators' rate limit (None: they jump to each command).
+    comfort_stop: past the plan's end, brake with the plan's last braking force (none if
+        it ends coasting) instead of ``hold_brake_n``: a train a little behind its plan
+        then comes to rest within its comfort deceleration, not under the holding brake
+        (which the controller issues once the train rests at the stop).
     """
 
-    def __init__(self, period_s: float, hold_brake_n: float, rate_limit_n_per_s: float | None) -> None:
+    def __init__(
+        self, period_s: float, hold_brake_n: float, rate_limit_n_per_s: float | None, comfort_stop: bool = False
+    ) -> None:
         self.period_s = period_s
         self.hold_brake_n = hold_brake_n
         self.rate_limit = rate_limit_n_per_s
+        self.comfort_stop = comfort_stop
 
     def command(self, plan: Plan | TimePlan, t: float, d_trk: float, d_brk: float) -> Command:
         assert isinstance(plan, Plan)
         tau = t + d_trk  # both channels act together
-        after = -self.hold_brake_n
+        last = float(plan.node_force_n[-1] if plan.node_force_n is not None else plan.force_n[-1])
+        after = min(last, 0.0) if self.comfort_stop else -self.hold_brake_n
         T = self.period_s
         if self.rate_limit is None:
             force = plan.mean_force(tau, tau + T, after_end_n=after)
