@@ -42,7 +42,12 @@ from railmpc.formulations.base import (
     SolveStatus,
 )
 from railmpc.formulations.convex.layout import Columns
-from railmpc.formulations.convex.power import interval_power_rows, node_force_power_rows
+from railmpc.formulations.convex.power import (
+    POWER_EXCESS_TOL,
+    interval_power_rows,
+    node_force_power_rows,
+    power_excess,
+)
 from railmpc.formulations.convex.rows import _Rows, reserve_brakes, reserve_speeds
 from railmpc.formulations.convex.settings import (
     BEYOND_LIMIT_WEIGHT,
@@ -365,8 +370,10 @@ class ConvexFormulation(_Rows):
                 i_A.append(sec_A)
                 i_b.append(sec_b)
             if lin and self._power_limits:
-                pw = node_force_power_rows if cols.ng else interval_power_rows
-                pw_A, pw_b = pw(self._power_limits, vnode_hat, cols)
+                if cols.ng:
+                    pw_A, pw_b = node_force_power_rows(self._power_limits, vnode_hat, cols)
+                else:
+                    pw_A, pw_b = interval_power_rows(self._power_limits, vnode_hat, fbar_hat, cols)
                 i_A.append(pw_A)
                 i_b.append(pw_b)
             # the reserve's slacks keep a piecewise-constant re-solve feasible but for a hard
@@ -400,6 +407,8 @@ class ConvexFormulation(_Rows):
             if done and (self._secants or self._power_limits):
                 v_moved = float(np.max(np.abs(vbar / np.maximum(vbar_hat, 1e-6) - 1.0)))
                 done = v_moved <= s.secant_halfwidth
+            if done and self._power_limits and not cols.ng:  # no row where the plan switched
+                done = power_excess(self._power_limits, fbar_hat, v) <= POWER_EXCESS_TOL
             rho_hat, vbar_hat = rho, vbar
             if done:
                 break

@@ -39,6 +39,8 @@ IntArray = NDArray[np.int64]
 # an interval's row for node j is built where the last plan's speed there is at least this
 # share of the knee speed (see the module docstring)
 MIN_KNEE_SHARE = 0.6
+# a plan asking this much past a power limit where it had no row is solved again with one
+POWER_EXCESS_TOL = 1e-3
 
 
 @dataclass(frozen=True)
@@ -68,16 +70,22 @@ def power_limits(model: Train, braking_pieces: bool) -> tuple[PowerLimit, ...]:
 
 
 def interval_power_rows(
-    limits: tuple[PowerLimit, ...], v_hat: FloatArray, cols: Columns
+    limits: tuple[PowerLimit, ...], v_hat: FloatArray, f_hat: FloatArray, cols: Columns
 ) -> tuple[sp.csr_matrix, FloatArray]:
-    """Rows ``A x <= b`` of the power limits at both nodes of each interval of a
-    piecewise-constant plan, tangent at the last plan's node speeds ``v_hat``."""
+    """Rows ``A x <= b`` of the power limits at the faster node of each interval of a
+    piecewise-constant plan, tangent at the last plan's node speeds ``v_hat`` (the slower
+    node's limit is the looser one); a traction limit where that plan does not brake, a
+    braking limit where it does not pull (``f_hat``, its force per unit mass; a plan that
+    switches there is caught by :func:`power_excess` and solved again)."""
     out = _RowSet()
     known = np.isfinite(v_hat[:-1]) & np.isfinite(v_hat[1:])
+    end_faster = v_hat[1:] >= v_hat[:-1]
     for lim in limits:
+        acts = np.nan_to_num(f_hat, nan=0.0) * lim.sign >= -1e-9
         for j_is_end in (False, True):
             vj = v_hat[1:] if j_is_end else v_hat[:-1]
-            sel = np.flatnonzero(known & (vj >= MIN_KNEE_SHARE * lim.knee_mps))
+            faster = end_faster if j_is_end else ~end_faster
+            sel = np.flatnonzero(known & acts & faster & (vj >= MIN_KNEE_SHARE * lim.knee_mps))
             if sel.size == 0:
                 continue
             scale = np.maximum(1.0, lim.knee_mps / vj[sel])
@@ -114,6 +122,19 @@ def node_force_power_rows(
             lim.beside + 2.0 * lim.power / beta,
         )
     return out.matrix(cols.nx)
+
+
+def power_excess(limits: tuple[PowerLimit, ...], force: FloatArray, v: FloatArray) -> float:
+    """How far a piecewise-constant plan (``force`` per unit mass per interval, node speeds
+    ``v``) asks past a power limit at the faster node of any interval, relative to it (0 if
+    nowhere)."""
+    faster = np.maximum(np.maximum(v[:-1], v[1:]), 1e-6)
+    worst = 0.0
+    for lim in limits:
+        f = np.maximum(lim.sign * force - lim.beside, 0.0)
+        over = f * faster / lim.power - 1.0
+        worst = max(worst, float(np.max(np.where(faster >= lim.knee_mps, over, 0.0), initial=0.0)))
+    return worst
 
 
 class _RowSet:
