@@ -17,6 +17,7 @@ class EventKind(StrEnum):
     SOLVE_FAILED = "solve_failed"  # a re-solve gave no plan (the solver failed or found none)
     INJECTED_FAULT = "injected_fault"  # fault injection made a re-solve fail or time out
     BUDGET_EXCEEDED = "budget_exceeded"  # a re-solve was stopped by its wall-clock budget
+    DEADLINE_MISS = "deadline_miss"  # a re-solve passed its deadline and was abandoned (real-time mode)
     SAFE_STOP = "safe_stop"  # the safe stop took over from failed re-solves
     MEASUREMENT_LOST = "measurement_lost"  # a NaN or missing reading, bridged by the model
     CREEP = "creep"  # a creep on to the stop after stopping short

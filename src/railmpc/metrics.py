@@ -23,6 +23,8 @@ SAFETY_COUNTS = (
     "guard_interventions",
     "guard_s",
     "interlock_cuts",
+    "deadline_misses",
+    "max_overrun_s",
 )
 
 
@@ -49,6 +51,8 @@ class Metrics:
     nodes_first: int
     relaxation_gap_max: float  # worst |rho v_bar - 1| over all accepted plans
     budget_exceeded: int = 0  # re-solves stopped by their wall-clock budget
+    deadline_misses: int = 0  # re-solves abandoned past their deadline (simulation.compute_latency = "measured")
+    max_overrun_s: float = 0.0  # the longest a re-solve ran past its deadline [s]
     max_traction_cmd_rate_n_per_s: float = 0.0  # max |change of the issued command| / T_S
     max_braking_cmd_rate_n_per_s: float = 0.0
     mass_estimate_kg: float = math.nan  # the estimator's mass at the end (NaN: none)
@@ -137,6 +141,8 @@ def compute_metrics(
         nodes_first=real[0].nodes if real else 0,
         relaxation_gap_max=max(gaps) if gaps else math.nan,
         budget_exceeded=log.events.number(EventKind.BUDGET_EXCEEDED),
+        deadline_misses=log.events.number(EventKind.DEADLINE_MISS),
+        max_overrun_s=max((r.overrun_s for r in log.solves), default=0.0),
         max_traction_cmd_rate_n_per_s=max_rate(log.traction_cmd_n),
         max_braking_cmd_rate_n_per_s=max_rate(log.braking_cmd_n),
         mass_estimate_kg=float(log.estimate[-1, 2]) if log.estimate is not None and len(log.estimate) else math.nan,

@@ -9,6 +9,7 @@ time at which a command issued now will start to act.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 from railmpc.dynamics import Actuators, ForceModel, KinematicState, advance_actuators, fast_model, integrate
 from railmpc.plant import Command, Measurement
@@ -32,6 +33,9 @@ class Predictor:
         self._model = fast_model(model, track)
         self.actuators = Actuators.for_train(model)
         self.predicted_actuators = self.actuators  # the actuators at the end of the last prediction
+        # the delay lines once the last prediction's upcoming commands were issued (the
+        # actuators now without any)
+        self.committed_actuators = self.actuators
         self._before_last: tuple[Actuators, Command] | None = None  # the actuators then, the command
 
     @property
@@ -61,16 +65,23 @@ class Predictor:
         integrate(self._model, state, acts, self.period_s, self.h_max)
         return state
 
-    def predict(self, y: Measurement, horizon_s: float) -> KinematicState:
-        """State of the model ``horizon_s`` seconds after the measurement ``y``.
+    def predict(self, y: Measurement, horizon_s: float, upcoming: Sequence[Command] = ()) -> KinematicState:
+        """State of the model ``horizon_s`` seconds after the measurement ``y``, or, with
+        ``upcoming`` commands (issued one per period from ``y.t`` on, not yet recorded), that
+        long after the last of their periods.
 
-        A zero horizon returns the measurement itself (the identity).
+        A zero horizon and no upcoming commands return the measurement itself (the identity).
         """
         state = KinematicState(y.t, y.s, max(y.v, 0.0), moving=y.v > 0.0, departed=y.v > 0.0)
-        self.predicted_actuators = self.actuators
-        if horizon_s <= 0.0:
+        self.predicted_actuators = self.committed_actuators = self.actuators
+        if horizon_s <= 0.0 and not upcoming:
             return state
         acts = self.actuators.copy()
+        for i, cmd in enumerate(upcoming):
+            acts.issue(y.t + i * self.period_s, max(cmd.traction_n, 0.0), max(cmd.braking_n, 0.0))
+            integrate(self._model, state, acts, self.period_s, self.h_max)
+        if upcoming:
+            self.committed_actuators = acts.copy()
         self.predicted_actuators = acts
         full = math.floor(horizon_s / self.period_s + 1e-9)
         for _ in range(full):

@@ -48,13 +48,15 @@ class SolveRecord:
     relaxation_gap: float
     nodes: int  # nodes in the re-solved problem (0 if none)
     injected: bool = False  # made to fail by fault injection (controllers.fallback)
+    overrun_s: float = 0.0  # how far it ran past its deadline (real-time mode; > 0: abandoned)
 
     @classmethod
-    def of(cls, y: Measurement, pred: KinematicState, res: _Result, nodes: int) -> SolveRecord:
+    def of(cls, y: Measurement, pred: KinematicState, res: _Result, nodes: int, overrun_s: float = 0.0) -> SolveRecord:
         """The record of re-solve ``res`` made at measurement ``y`` from prediction ``pred``."""
         return cls(
-            y.t, y.s, pred.t, pred.s, pred.v, res.status, res.solve_time_s, res.iterations, res.relaxation_gap, nodes
-        )
+            y.t, y.s, pred.t, pred.s, pred.v, res.status, res.solve_time_s, res.iterations, res.relaxation_gap, nodes,
+            overrun_s=overrun_s,
+        )  # fmt: skip
 
 
 class RunStatus(StrEnum):

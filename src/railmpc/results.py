@@ -132,6 +132,7 @@ class JourneyResult:
             "failed_solves": sum(s["failed_solves"] for s in secs),
             "solve_time_max_s": max(s["solve_time_max_s"] for s in secs) if secs else math.nan,
             **{k: sum(s[k] for s in secs) for k in SAFETY_COUNTS},
+            "max_overrun_s": max((s["max_overrun_s"] for s in secs), default=0.0),
             "wall_s": sum(s["wall_s"] for s in secs),
             "timing_points_kept": sum(p["ok"] for p in points),
             "timing_points": points,

@@ -64,6 +64,8 @@ def _kpi_table(res: RunResult) -> Table:
     row("traction & braking together [s]", f"{m.both_applied_s:.2f}")
     if m.interlock_cuts:
         row("commands cut by the interlock", str(m.interlock_cuts))
+    if m.deadline_misses:
+        row("re-solves past their deadline", f"{m.deadline_misses} (up to {m.max_overrun_s:.3f} s over)")
     row("solves (failed)", f"{m.solves} ({m.failed_solves})")
     if m.creeps:
         row("creeps after stopping short", f"{m.creeps} (first stop {m.first_stop_error_m:+.3f} m)")

@@ -24,6 +24,7 @@ from railmpc.controllers.filters.padding import Padding
 from railmpc.controllers.filters.rate_limit import RateLimit
 from railmpc.controllers.filters.safe_stop import SafeStopFilter
 from railmpc.controllers.final_approach import FinalApproach
+from railmpc.controllers.latency import NO_LATENCY, ComputeLatency
 from railmpc.controllers.readers import IntervalReader
 from railmpc.delays import DelayMode
 from railmpc.estimation import KalmanEstimator
@@ -46,6 +47,7 @@ def algorithm1(
     padding: Padding | None = None,
     final_replan_s: float = 0.25,
     stop_tolerance_m: float = 0.25,
+    latency: ComputeLatency = NO_LATENCY,
 ) -> EmpcController:
     """Args:
     formulation: the convex problem on ``nodes_m``.
@@ -61,6 +63,7 @@ def algorithm1(
         much per second (a safety net; the predictor sees the commands as issued).
     estimator, safe_stop, faults, padding: see :class:`EmpcController`.
     final_replan_s, stop_tolerance_m: the final approach (:class:`FinalApproach`).
+    latency: the computing latency and deadline of a re-plan (:class:`ComputeLatency`).
     """
     blind = mode is DelayMode.IGNORE
     comfort_stop = predictor.model.max_deceleration_mps2 is not None  # it comes to rest within it
@@ -79,4 +82,5 @@ def algorithm1(
         faults=faults,
         padding=padding,
         comfort_stop=comfort_stop,
+        latency=latency,
     )

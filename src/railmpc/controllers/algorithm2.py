@@ -25,6 +25,7 @@ from railmpc.controllers.fallback import FaultInjector
 from railmpc.controllers.filters.rate_limit import RateLimit
 from railmpc.controllers.filters.safe_stop import SafeStopFilter
 from railmpc.controllers.final_approach import FinalApproach
+from railmpc.controllers.latency import NO_LATENCY, ComputeLatency
 from railmpc.controllers.readers import ChannelReader
 from railmpc.delays import DelayMode
 from railmpc.estimation import KalmanEstimator
@@ -45,6 +46,7 @@ def algorithm2(
     faults: FaultInjector | None = None,
     final_replan_s: float = 0.25,
     stop_tolerance_m: float = 0.25,
+    latency: ComputeLatency = NO_LATENCY,
 ) -> EmpcController:
     """Args:
     formulation: the nonconvex problem (its time region and free channel match the delays).
@@ -56,6 +58,7 @@ def algorithm2(
     stop_m: the stop (the plans may end short of it: ``aim_short_m``).
     estimator, safe_stop, faults: see :class:`EmpcController`.
     final_replan_s, stop_tolerance_m: the final approach (:class:`FinalApproach`).
+    latency: the computing latency and deadline of a re-plan (:class:`ComputeLatency`).
     """
     blind = mode is DelayMode.IGNORE
     mu = formulation.model.command_rate_limit_n_per_s
@@ -72,4 +75,5 @@ def algorithm2(
         rate_limit=None if mu is None else RateLimit(mu, period_s, exclusive=False),
         safe_stop=safe_stop,
         faults=faults,
+        latency=latency,
     )

@@ -29,12 +29,13 @@ from railmpc.controllers.filters.padding import Padding
 from railmpc.controllers.filters.rate_limit import RateLimit
 from railmpc.controllers.filters.safe_stop import SafeStopFilter
 from railmpc.controllers.final_approach import FinalApproach, left_plan
+from railmpc.controllers.latency import NO_LATENCY, ComputeLatency
 from railmpc.controllers.readers import PlanReader
 from railmpc.delays import DelaySplit
 from railmpc.dynamics import KinematicState
 from railmpc.estimation import KalmanEstimator
 from railmpc.events import EventKind, Events, merged
-from railmpc.formulations.base import NO_PLAN, Formulation, Plan, PlanRequest, SolveStatus, TimePlan
+from railmpc.formulations.base import NO_PLAN, Formulation, Plan, PlanRequest, SolveResult, SolveStatus, TimePlan
 from railmpc.history import CommandHistory
 from railmpc.plant import Command, Measurement
 from railmpc.predictor import Predictor
@@ -66,6 +67,8 @@ class EmpcController:
         moving leaves the last plan in force (its reader brakes past its end as it ends,
         see ``IntervalReader``) instead of holding the train at once: the holding brake
         then comes when the train rests at the stop, not in its last moments of motion.
+    latency: the computing latency a re-plan is charged and its deadline
+        (:mod:`railmpc.controllers.latency`); default none.
     """
 
     def __init__(
@@ -84,9 +87,14 @@ class EmpcController:
         faults: FaultInjector | None = None,
         padding: Padding | None = None,
         comfort_stop: bool = False,
+        latency: ComputeLatency = NO_LATENCY,
     ) -> None:
         self.formulation = formulation
         self.comfort_stop = comfort_stop
+        self.latency = latency
+        # a re-plan still computing: (the time its plan takes over, its result, the speed
+        # it predicted for its start)
+        self._pending: tuple[float, SolveResult, float] | None = None
         self.predictor = predictor
         self.reader = reader
         self.triggers = np.asarray(triggers_m, dtype=float)
@@ -179,6 +187,7 @@ class EmpcController:
         so far."""
         self._follow(history)
         y = self._observe(y)
+        self._take_pending(y.t)
         if self.plan is None or self.plan_over:
             cmd = Command(0.0, self.hold_brake_n)
         else:
@@ -218,7 +227,7 @@ class EmpcController:
         has_plan = self._plan_end_s() is not None
         due = y.s >= self._next_trigger or fa.due(y, self._off_plan_in_reach) or fa.retry(y, has_plan)
         retry = self.safe_stop is not None and self.safe_stop.retry_due(y.t)
-        if (due or retry) and not self.plan_over:
+        if (due or retry) and not self.plan_over and self._pending is None:
             if retry:
                 assert self.safe_stop is not None
                 self.safe_stop.retried(y.t)
@@ -228,7 +237,8 @@ class EmpcController:
     # --- re-plans
     def _replan(self, y: Measurement) -> None:
         self._use_estimated_mass()
-        pred = self.predictor.predict(y, self.prediction_horizon_s)
+        upcoming = self._upcoming(y.t)
+        pred = self.predictor.predict(y, self.prediction_horizon_s, upcoming)
         ahead = self.triggers[self.triggers > y.s]
         self._next_trigger = float(ahead[0]) if ahead.size else np.inf
         # the final approach starts once the plan (from the predicted state) is the last
@@ -236,35 +246,76 @@ class EmpcController:
         self.final_approach.replanned(y.t, int(np.count_nonzero(self.triggers > pred.s)))
         if self._injected_fault(y, pred):
             return
-        res = self.formulation.solve(self._request(pred, int(ahead.size)))
+        res = self.formulation.solve(self._request(pred, int(ahead.size), upcoming))
         if res.budget_exceeded:
             self._events.add(y.t, EventKind.BUDGET_EXCEEDED)
-        if res.status in NO_PLAN:
+        overrun = self.latency.overrun_s(res)
+        if overrun > 0.0:  # past its deadline: abandoned, the plan in force goes on
+            self._events.add(y.t, EventKind.DEADLINE_MISS)
+        elif res.status in NO_PLAN:
             self._events.add(y.t, EventKind.SOLVE_FAILED)
         nodes = 0 if res.plan is None else int(res.plan.nodes[0].size)
-        self.solves.append(SolveRecord.of(y, pred, res, nodes))
+        self.solves.append(SolveRecord.of(y, pred, res, nodes, overrun))
+        if overrun > 0.0:
+            self._solved(False)
+        elif upcoming:
+            self._pending = (y.t + len(upcoming) * self.period_s, res, pred.v)
+        else:
+            self._take(res, pred.v)
+
+    def _upcoming(self, t: float) -> list[Command]:
+        """The commands issued while a re-plan started at ``t`` computes (its latency): read
+        from the plan in force as :meth:`step` would (the holding brake without one), rate
+        limited; the creep and the safe stop are not foreseen."""
+        out: list[Command] = []
+        last = self.last
+        for i in range(self.latency.periods):
+            ti = t + i * self.period_s
+            if self.plan is None or self.plan_over:
+                cmd = Command(0.0, self.hold_brake_n)
+            else:
+                cmd = self.reader.command(self.plan, ti, self.traction_delay_s, self.braking_delay_s)
+            if self.rate_limit is not None:
+                cmd = self.rate_limit.apply(cmd, last)
+            out.append(cmd)
+            last = cmd
+        return out
+
+    def _take_pending(self, t: float) -> None:
+        """The re-plan still computing takes over once its latency has passed."""
+        if self._pending is not None and t >= self._pending[0] - 1e-9:
+            _, res, v_pred = self._pending
+            self._pending = None
+            self._take(res, v_pred)
+
+    def _take(self, res: SolveResult, v_pred: float) -> None:
+        """A re-solve's result takes over (``v_pred``: the speed it predicted for its
+        start): its plan, or nothing left to plan, or (on failure) the last good plan stays
+        in force."""
         self._solved(res.ok or res.status is SolveStatus.NOTHING_TO_PLAN)
         if res.status is SolveStatus.NOTHING_TO_PLAN:
-            self.plan_over = not (self.comfort_stop and self.plan is not None and pred.v > STOPPED_MPS)
+            self.plan_over = not (self.comfort_stop and self.plan is not None and v_pred > STOPPED_MPS)
         elif res.ok:
             self.plan = res.plan
         # on failure the last good plan stays in force (it is read further along in time)
 
-    def _request(self, pred: KinematicState, intervals_ahead: int) -> PlanRequest:
+    def _request(self, pred: KinematicState, intervals_ahead: int, upcoming: list[Command]) -> PlanRequest:
         """The re-plan from ``pred``: the actuators as predicted then, or, for the
-        delay-blind baseline, its last command, believed applied."""
+        delay-blind baseline, its last command, believed applied (the last of the
+        ``upcoming`` ones issued while it computes, if any)."""
         acts = self.predictor.predicted_actuators
         trk, brk = acts.traction.applied, acts.braking.applied
+        last = upcoming[-1] if upcoming else self.last
         if self.blind:
-            trk, brk = self.last.traction_n, self.last.braking_n
+            trk, brk = last.traction_n, last.braking_n
         return PlanRequest(
             pred.t,
             pred.s,
             pred.v,
             trk,
             brk,
-            self.last,
-            None if self.blind else self.predictor.actuators,
+            last,
+            None if self.blind else self.predictor.committed_actuators,
             intervals_ahead,
             self.braking_delay_s,
         )

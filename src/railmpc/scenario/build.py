@@ -12,6 +12,7 @@ from railmpc.controllers.empc import EmpcController
 from railmpc.controllers.fallback import FaultInjector, SafeStop
 from railmpc.controllers.filters.padding import Padding
 from railmpc.controllers.filters.safe_stop import SafeStopFilter
+from railmpc.controllers.latency import ComputeLatency
 from railmpc.delays import ChannelName, DelayMode, DelaySplit
 from railmpc.estimation import KalmanEstimator, KalmanSettings
 from railmpc.formulations.base import PassingPoint
@@ -236,6 +237,7 @@ def build(spec: ScenarioSpec) -> Built:
         speed_margin_mps=plan_speed_margin(spec),
         passing=passing,
         node_power_limits=ctl.node_power_limits,
+        time_limit_s=ctl.solve_budget_s if sim.compute_latency == "measured" else None,
     )
     formulation = ConvexFormulation(ctl_model, track, nodes, envelope, settings)
     predictor = Predictor(ctl_model, track, sim.period_s, sim.substeps)
@@ -253,6 +255,7 @@ def build(spec: ScenarioSpec) -> Built:
         safe_stop=safe_stop_filter(spec, model, track),
         faults=fault_injector(spec),
         padding=Padding(pad, delays.shorter) if pad > 0 else None,
+        latency=compute_latency(spec),
     )
     guard = make_guard(spec, model, track)
     return Built(spec, model, true_train, track, nodes, envelope, plant, controller, timeout, guard)
@@ -274,7 +277,10 @@ def _build_nonconvex(
         w_dctrl=ctl.w_dctrl,
         arrival_min_s=sch.arrival_min_s,
         arrival_max_s=sch.arrival_max_s - ctl.arrival_allowance_s,
-        budget_s=ctl.solve_budget_s,
+        # the wall clock limits a solve only in the real-time mode; elsewhere the iteration
+        # limit alone does, so that a run does not depend on the machine's load
+        budget_s=ctl.solve_budget_s if sim.compute_latency == "measured" else None,
+        max_iter=ctl.solve_max_iterations,
         braking_reserve=ctl.braking_reserve,
         braking_rate_reserve=ctl.braking_rate_reserve,
         energy_at=EnergyAt(ctl.energy_at),
@@ -313,8 +319,15 @@ def _build_nonconvex(
         estimator=make_estimator(spec, model, track),
         safe_stop=safe_stop_filter(spec, model, track),
         faults=fault_injector(spec),
+        latency=compute_latency(spec),
     )
     return Built(spec, model, true_train, track, mileposts, None, plant, controller, timeout)
+
+
+def compute_latency(spec: ScenarioSpec) -> ComputeLatency:
+    """The computing latency the loop charges a re-plan (``simulation.compute_latency``)."""
+    ctl, sim = spec.controller, spec.simulation
+    return ComputeLatency.of(sim.compute_latency, ctl.compute_periods, ctl.solve_budget_s, sim.period_s)
 
 
 def passing_points(spec: ScenarioSpec) -> tuple[PassingPoint, ...]:

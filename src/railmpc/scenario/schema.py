@@ -44,7 +44,21 @@ class ControllerSpec(Strict):
     )
     w_t: NonNegative = Field(1.0, description="nonconvex: weight on the arrival time (thesis w_t)")
     w_dctrl: NonNegative = Field(0.0, description="nonconvex: weight on sum |dF/dt| (thesis w_dctrl)")
-    solve_budget_s: Positive = Field(2.0, description="nonconvex: wall-clock budget of one re-solve")
+    solve_budget_s: Positive = Field(
+        2.0,
+        description="the re-solve's deadline [s]: the computing latency charged with simulation.compute_latency = "
+        '"budget" or "measured" (unless compute_periods), and with "measured" its wall-clock limit',
+    )
+    solve_max_iterations: int = Field(
+        500, ge=1, le=100_000, description="nonconvex: IPOPT's iteration limit, the budget that does not depend on load"
+    )
+    compute_periods: int | None = Field(
+        None,
+        ge=1,
+        le=10_000,
+        description="the computing latency in control periods: a re-plan started at t acts from t + this many periods "
+        '(default: solve_budget_s rounded up to whole periods); with compute_latency "none" unused',
+    )
     energy_term: Literal["traction", "regenerative"] = "traction"
     energy_at: Literal["wheel", "pantograph"] = Field(
         "wheel",
@@ -132,6 +146,12 @@ class SimulationSpec(Strict):
         0.07, ge=PERIOD_RANGE_S[0], le=PERIOD_RANGE_S[1], description="T_S, the control period (1 ms to 1 s)"
     )
     substeps: int = Field(4, ge=1, le=1000, description="RK4 sub-steps per period")
+    compute_latency: Literal["none", "budget", "measured"] = Field(
+        "none",
+        description="how the loop charges computing: none (a plan acts at once, the thesis's setting), budget (every "
+        "re-plan acts after controller.compute_periods, deterministic), measured (the same latency, and a re-solve "
+        "whose wall time passes it is abandoned: a deadline miss; the real-time mode)",
+    )
     timeout_s: Positive | None = Field(None, description="default: arrival_max_s + 600 s")
     seed: int = Field(0, ge=0, description="seeds the sensor and process noise")
     section: int | None = Field(

@@ -15,6 +15,8 @@ from railmpc.formulations.base import PASSING_SPEED_WEIGHT, PASSING_TIME_WEIGHT
 from railmpc.formulations.nonconvex.model import NlpModel
 from railmpc.formulations.nonconvex.settings import FloatArray
 
+NO_WALL_LIMIT_S = 1e20  # IPOPT's own default for max_wall_time: no limit
+
 
 def named_layout(sizes: dict[str, int]) -> tuple[dict[str, slice], int]:
     """Consecutive named slices of the given sizes, and their total size."""
@@ -379,7 +381,7 @@ class _Nlp:
             "ipopt.tol": st.tol,
             "ipopt.acceptable_tol": 1e-4,
             "ipopt.max_iter": st.max_iter,
-            "ipopt.max_wall_time": st.budget_s,
+            "ipopt.max_wall_time": st.budget_s if st.budget_s is not None else NO_WALL_LIMIT_S,
             "ipopt.mu_strategy": "adaptive",
             "ipopt.linear_solver": "mumps",
             "ipopt.warm_start_init_point": "no",
