@@ -21,14 +21,14 @@ from railmpc.scenario import load_scenario
 DATA = Path(__file__).parent / "data"
 
 # The regression reference: tests/data/thesis-kpis.json is the kpis.json of a full
-# `railmpc reproduce thesis` on this machine (2026-12-15, 39 cases in 4.5 min, idle), reviewed
+# `railmpc reproduce thesis` on this machine (2026-12-21, 39 cases in 7.9 min, idle), reviewed
 # against the thesis in docs/reproduction.md. The tolerances are what may move between machines, not what
-# makes a test pass: the runs are deterministic (noise-free, or seeded), but the
-# solvers' floating point and iteration counts may differ with the BLAS and the CPU.
+# makes a test pass: the runs are deterministic (noise-free, or seeded; no wall clock limits a
+# re-solve), but the solvers' floating point and iteration counts may differ with the BLAS and the CPU.
 STOP_TOL_M = 0.02  # the final approach re-plans on 1 cm / 1 cm/s of difference
 TRIP_TOL_S = 0.1  # a period is 0.07 s: one period more or less
 ENERGY_TOL_REL = 2e-3  # 0.2 %: a period's traction at cruise is ~0.1 % of the trip's energy
-FAILED_SOLVES_TOL = 1  # a nonconvex re-solve near its 2 s wall-clock budget may fail on a busier machine
+FAILED_SOLVES_TOL = 1  # a nonconvex re-solve near IPOPT's iteration limit may end either way on another CPU
 # the regression subset CI re-runs: one convex (~5 s) and one nonconvex (~20 s) case
 FAST_CASES = ("thesis-tp1-min-time-2.8", "thesis-tp2-min-energy-short")
 
