@@ -386,6 +386,7 @@ class _Nlp:
             "ipopt.linear_solver": "mumps",
             "ipopt.warm_start_init_point": "no",
         }
+        opts.update(dict(st.solver_options))
         solver = ca.nlpsol(f"train_nlp_{self.n_tau}_{self.n_pass}", "ipopt", nlp, opts)
         n_eq, n_in = len(self.eq), len(self.ineq)
         lbg = np.concatenate((np.zeros(n_eq), np.full(n_in, -np.inf)))

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from enum import StrEnum
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -49,6 +50,8 @@ class NonconvexSettings:
         from the start of the braking. 0: the rate limit only.
     passing: passing points: the tau region gets a phase to each (its time window soft like
         the arrival's, its speed bounds soft at ``PASSING_SPEED_WEIGHT``).
+    solver_options: further CasADi ``nlpsol`` options as (name, value) pairs, over the
+        defaults (e.g. ``("ipopt.mu_init", 1e-4)``; ``benchmarks/nonconvex_solvers.py``).
     """
 
     w_t: float = 1.0
@@ -66,3 +69,4 @@ class NonconvexSettings:
     final_speed_mps: float = 0.0
     speed_margin_mps: float = 0.0  # the plans keep this far below every speed limit
     passing: tuple[PassingPoint, ...] = ()
+    solver_options: tuple[tuple[str, Any], ...] = ()
