@@ -6,7 +6,7 @@ in the same order (each warm-started from its own last plan, as in closed loop),
 one process, so the ratios compare like with like. The plans are compared by objective:
 a faster variant that finds worse plans is no faster.
 
-    python benchmarks/nonconvex_solvers.py [--scenario NAME ...] [--only VARIANT,...] [--json]
+    python benchmarks/nonconvex_solvers.py [--scenario NAME ...] [--only "VARIANT;..."] [--json]
 
 Prints a markdown table per scenario: median, p95, p99 and max wall time of a re-solve,
 the median's ratio to today's, IPOPT iterations, failed re-solves and the worst relative
@@ -42,6 +42,8 @@ VARIANTS: dict[str, tuple[tuple[str, Any], ...]] = {
     "ipopt, jit -O1": (("jit", True), ("compiler", "shell"), ("jit_options", {"flags": ["-O1"], "verbose": False})),
     "ipopt, limited-memory Hessian": (("ipopt.hessian_approximation", "limited-memory"),),
 }
+# variants that change a setting of the formulation rather than a solver option
+SETTINGS: dict[str, dict[str, Any]] = {"ipopt, dual warm start": {"dual_warm_start": True}}
 
 
 def record(name: str) -> tuple[NonconvexFormulation, list[PlanRequest]]:
@@ -65,9 +67,14 @@ def record(name: str) -> tuple[NonconvexFormulation, list[PlanRequest]]:
 
 
 def replay(
-    base: NonconvexFormulation, options: tuple[tuple[str, Any], ...], requests: list[PlanRequest]
+    base: NonconvexFormulation,
+    options: tuple[tuple[str, Any], ...],
+    requests: list[PlanRequest],
+    changes: dict[str, Any] | None = None,
 ) -> list[SolveResult]:
-    settings = dataclasses.replace(base.settings, solver_options=options)
+    """The requests solved in order by a fresh copy of ``base`` with the solver ``options``
+    (and the settings ``changes``)."""
+    settings = dataclasses.replace(base.settings, solver_options=options, **(changes or {}))
     # its own solvers and no warm start yet (replace would copy the base's)
     f = dataclasses.replace(base, settings=settings, _solvers={}, _warm=None, mass_ratio=1.0)
     return [f.solve(r) for r in requests]
@@ -94,7 +101,7 @@ def main() -> None:
     ap.add_argument("--scenario", action="append", help="a nonconvex built-in (repeatable)")
     ap.add_argument("--every", type=int, default=1, help="replay every K-th request only")
     ap.add_argument("--json", action="store_true", help="print the figures as JSON instead")
-    ap.add_argument("--only", help="comma-separated variant names (today's is always run)")
+    ap.add_argument("--only", help="variant names separated by semicolons (today's is always run)")
     args = ap.parse_args()
     report: dict[str, dict[str, dict[str, float]]] = {}
     for name in args.scenario or DEFAULT:
@@ -104,9 +111,11 @@ def main() -> None:
         print(f"{name}: {len(requests)} requests recorded in {time.perf_counter() - t0:.0f} s", file=sys.stderr)
         rows: dict[str, dict[str, float]] = {}
         ref: list[SolveResult] | None = None
-        chosen = {k: v for k, v in VARIANTS.items() if not args.only or k in args.only.split(",") or not v}
+        every = {**VARIANTS, **dict.fromkeys(SETTINGS, ())}
+        wanted = args.only.split(";") if args.only else list(every)
+        chosen = {k: v for k, v in every.items() if k in wanted or k == "ipopt (today)"}
         for label, options in chosen.items():
-            res = replay(base, options, requests)
+            res = replay(base, options, requests, SETTINGS.get(label))
             rows[label] = summary(res, ref)
             ref = res if ref is None else ref
             print(f"  {label}: median {rows[label]['median_ms']:.1f} ms", file=sys.stderr)

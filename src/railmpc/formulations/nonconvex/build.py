@@ -16,6 +16,15 @@ from railmpc.formulations.nonconvex.model import NlpModel
 from railmpc.formulations.nonconvex.settings import FloatArray
 
 NO_WALL_LIMIT_S = 1e20  # IPOPT's own default for max_wall_time: no limit
+# IPOPT started at the last solution's primal and dual point: a small barrier parameter
+# and small pushes off the bounds keep it near that point
+DUAL_WARM_START_OPTIONS: dict[str, Any] = {
+    "ipopt.warm_start_init_point": "yes",
+    "ipopt.mu_init": 1e-4,
+    "ipopt.warm_start_bound_push": 1e-6,
+    "ipopt.warm_start_mult_bound_push": 1e-6,
+    "ipopt.warm_start_slack_bound_push": 1e-6,
+}
 
 
 def named_layout(sizes: dict[str, int]) -> tuple[dict[str, slice], int]:
@@ -42,6 +51,8 @@ class Solver:
     ng: int
     lbg: FloatArray
     ubg: FloatArray
+    # the multipliers of its last solution (lam_x, lam_g): a dual warm start for the next
+    duals: tuple[Any, Any] | None = None
 
     def pack(self, **values: Any) -> FloatArray:
         """The parameter vector of ``values`` by name (each a number or an array of its size;
@@ -386,6 +397,8 @@ class _Nlp:
             "ipopt.linear_solver": "mumps",
             "ipopt.warm_start_init_point": "no",
         }
+        if st.dual_warm_start:  # start from the last multipliers, close to the central path
+            opts.update(DUAL_WARM_START_OPTIONS)
         opts.update(dict(st.solver_options))
         solver = ca.nlpsol(f"train_nlp_{self.n_tau}_{self.n_pass}", "ipopt", nlp, opts)
         n_eq, n_in = len(self.eq), len(self.ineq)

@@ -197,8 +197,9 @@ class NonconvexFormulation:
             **_passing_params(ahead, phase, self.n_cc, t0),
         )
         lbx, ubx, x0 = self._bounds_and_guess(sol, t0, s0, v0, fixed, dtau, ahead, phase)
+        duals = {"lam_x0": sol.duals[0], "lam_g0": sol.duals[1]} if sol.duals is not None else {}
         try:
-            res = sol.solver(x0=x0, p=p, lbx=lbx, ubx=ubx, lbg=sol.lbg, ubg=sol.ubg)
+            res = sol.solver(x0=x0, p=p, lbx=lbx, ubx=ubx, lbg=sol.lbg, ubg=sol.ubg, **duals)
         except RuntimeError:  # IPOPT refused the problem (e.g. an evaluation error)
             wall = time.perf_counter() - wall0
             return SolveResult(SolveStatus.FAILED, None, wall, wall, 0, math.nan)
@@ -217,6 +218,8 @@ class NonconvexFormulation:
         budget = rs in ("Maximum_WallTime_Exceeded", "Maximum_CpuTime_Exceeded")
         if status not in (SolveStatus.OPTIMAL, SolveStatus.INACCURATE):
             return SolveResult(status, None, wall, wall, iters, math.nan, budget_exceeded=budget)
+        if self.settings.dual_warm_start:
+            sol.duals = (res["lam_x"], res["lam_g"])
         xo = np.asarray(res["x"]).ravel()
         if ahead:  # the phases' shares spread over their intervals
             dtau = phase @ xo[sol.layout["lam"]]

@@ -50,6 +50,9 @@ class NonconvexSettings:
         from the start of the braking. 0: the rate limit only.
     passing: passing points: the tau region gets a phase to each (its time window soft like
         the arrival's, its speed bounds soft at ``PASSING_SPEED_WEIGHT``).
+    dual_warm_start: start IPOPT from the multipliers of the last solution of the same
+        problem size too (unshifted: the primal start is shifted in time, the multipliers
+        are not), not only from the shifted primal plan.
     solver_options: further CasADi ``nlpsol`` options as (name, value) pairs, over the
         defaults (e.g. ``("ipopt.mu_init", 1e-4)``; ``benchmarks/nonconvex_solvers.py``).
     """
@@ -69,4 +72,5 @@ class NonconvexSettings:
     final_speed_mps: float = 0.0
     speed_margin_mps: float = 0.0  # the plans keep this far below every speed limit
     passing: tuple[PassingPoint, ...] = ()
+    dual_warm_start: bool = False
     solver_options: tuple[tuple[str, Any], ...] = ()
