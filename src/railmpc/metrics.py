@@ -24,7 +24,6 @@ SAFETY_COUNTS = (
     "guard_s",
     "interlock_cuts",
     "deadline_misses",
-    "max_overrun_s",
 )
 
 

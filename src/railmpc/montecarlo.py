@@ -54,6 +54,7 @@ FIELDS = (
     "mass_estimate_at_braking_kg",
     "true_mass_kg",
     *SAFETY_COUNTS,
+    "max_overrun_s",
 )
 SUMMARY_METRICS = (
     "stop_error_m",

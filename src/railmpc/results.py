@@ -74,6 +74,7 @@ class SectionRun:
             "creeps": m.creeps,
             "both_applied_s": m.both_applied_s,
             **{k: getattr(m, k) for k in SAFETY_COUNTS},
+            "max_overrun_s": m.max_overrun_s,
             "wall_s": self.wall_s,
         }
         out: dict[str, Any] = plain(d)

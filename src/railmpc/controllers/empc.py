@@ -188,10 +188,7 @@ class EmpcController:
         self._follow(history)
         y = self._observe(y)
         self._take_pending(y.t)
-        if self.plan is None or self.plan_over:
-            cmd = Command(0.0, self.hold_brake_n)
-        else:
-            cmd = self.reader.command(self.plan, y.t, self.traction_delay_s, self.braking_delay_s)
+        cmd = self._read_plan(y.t)
         fallback = self._safe_stop_command(y)
         if fallback is not None:  # no valid plan left: the safe stop drives
             cmd = fallback
@@ -271,15 +268,19 @@ class EmpcController:
         last = self.last
         for i in range(self.latency.periods):
             ti = t + i * self.period_s
-            if self.plan is None or self.plan_over:
-                cmd = Command(0.0, self.hold_brake_n)
-            else:
-                cmd = self.reader.command(self.plan, ti, self.traction_delay_s, self.braking_delay_s)
+            cmd = self._read_plan(ti)
             if self.rate_limit is not None:
                 cmd = self.rate_limit.apply(cmd, last)
             out.append(cmd)
             last = cmd
         return out
+
+    def _read_plan(self, t: float) -> Command:
+        """The plan's command for issue at ``t`` (the holding brake without a plan, or once
+        it is over)."""
+        if self.plan is None or self.plan_over:
+            return Command(0.0, self.hold_brake_n)
+        return self.reader.command(self.plan, t, self.traction_delay_s, self.braking_delay_s)
 
     def _take_pending(self, t: float) -> None:
         """The re-plan still computing takes over once its latency has passed."""

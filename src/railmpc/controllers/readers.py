@@ -46,8 +46,7 @@ class IntervalReader:
     def command(self, plan: Plan | TimePlan, t: float, d_trk: float, d_brk: float) -> Command:
         assert isinstance(plan, Plan)
         tau = t + d_trk  # both channels act together
-        last = float(plan.node_force_n[-1] if plan.node_force_n is not None else plan.force_n[-1])
-        after = min(last, 0.0) if self.comfort_stop else -self.hold_brake_n
+        after = min(plan.last_force_n, 0.0) if self.comfort_stop else -self.hold_brake_n
         T = self.period_s
         if self.rate_limit is None:
             force = plan.mean_force(tau, tau + T, after_end_n=after)

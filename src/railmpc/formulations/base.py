@@ -57,6 +57,12 @@ class Plan:
         return float(self.t_s[-1])
 
     @property
+    def last_force_n(self) -> float:
+        """The force of the plan's last moment [N]: its last node force, or without those
+        its last interval's."""
+        return float(self.node_force_n[-1] if self.node_force_n is not None else self.force_n[-1])
+
+    @property
     def nodes(self) -> tuple[FloatArray, FloatArray, FloatArray]:
         """The state nodes (t [s], s [m], v [m/s])."""
         return self.t_s, self.s_m, self.v_mps
