@@ -6,8 +6,10 @@ machine as on an idle one."""
 from __future__ import annotations
 
 import dataclasses
+import math
 import subprocess
 import sys
+import time
 from dataclasses import replace
 
 import numpy as np
@@ -15,13 +17,14 @@ import pytest
 
 from railmpc import load_scenario, run
 from railmpc.controllers.latency import ComputeLatency, LatencyMode
-from railmpc.formulations.base import SolveResult
+from railmpc.formulations.base import PlanRequest, SolveResult, SolveStatus
+from railmpc.formulations.nonconvex import NonconvexFormulation, NonconvexSettings
 from railmpc.metrics import Metrics
 from railmpc.plant import Command, Plant
 from railmpc.predictor import Predictor
 from railmpc.scenario import ScenarioSpec, build
-from railmpc.track import Track
-from railmpc.train import Train
+from railmpc.track import Track, flat_track
+from railmpc.train import EnvelopeKind, TractionEnvelope, Train
 
 
 def _with(name: str, controller: dict | None = None, simulation: dict | None = None) -> ScenarioSpec:  # type: ignore[type-arg]
@@ -57,10 +60,12 @@ def test_upcoming_commands_are_predicted_exactly(train: Train, track: Track) -> 
 
 @pytest.mark.parametrize("periods", [1, 5])
 def test_a_budget_latency_run_plans_from_the_state_it_will_reach(periods: int) -> None:
-    """With a latency of L periods every re-plan starts from the state predicted for L
-    periods and the delay after its measurement; noise-free with a perfect model that is
-    the state the train reaches then (within 1e-6: the loop's periods are summed in
-    floating point); and the run still stops on the mark, on time, under every limit."""
+    """With a latency of L periods every re-plan after the departure plan starts from the
+    state predicted for L periods and the delay after its measurement; noise-free with a
+    perfect model that is the state the train reaches then (within 1e-6: the loop's
+    periods are summed in floating point); and the run still stops on the mark, on time,
+    under every limit. The departure plan, made at rest before the train has any, is
+    charged no latency (it is computed while the train waits), so the run leaves at once."""
     spec = _with("thesis-tp1-min-time-2.8", {"compute_periods": periods}, {"compute_latency": "budget"})
     res = run(spec)
     m, log = res.metrics, res.log
@@ -69,7 +74,10 @@ def test_a_budget_latency_run_plans_from_the_state_it_will_reach(periods: int) -
     delay = spec.train.traction_delay_s
     lead = periods * spec.simulation.period_s + delay
     checked = 0
-    for rec in log.solves:
+    departure, *rest = log.solves
+    assert departure.t_s == 0.0 and departure.t_pred_s == pytest.approx(delay, abs=1e-9)
+    assert log.traction_cmd_n[0] > 0.0  # the first command is the departure plan's
+    for rec in rest:
         assert rec.t_pred_s == pytest.approx(rec.t_s + lead, abs=1e-9)
         k = int(np.argmin(np.abs(log.t_s - rec.t_pred_s)))
         if abs(log.t_s[k] - rec.t_pred_s) < 1e-6 and log.v_mps[k] > 0.5:
@@ -101,10 +109,73 @@ def test_a_re_solve_past_its_deadline_is_abandoned(monkeypatch: pytest.MonkeyPat
     log = simulate(built.plant, built.controller, built.timeout_s, None, built.guard)
     sch = spec.schedule
     m = compute_metrics(log, sch.destination_m, (sch.arrival_min_s, sch.arrival_max_s), built.true_train.mass_kg)
+    departure, *rest = log.solves
+    assert math.isnan(departure.deadline_s)  # made at rest before departure: no deadline
+    assert all(r.deadline_s == pytest.approx(3 * spec.simulation.period_s) for r in rest)
     missed = [r for r in log.solves if r.overrun_s > 0]
     assert m.deadline_misses == len(missed) == calls["n"] // 5 and m.deadline_misses > 0
     assert m.max_overrun_s == pytest.approx(0.5 - 3 * spec.simulation.period_s)
     assert abs(m.stop_error_m) <= 0.3 and m.max_overspeed_mps < 0.0
+
+
+class _Clock:
+    """Stands in for ``time.perf_counter``: one second later at every reading, so that the
+    deadline tests do not depend on the machine's speed."""
+
+    def __init__(self) -> None:
+        self.t = 0.0
+
+    def __call__(self) -> float:
+        self.t += 1.0
+        return self.t
+
+
+def _nlp() -> NonconvexFormulation:
+    train = Train(1.0, 0.1, 0.01, 0.001, TractionEnvelope(EnvelopeKind.CONSTANT, 1.0), 1.0, 0.2, 0.2)
+    settings = NonconvexSettings(arrival_max_s=5000.0, budget_s=None)
+    return NonconvexFormulation(train, flat_track(3000.0, 1000.0), 3000.0, 0.07, 0, "traction", settings)
+
+
+def test_a_nonconvex_re_solve_stops_within_an_iteration_of_its_deadline(monkeypatch: pytest.MonkeyPatch) -> None:
+    """IPOPT's iteration callback stops a re-solve once the clock passes its deadline: on
+    a clock one second later at each reading (IPOPT reads it once an iteration), a 5.5 s
+    deadline stops after at most six iterations a solve that takes more than ten without
+    one; the re-solve is a time-out with no plan, reported as past its budget."""
+    request = PlanRequest(0.0, 0.0, 0.0, intervals_ahead=50)
+    free = _nlp().solve(request)
+    assert free.status is SolveStatus.OPTIMAL and free.iterations > 10
+    f = _nlp()
+    f.prepare_run(request)  # built beforehand, as the real-time mode does before departure
+    monkeypatch.setattr(time, "perf_counter", _Clock())
+    res = f.solve(dataclasses.replace(request, deadline_s=5.5))
+    assert res.status is SolveStatus.TIMEOUT and res.plan is None and res.budget_exceeded
+    assert 1 <= res.iterations <= 6
+    monkeypatch.undo()
+    again = f.solve(request)  # the deadline was that solve's alone
+    assert again.status is SolveStatus.OPTIMAL
+
+
+def test_a_convex_re_solve_past_its_deadline_is_a_time_out(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The convex re-solve starts no Clarabel solve (nor its retry) past its deadline, and
+    gives each the time that is left."""
+    f = build(load_scenario("thesis-tp1-min-time-2.8")).controller.formulation
+    request = PlanRequest(0.0, 0.0, 0.0)
+    monkeypatch.setattr(time, "perf_counter", _Clock())
+    res = f.solve(dataclasses.replace(request, deadline_s=0.5))
+    assert res.status is SolveStatus.TIMEOUT and res.plan is None and res.budget_exceeded and res.iterations == 0
+    monkeypatch.undo()
+    assert f.solve(request).status is SolveStatus.OPTIMAL
+
+
+def test_the_real_time_mode_builds_every_problem_size_before_departure() -> None:
+    """Before the departure plan the real-time mode builds the NLP of every size tier the
+    run's re-solves meet, so that none builds one against its deadline."""
+    f = _nlp()
+    f.prepare_run(PlanRequest(0.0, 0.0, 0.0, intervals_ahead=120))
+    assert sorted(tier for tier, _ in f._solvers) == [25, 35, 50, 75, 100, 150]
+    for ahead in (120, 90, 40, 3):
+        f.prepare(max(ahead, f.min_tau_intervals))
+    assert len(f._solvers) == 6  # none built in the run
 
 
 def test_latency_of_a_budget() -> None:

@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from enum import StrEnum
 from typing import TYPE_CHECKING, Protocol
@@ -49,13 +50,22 @@ class SolveRecord:
     nodes: int  # nodes in the re-solved problem (0 if none)
     injected: bool = False  # made to fail by fault injection (controllers.fallback)
     overrun_s: float = 0.0  # how far it ran past its deadline (real-time mode; > 0: abandoned)
+    deadline_s: float = math.nan  # the wall time it was allowed (real-time mode; NaN: no deadline)
 
     @classmethod
-    def of(cls, y: Measurement, pred: KinematicState, res: _Result, nodes: int, overrun_s: float = 0.0) -> SolveRecord:
+    def of(
+        cls,
+        y: Measurement,
+        pred: KinematicState,
+        res: _Result,
+        nodes: int,
+        overrun_s: float = 0.0,
+        deadline_s: float | None = None,
+    ) -> SolveRecord:
         """The record of re-solve ``res`` made at measurement ``y`` from prediction ``pred``."""
         return cls(
             y.t, y.s, pred.t, pred.s, pred.v, res.status, res.solve_time_s, res.iterations, res.relaxation_gap, nodes,
-            overrun_s=overrun_s,
+            overrun_s=overrun_s, deadline_s=math.nan if deadline_s is None else deadline_s,
         )  # fmt: skip
 
 

@@ -29,7 +29,7 @@ from railmpc.controllers.filters.padding import Padding
 from railmpc.controllers.filters.rate_limit import RateLimit
 from railmpc.controllers.filters.safe_stop import SafeStopFilter
 from railmpc.controllers.final_approach import FinalApproach, left_plan
-from railmpc.controllers.latency import NO_LATENCY, ComputeLatency
+from railmpc.controllers.latency import NO_LATENCY, ComputeLatency, LatencyMode
 from railmpc.controllers.readers import PlanReader
 from railmpc.delays import DelaySplit
 from railmpc.dynamics import KinematicState
@@ -234,7 +234,8 @@ class EmpcController:
     # --- re-plans
     def _replan(self, y: Measurement) -> None:
         self._use_estimated_mass()
-        upcoming = self._upcoming(y.t)
+        latency = self._charged(y)
+        upcoming = self._upcoming(y.t, latency.periods)
         pred = self.predictor.predict(y, self.prediction_horizon_s, upcoming)
         ahead = self.triggers[self.triggers > y.s]
         self._next_trigger = float(ahead[0]) if ahead.size else np.inf
@@ -243,16 +244,19 @@ class EmpcController:
         self.final_approach.replanned(y.t, int(np.count_nonzero(self.triggers > pred.s)))
         if self._injected_fault(y, pred):
             return
-        res = self.formulation.solve(self._request(pred, int(ahead.size), upcoming))
+        request = self._request(pred, int(ahead.size), upcoming, latency.wall_deadline_s)
+        if self.plan is None and self.latency.mode is LatencyMode.MEASURED:
+            self.formulation.prepare_run(request)  # the problems of every size the run meets
+        res = self.formulation.solve(request)
         if res.budget_exceeded:
             self._events.add(y.t, EventKind.BUDGET_EXCEEDED)
-        overrun = self.latency.overrun_s(res)
+        overrun = latency.overrun_s(res)
         if overrun > 0.0:  # past its deadline: abandoned, the plan in force goes on
             self._events.add(y.t, EventKind.DEADLINE_MISS)
         elif res.status in NO_PLAN:
             self._events.add(y.t, EventKind.SOLVE_FAILED)
         nodes = 0 if res.plan is None else int(res.plan.nodes[0].size)
-        self.solves.append(SolveRecord.of(y, pred, res, nodes, overrun))
+        self.solves.append(SolveRecord.of(y, pred, res, nodes, overrun, request.deadline_s))
         if overrun > 0.0:
             self._solved(False)
         elif upcoming:
@@ -260,13 +264,21 @@ class EmpcController:
         else:
             self._take(res, pred.v)
 
-    def _upcoming(self, t: float) -> list[Command]:
-        """The commands issued while a re-plan started at ``t`` computes (its latency): read
-        from the plan in force as :meth:`step` would (the holding brake without one), rate
-        limited; the creep and the safe stop are not foreseen."""
+    def _charged(self, y: Measurement) -> ComputeLatency:
+        """The latency a re-plan at ``y`` is charged: none for the departure plan (no plan
+        yet and the train at rest: it is computed while the train waits at the platform,
+        as an ATO unit plans during the dwell), the loop's otherwise."""
+        if self.plan is None and y.v <= STOPPED_MPS:
+            return NO_LATENCY
+        return self.latency
+
+    def _upcoming(self, t: float, periods: int) -> list[Command]:
+        """The commands issued over the ``periods`` a re-plan started at ``t`` computes (its
+        latency): read from the plan in force as :meth:`step` would (the holding brake
+        without one), rate limited; the creep and the safe stop are not foreseen."""
         out: list[Command] = []
         last = self.last
-        for i in range(self.latency.periods):
+        for i in range(periods):
             ti = t + i * self.period_s
             cmd = self._read_plan(ti)
             if self.rate_limit is not None:
@@ -300,10 +312,13 @@ class EmpcController:
             self.plan = res.plan
         # on failure the last good plan stays in force (it is read further along in time)
 
-    def _request(self, pred: KinematicState, intervals_ahead: int, upcoming: list[Command]) -> PlanRequest:
+    def _request(
+        self, pred: KinematicState, intervals_ahead: int, upcoming: list[Command], deadline_s: float | None
+    ) -> PlanRequest:
         """The re-plan from ``pred``: the actuators as predicted then, or, for the
         delay-blind baseline, its last command, believed applied (the last of the
-        ``upcoming`` ones issued while it computes, if any)."""
+        ``upcoming`` ones issued while it computes, if any); ``deadline_s``: its wall-clock
+        limit (None: none)."""
         acts = self.predictor.predicted_actuators
         trk, brk = acts.traction.applied, acts.braking.applied
         last = upcoming[-1] if upcoming else self.last
@@ -319,6 +334,7 @@ class EmpcController:
             None if self.blind else self.predictor.committed_actuators,
             intervals_ahead,
             self.braking_delay_s,
+            deadline_s,
         )
 
     def _injected_fault(self, y: Measurement, pred: KinematicState) -> bool:

@@ -52,6 +52,13 @@ class ComputeLatency:
         """The wall time a re-solve may take [s] (``L T_S``)."""
         return self.periods * self.period_s
 
+    @property
+    def wall_deadline_s(self) -> float | None:
+        """A re-solve's wall-clock limit [s]: the deadline in the real-time mode, None in
+        the others (there only iteration limits stop a solve, so that a run does not depend
+        on the machine's load)."""
+        return self.deadline_s if self.mode is LatencyMode.MEASURED else None
+
     def overrun_s(self, res: SolveResult) -> float:
         """How far the re-solve ran past its deadline [s] (0 if it met it; 0 unless
         ``measured``: the other modes charge the latency whatever the solve took)."""

@@ -26,7 +26,7 @@ class SolveStatus(StrEnum):
     INACCURATE = "inaccurate"  # solved to reduced accuracy; the plan is used
     INFEASIBLE = "infeasible"
     FAILED = "failed"  # numerical failure, iteration or time limit
-    TIMEOUT = "timeout"  # no plan within the re-solve's budget (an injected fault)
+    TIMEOUT = "timeout"  # no plan by the re-solve's deadline (or an injected time-out)
     NOTHING_TO_PLAN = "nothing_to_plan"  # the predicted state is at or past the stop
 
 
@@ -172,7 +172,9 @@ class PlanRequest:
     its way). ``intervals_ahead``: the nodes or mileposts still ahead of the train (the
     nonconvex problem's tau intervals, above a floor). ``braking_delay_s``: the delay a
     braking command issued now would have (with mode-dependent delays, it chooses the
-    problem).
+    problem). ``deadline_s``: the wall time the re-solve may take [s], counted from the
+    call (the real-time mode's deadline); past it the solver stops and the re-solve is a
+    time-out. None: no wall clock limits it, only its iteration limits.
     """
 
     t_s: float
@@ -184,6 +186,7 @@ class PlanRequest:
     committed: Actuators | None = None
     intervals_ahead: int = 0
     braking_delay_s: float = 0.0
+    deadline_s: float | None = None
 
 
 @dataclass(frozen=True)
@@ -208,3 +211,8 @@ class Formulation(Protocol):
     def solve(self, request: PlanRequest) -> SolveResult: ...
 
     def set_mass(self, mass_kg: float) -> None: ...
+
+    def prepare_run(self, request: PlanRequest) -> None:
+        """Before the departure plan ``request`` in the real-time mode: build whatever the
+        run's re-solves would otherwise build against their deadlines."""
+        ...

@@ -107,6 +107,13 @@ def solve_time_figure(log: TripLog, metrics: Metrics, title: str) -> Figure:
             n = int(timeout.sum())
             ax.plot(t[timeout], np.full(n, 0.97), "^", ms=5, color="C4", transform=edge,
                     label=f"injected time-out ({n})")  # fmt: skip
+        deadline = np.array([r.deadline_s for r in recs]) * 1e3
+        if np.isfinite(deadline).any():  # the real-time mode: its deadline, and the re-solves past it
+            ax.axhline(float(np.nanmax(deadline)), color="C3", lw=0.8, label=f"deadline {np.nanmax(deadline):.0f} ms")
+            missed = np.array([r.overrun_s > 0.0 for r in recs], dtype=bool)
+            if missed.any():
+                ax.plot(t[missed], dt[missed], "o", mfc="none", ms=7, color="C3",
+                        label=f"past the deadline, abandoned ({int(missed.sum())})")  # fmt: skip
         ax.axhline(
             metrics.solve_time_median_s * 1e3,
             color="k",

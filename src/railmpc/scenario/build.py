@@ -237,7 +237,6 @@ def build(spec: ScenarioSpec) -> Built:
         speed_margin_mps=plan_speed_margin(spec),
         passing=passing,
         node_power_limits=ctl.node_power_limits,
-        time_limit_s=wall_budget_s(spec),
     )
     formulation = ConvexFormulation(ctl_model, track, nodes, envelope, settings)
     predictor = Predictor(ctl_model, track, sim.period_s, sim.substeps)
@@ -277,7 +276,7 @@ def _build_nonconvex(
         w_dctrl=ctl.w_dctrl,
         arrival_min_s=sch.arrival_min_s,
         arrival_max_s=sch.arrival_max_s - ctl.arrival_allowance_s,
-        budget_s=wall_budget_s(spec),
+        budget_s=None,  # a wall clock limits a re-solve only through its deadline (real-time mode)
         max_iter=ctl.solve_max_iterations,
         braking_reserve=ctl.braking_reserve,
         braking_rate_reserve=ctl.braking_rate_reserve,
@@ -320,13 +319,6 @@ def _build_nonconvex(
         latency=compute_latency(spec),
     )
     return Built(spec, model, true_train, track, mileposts, None, plant, controller, timeout)
-
-
-def wall_budget_s(spec: ScenarioSpec) -> float | None:
-    """A re-solve's wall-clock limit: the budget in the real-time mode only (None elsewhere,
-    where the iteration limit alone stops the NLP, so that a run does not depend on the
-    machine's load)."""
-    return spec.controller.solve_budget_s if spec.simulation.compute_latency == "measured" else None
 
 
 def compute_latency(spec: ScenarioSpec) -> ComputeLatency:

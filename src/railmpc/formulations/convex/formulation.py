@@ -23,6 +23,7 @@ start is the predicted node q (thesis: "prepended with an additional node s[q]")
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 from typing import Any
@@ -41,6 +42,7 @@ from railmpc.formulations.base import (
     SolveResult,
     SolveStatus,
 )
+from railmpc.formulations.convex.clarabel_solve import Deadline, clarabel_solve
 from railmpc.formulations.convex.layout import Columns
 from railmpc.formulations.convex.power import (
     POWER_EXCESS_TOL,
@@ -101,7 +103,24 @@ class ConvexFormulation(_Rows):
         at that speed: the train exerts no more, whatever its channel is at)."""
         r = request
         trk = min(r.traction_applied_n, float(self.model.traction.max_force(np.array([r.v_mps]))[0]))
-        return self._solve(r.t_s, r.s_m, r.v_mps, trk - r.braking_applied_n)
+        self._until = math.inf if r.deadline_s is None else time.perf_counter() + r.deadline_s
+        try:
+            return self._solve(r.t_s, r.s_m, r.v_mps, trk - r.braking_applied_n)
+        finally:
+            self._until = math.inf
+
+    @property
+    def _both_settings(self) -> tuple[clarabel.DefaultSettings, clarabel.DefaultSettings]:
+        """Clarabel's fast settings and the robust ones for a retry."""
+        return self._clarabel_settings, self._robust_settings
+
+    @property
+    def _deadline(self) -> Deadline:
+        """The running re-solve's deadline."""
+        return Deadline(self._until, self.settings.time_limit_s)
+
+    def prepare_run(self, request: PlanRequest) -> None:
+        """Nothing to build: the template is built with the formulation."""
 
     def _solve(self, t0: float, s0: float, v0: float, start_force_n: float) -> SolveResult:
         """Plan from the (predicted) state (t0 [s], s0 [m], v0 [m/s]) to the stop.
@@ -120,7 +139,8 @@ class ConvexFormulation(_Rows):
         status, sol, solver_time, iterations, hats = self._iterate(sub, start_force_n)
         wall = time.perf_counter() - wall0
         if status not in (SolveStatus.OPTIMAL, SolveStatus.INACCURATE):
-            return SolveResult(status, None, wall, solver_time, iterations, np.nan, np.nan)
+            timeout = status is SolveStatus.TIMEOUT
+            return SolveResult(status, None, wall, solver_time, iterations, np.nan, np.nan, budget_exceeded=timeout)
         x = np.asarray(sol.x)
         if self._keeps_hats:  # the next re-plan linearises at this plan
             rho_hat, vbar_hat, fbar_hat, vnode_hat = hats
@@ -380,12 +400,12 @@ class ConvexFormulation(_Rows):
             # speed limit, and without equilibration Clarabel can call such problems primal
             # or dual infeasible: a verdict of infeasibility is retried too
             doubt = bool(cols.nr and not cols.ng)
-            status, sol, spent, iters = self._clarabel(
-                sub.P, sub.q, e_A + i_A + s_A, e_b + i_b + s_b, e_A, i_A, n_s, retry_infeasible=doubt
-            )
+            stacked, blocks = (e_A + i_A + s_A, e_b + i_b + s_b), (e_A, i_A, n_s)
+            solved = clarabel_solve(sub.P, sub.q, stacked, blocks, self._both_settings, self._deadline, doubt)
+            status, sol, spent, iters = solved
             solver_time += spent
             iterations += iters
-            if status not in (SolveStatus.OPTIMAL, SolveStatus.INACCURATE) and lin and not retried:
+            if status not in (SolveStatus.OPTIMAL, SolveStatus.INACCURATE, SolveStatus.TIMEOUT) and lin and not retried:
                 # the last plan may be a poor linearisation point (the train left it):
                 # solve once from scratch (no linearised rows), then re-linearise
                 retried = True
@@ -413,35 +433,6 @@ class ConvexFormulation(_Rows):
             if done:
                 break
         return status, sol, solver_time, iterations, (rho_hat, vbar_hat, fbar_hat, vnode_hat)
-
-    def _clarabel(
-        self,
-        P: sp.csc_matrix,
-        q: FloatArray,
-        rows: list[sp.csr_matrix],
-        rhs: list[FloatArray],
-        eq_A: list[sp.csr_matrix],
-        in_A: list[sp.csr_matrix],
-        n_soc: int,
-        retry_infeasible: bool = False,
-    ) -> tuple[SolveStatus, Any, float, int]:
-        """One Clarabel solve of the stacked rows (equalities, inequalities, then 3-row
-        cones); a numerical failure on the fast path (with ``retry_infeasible``, a verdict
-        of infeasibility too) is retried with Clarabel's defaults."""
-        A = sp.vstack(rows, format="csc")
-        b = np.concatenate(rhs)
-        n_eq = sum(a.shape[0] for a in eq_A)
-        n_in = sum(a.shape[0] for a in in_A)
-        cones = [clarabel.ZeroConeT(n_eq), clarabel.NonnegativeConeT(n_in)] + [clarabel.SecondOrderConeT(3)] * n_soc
-        sol = clarabel.DefaultSolver(P, q, A, b, cones, self._clarabel_settings).solve()
-        status = _status(sol.status)
-        spent, iters = float(sol.solve_time), int(sol.iterations)
-        if status is SolveStatus.FAILED or (retry_infeasible and status is SolveStatus.INFEASIBLE):
-            sol = clarabel.DefaultSolver(P, q, A, b, cones, self._robust_settings).solve()
-            status = _status(sol.status)
-            spent += float(sol.solve_time)
-            iters += int(sol.iterations)
-        return status, sol, spent, iters
 
     def _extract(
         self,
@@ -478,14 +469,3 @@ class ConvexFormulation(_Rows):
             honest = np.maximum(self._m * (gam * vbar - (self._ca - grades) * slack), -self._bmax * self._m)
             force = np.where(open_, np.minimum(honest, force), force)
         return Plan(s_nodes, t_nodes, np.maximum(v, 0.0), force, float(x[0]), node_force_n), gap
-
-
-def _status(st: object) -> SolveStatus:
-    name = str(st)
-    if name.endswith("AlmostSolved"):
-        return SolveStatus.INACCURATE
-    if name.endswith("Solved"):
-        return SolveStatus.OPTIMAL
-    if "Infeasible" in name:
-        return SolveStatus.INFEASIBLE
-    return SolveStatus.FAILED

@@ -4,14 +4,17 @@ parameters are named (:class:`Solver`); nothing outside this module indexes them
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import math
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
 from typing import Any
 
 import casadi as ca
 import numpy as np
 
 from railmpc.delays import ChannelName
-from railmpc.formulations.base import PASSING_SPEED_WEIGHT, PASSING_TIME_WEIGHT
+from railmpc.formulations.base import PASSING_SPEED_WEIGHT, PASSING_TIME_WEIGHT, SolveStatus
 from railmpc.formulations.nonconvex.model import NlpModel
 from railmpc.formulations.nonconvex.settings import FloatArray
 
@@ -25,6 +28,51 @@ DUAL_WARM_START_OPTIONS: dict[str, Any] = {
     "ipopt.warm_start_mult_bound_push": 1e-6,
     "ipopt.warm_start_slack_bound_push": 1e-6,
 }
+
+
+class WallStop(ca.Callback):
+    """IPOPT's iteration callback that stops the solve once the wall clock passes ``at``
+    (a ``time.perf_counter`` reading; infinite: never). IPOPT calls it after every
+    iteration, the restoration phase's too, so a solve stops within one iteration of its
+    deadline; the deadline is set per solve, unlike IPOPT's ``max_wall_time``."""
+
+    def __init__(self, nx: int, ng: int, n_p: int) -> None:
+        ca.Callback.__init__(self)
+        self._sizes = {"x": nx, "lam_x": nx, "g": ng, "lam_g": ng, "lam_p": n_p, "f": 1}
+        self.at = math.inf
+        self.construct("wall_stop", {})
+
+    def get_n_in(self) -> int:
+        return int(ca.nlpsol_n_out())
+
+    def get_n_out(self) -> int:
+        return 1
+
+    def get_name_in(self, i: int) -> str:
+        return str(ca.nlpsol_out(i))
+
+    def get_name_out(self, i: int) -> str:
+        return "stop"
+
+    def get_sparsity_in(self, i: int) -> ca.Sparsity:
+        return ca.Sparsity.dense(self._sizes[ca.nlpsol_out(i)], 1)
+
+    def eval(self, arg: Sequence[ca.DM]) -> list[float]:
+        return [1.0 if time.perf_counter() > self.at else 0.0]
+
+
+def ipopt_status(return_status: str) -> tuple[SolveStatus, bool]:
+    """The re-solve status of IPOPT's ``return_status``, and whether a time limit (the
+    deadline's callback or IPOPT's own) stopped it."""
+    if return_status == "Solve_Succeeded":
+        return SolveStatus.OPTIMAL, False
+    if return_status == "Solved_To_Acceptable_Level":
+        return SolveStatus.INACCURATE, False
+    if "Infeasible" in return_status:
+        return SolveStatus.INFEASIBLE, False
+    if return_status == "User_Requested_Stop":  # stopped at its deadline (WallStop)
+        return SolveStatus.TIMEOUT, True
+    return SolveStatus.FAILED, return_status in ("Maximum_WallTime_Exceeded", "Maximum_CpuTime_Exceeded")
 
 
 def named_layout(sizes: dict[str, int]) -> tuple[dict[str, slice], int]:
@@ -51,6 +99,8 @@ class Solver:
     ng: int
     lbg: FloatArray
     ubg: FloatArray
+    # stops a solve at its deadline (``wall_stop.at``, set per solve)
+    wall_stop: WallStop = field(repr=False)
     # the multipliers of its last solution (lam_x, lam_g): a dual warm start for the next
     duals: tuple[Any, Any] | None = None
 
@@ -385,6 +435,8 @@ class _Nlp:
         st = self.st
         g = ca.vertcat(*self.eq, *self.ineq)
         nlp = {"x": self.x, "p": self.p, "f": self.objective(), "g": g}
+        n_eq, n_in = len(self.eq), len(self.ineq)
+        stop = WallStop(self.nx, n_eq + n_in, int(self.p.numel()))
         opts: dict[str, Any] = {
             "ipopt.print_level": 0,
             "print_time": False,
@@ -396,13 +448,14 @@ class _Nlp:
             "ipopt.mu_strategy": "adaptive",
             "ipopt.linear_solver": "mumps",
             "ipopt.warm_start_init_point": "no",
+            "iteration_callback": stop,
         }
         if st.dual_warm_start:  # start from the last multipliers, close to the central path
             opts.update(DUAL_WARM_START_OPTIONS)
         opts.update(dict(st.solver_options))
         solver = ca.nlpsol(f"train_nlp_{self.n_tau}_{self.n_pass}", "ipopt", nlp, opts)
-        n_eq, n_in = len(self.eq), len(self.ineq)
         lbg = np.concatenate((np.zeros(n_eq), np.full(n_in, -np.inf)))
         return Solver(
-            self.n_tau, self.n_pass, solver, self.layout, self.params, self.nx, n_eq + n_in, lbg, np.zeros(n_eq + n_in)
-        )
+            self.n_tau, self.n_pass, solver, self.layout, self.params, self.nx, n_eq + n_in, lbg, np.zeros(n_eq + n_in),
+            stop,
+        )  # fmt: skip

@@ -33,7 +33,7 @@ import numpy as np
 
 from railmpc.delays import ChannelName
 from railmpc.formulations.base import PassingPoint, PlanRequest, SolveResult, SolveStatus, TimePlan
-from railmpc.formulations.nonconvex.build import Solver, build_nlp
+from railmpc.formulations.nonconvex.build import Solver, build_nlp, ipopt_status
 from railmpc.formulations.nonconvex.knots import tau_knots
 from railmpc.formulations.nonconvex.model import NlpModel
 from railmpc.formulations.nonconvex.settings import SIZE_TIERS, EnergyAt, FloatArray, NonconvexSettings
@@ -102,12 +102,23 @@ class NonconvexFormulation:
     def prepare(self, n_needed: int, n_pass: int = 0) -> Solver:
         """The NLP for at least ``n_needed`` tau intervals and ``n_pass`` passing points
         (built on first use, per size tier)."""
-        tier = next((t for t in SIZE_TIERS if t >= n_needed), n_needed)
+        tier = _tier(n_needed)
         if (tier, n_pass) not in self._solvers:
             self._solvers[tier, n_pass] = build_nlp(
                 self._nm, self.n_cc, self.period_s, self.free_channel, self._m, tier, n_pass
             )
         return self._solvers[tier, n_pass]
+
+    def prepare_run(self, request: PlanRequest) -> None:
+        """Build the NLP of every size the re-solves from ``request`` to the stop can meet
+        (every size tier from the floor to the request's, for each number of passing points
+        still ahead), so that no re-solve builds one against its deadline."""
+        n_all = len(self.settings.passing)
+        top = max(request.intervals_ahead, self.min_tau_intervals, 2, 3 * (n_all + 1))
+        for n_pass in range(n_all + 1):
+            low = _tier(max(self.min_tau_intervals, 2, 3 * (n_pass + 1)))
+            for tier in sorted({t for t in SIZE_TIERS if low <= t <= _tier(top)} | {low}):
+                self.prepare(tier, n_pass)
 
     @property
     def _mu(self) -> float | None:
@@ -125,7 +136,7 @@ class NonconvexFormulation:
         last = r.last_command
         last_free = last.traction_n if self.free_channel is ChannelName.TRACTION else last.braking_n
         start = (r.traction_applied_n, r.braking_applied_n)
-        return self._solve(r.t_s, r.s_m, r.v_mps, n_tau, fixed, last_free, start)
+        return self._solve(r.t_s, r.s_m, r.v_mps, n_tau, fixed, last_free, start, r.deadline_s)
 
     def _committed(self, request: PlanRequest) -> FloatArray:
         """The slower channel's commands acting over the time region (each period's value
@@ -154,10 +165,12 @@ class NonconvexFormulation:
         fixed: FloatArray,
         last_free: float,
         start_applied: tuple[float, float],
+        deadline_s: float | None = None,
     ) -> SolveResult:
         """Plan from (t0 [s], s0 [m], v0 [m/s]) over ``n_tau`` tau intervals; ``fixed``: the
         slower channel's commands over the time region [N]; ``last_free``: the free
-        channel's last command [N]; ``start_applied``: the actuator outputs at t0 [N]."""
+        channel's last command [N]; ``start_applied``: the actuator outputs at t0 [N];
+        ``deadline_s``: the wall time it may take from now [s] (None: no limit)."""
         wall0 = time.perf_counter()
         k = 1.0 / self._m  # forces per kilogram of inertia inside the NLP
         fixed = np.asarray(fixed, dtype=float) * k
@@ -198,24 +211,18 @@ class NonconvexFormulation:
         )
         lbx, ubx, x0 = self._bounds_and_guess(sol, t0, s0, v0, fixed, dtau, ahead, phase)
         duals = {"lam_x0": sol.duals[0], "lam_g0": sol.duals[1]} if sol.duals is not None else {}
+        sol.wall_stop.at = math.inf if deadline_s is None else wall0 + deadline_s
         try:
             res = sol.solver(x0=x0, p=p, lbx=lbx, ubx=ubx, lbg=sol.lbg, ubg=sol.ubg, **duals)
         except RuntimeError:  # IPOPT refused the problem (e.g. an evaluation error)
             wall = time.perf_counter() - wall0
             return SolveResult(SolveStatus.FAILED, None, wall, wall, 0, math.nan)
+        finally:
+            sol.wall_stop.at = math.inf
         stats = sol.solver.stats()
         wall = time.perf_counter() - wall0
-        rs = stats.get("return_status", "")
         iters = int(stats.get("iter_count", 0))
-        if rs in ("Solve_Succeeded",):
-            status = SolveStatus.OPTIMAL
-        elif rs in ("Solved_To_Acceptable_Level",):
-            status = SolveStatus.INACCURATE
-        elif "Infeasible" in rs:
-            status = SolveStatus.INFEASIBLE
-        else:
-            status = SolveStatus.FAILED
-        budget = rs in ("Maximum_WallTime_Exceeded", "Maximum_CpuTime_Exceeded")
+        status, budget = ipopt_status(stats.get("return_status", ""))
         if status not in (SolveStatus.OPTIMAL, SolveStatus.INACCURATE):
             return SolveResult(status, None, wall, wall, iters, math.nan, budget_exceeded=budget)
         if self.settings.dual_warm_start:
@@ -458,30 +465,6 @@ def _guess_shares(
     return lam / lam.sum()
 
 
-@dataclass
-class ByBrakingMode:
-    """Mode-dependent delays: the problem whose time region is the braking delay of the
-    mode the train is in, chosen at each re-solve (braking from traction takes longer than
-    braking from coasting)."""
-
-    from_coasting: NonconvexFormulation
-    from_traction: NonconvexFormulation
-
-    @property
-    def model(self) -> Train:
-        return self.from_coasting.model
-
-    @property
-    def first_order_hold(self) -> bool:
-        return self.from_coasting.first_order_hold
-
-    def chosen(self, request: PlanRequest) -> NonconvexFormulation:
-        long = request.braking_delay_s > self.from_coasting.model.braking_delay_s + 1e-9
-        return self.from_traction if long else self.from_coasting
-
-    def solve(self, request: PlanRequest) -> SolveResult:
-        return self.chosen(request).solve(request)
-
-    def set_mass(self, mass_kg: float) -> None:
-        self.from_coasting.set_mass(mass_kg)
-        self.from_traction.set_mass(mass_kg)
+def _tier(n_needed: int) -> int:
+    """The size tier a problem of ``n_needed`` tau intervals is built at."""
+    return next((t for t in SIZE_TIERS if t >= n_needed), n_needed)

@@ -1,0 +1,150 @@
+"""The real-time mode on every compensating and equalising built-in: stops, arrival,
+limits, deadline misses and re-solve times, several runs in parallel.
+
+    python benchmarks/realtime_loop.py [--jobs 2] [--budget S | --periods L] [--only PATTERN] [--json]
+
+Each built-in whose controller compensates or equalises the delays (the thesis's rows and
+the shipped lines and journeys) runs with ``simulation.compute_latency = "measured"``:
+every re-plan after the departure plan acts ``L`` control periods after its start and is
+abandoned if its wall time passes ``L T_S``. ``--budget`` sets ``controller.solve_budget_s``
+(L is it rounded up to whole periods), ``--periods`` sets L itself; without either, each
+built-in keeps its own. ``--jobs`` runs that many built-ins side by side, as the issue's
+"two runs in parallel on the 2 cores" asks. A row meets the targets when every stop is
+within 0.3 m, no arrival is more than 0.5 s past its window, no speed limit is passed and
+traction and braking are never applied together. The re-solve times leave out the
+departure plans (computed at rest before departure, with no deadline).
+"""
+
+from __future__ import annotations
+
+import argparse
+import fnmatch
+import json
+import sys
+import time
+from multiprocessing import Pool
+from typing import Any
+
+import numpy as np
+
+STOP_TOL_M = 0.3
+LATE_TOL_S = 0.5
+
+
+def _names(only: str) -> list[str]:
+    from railmpc import load_scenario
+    from railmpc.scenario.builtins import BUILTINS
+
+    out = []
+    for name in BUILTINS:
+        if not fnmatch.fnmatch(name, only):
+            continue
+        if load_scenario(name).controller.delay_mode in ("compensate", "equalize"):
+            out.append(name)
+    return out
+
+
+def _row(job: tuple[str, float | None, int | None]) -> dict[str, Any]:
+    from railmpc import load_scenario, run
+    from railmpc.journey import run_journey
+
+    name, budget_s, periods = job
+    spec = load_scenario(name)
+    ctl: dict[str, Any] = {}
+    if budget_s is not None:
+        ctl["solve_budget_s"] = budget_s
+    if periods is not None:
+        ctl["compute_periods"] = periods
+    spec = spec.model_copy(
+        update={
+            "controller": spec.controller.model_copy(update=ctl),
+            "simulation": spec.simulation.model_copy(update={"compute_latency": "measured"}),
+        }
+    )
+    t0 = time.perf_counter()
+    if spec.schedule.is_journey:
+        runs = [s.result for s in run_journey(spec).sections]
+    else:
+        runs = [run(spec)]
+    wall = time.perf_counter() - t0
+    metrics = [r.metrics for r in runs]
+    times = [rec.solve_time_s for r in runs for rec in r.log.solves if np.isfinite(rec.deadline_s)]
+    deadline = max((rec.deadline_s for r in runs for rec in r.log.solves if np.isfinite(rec.deadline_s)), default=0)
+    worst = max((m.stop_error_m for m in metrics), key=abs)
+    out = {
+        "name": name,
+        "formulation": spec.controller.formulation,
+        "delay_mode": spec.controller.delay_mode,
+        "sections": len(runs),
+        "arrived": all(m.status == "arrived" for m in metrics),
+        "worst_stop_error_m": worst,
+        "max_lateness_s": max(m.lateness_s for m in metrics),
+        "max_overspeed_mps": max(m.max_overspeed_mps for m in metrics),
+        "both_applied_s": sum(m.both_applied_s for m in metrics),
+        "deadline_s": deadline,
+        "deadline_misses": sum(m.deadline_misses for m in metrics),
+        "max_overrun_s": max(m.max_overrun_s for m in metrics),
+        "re_solves": len(times),
+        "solve_times_s": times,
+        "wall_s": wall,
+    }
+    out["meets_targets"] = bool(
+        out["arrived"]
+        and abs(worst) <= STOP_TOL_M
+        and out["max_lateness_s"] <= LATE_TOL_S
+        and out["max_overspeed_mps"] <= 0.0
+        and out["both_applied_s"] == 0.0
+    )
+    return out
+
+
+def _ms(x: list[float], q: float) -> float:
+    return float(np.percentile(x, q) * 1e3) if x else float("nan")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--jobs", type=int, default=2, help="built-ins run side by side (default 2)")
+    group = ap.add_mutually_exclusive_group()
+    group.add_argument("--budget", type=float, default=None, help="controller.solve_budget_s for every row [s]")
+    group.add_argument("--periods", type=int, default=None, help="controller.compute_periods for every row")
+    ap.add_argument("--only", default="*", help="built-ins matching this pattern")
+    ap.add_argument("--json", action="store_true", help="print the rows as JSON")
+    args = ap.parse_args()
+    names = _names(args.only)
+    if not names:
+        print(f"no compensating or equalising built-in matches {args.only!r}", file=sys.stderr)
+        sys.exit(2)
+    rows: dict[str, dict[str, Any]] = {}
+    with Pool(args.jobs) as pool:
+        jobs = [(n, args.budget, args.periods) for n in names]
+        for i, row in enumerate(pool.imap_unordered(_row, jobs), 1):
+            rows[row["name"]] = row
+            print(f"[{i}/{len(names)}] {row['name']} in {row['wall_s']:.0f} s", file=sys.stderr, flush=True)
+    ordered = [rows[n] for n in names]
+    if args.json:
+        print(json.dumps(ordered, indent=1))
+        return
+    print("| built-in | deadline [ms] | worst stop [m] | late [s] | targets | misses | max over [ms] "
+          "| re-solves | median [ms] | p99 [ms] | max [ms] |")  # fmt: skip
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    for r in ordered:
+        t = r["solve_times_s"]
+        print(
+            f"| `{r['name']}` | {r['deadline_s'] * 1e3:.0f} | {r['worst_stop_error_m']:+.3f} | "
+            f"{max(r['max_lateness_s'], 0.0):.2f} | {'met' if r['meets_targets'] else '**missed**'} | "
+            f"{r['deadline_misses']} | {r['max_overrun_s'] * 1e3:.0f} | {r['re_solves']} | {_ms(t, 50):.1f} | "
+            f"{_ms(t, 99):.1f} | {_ms(t, 100):.0f} |"
+        )
+    for form in ("nonconvex", "convex"):
+        t = [x for r in ordered if r["formulation"] == form for x in r["solve_times_s"]]
+        if t:
+            print(f"\n{form}: {len(t)} re-solves, median {_ms(t, 50):.1f} ms, p99 {_ms(t, 99):.1f} ms, "
+                  f"max {_ms(t, 100):.0f} ms")  # fmt: skip
+    met = sum(r["meets_targets"] for r in ordered)
+    misses = sum(r["deadline_misses"] for r in ordered)
+    print(f"\n{met} of {len(ordered)} rows meet their targets; {misses} deadline misses in all")
+
+
+if __name__ == "__main__":
+    main()
