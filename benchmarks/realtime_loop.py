@@ -1,18 +1,24 @@
 """The real-time mode on every compensating and equalising built-in: stops, arrival,
 limits, deadline misses and re-solve times, several runs in parallel.
 
-    python benchmarks/realtime_loop.py [--jobs 2] [--budget S | --periods L] [--only PATTERN] [--json]
+    python benchmarks/realtime_loop.py [--jobs 2] [--budget S | --periods L] [--only PATTERN] [--hogs N] [--json]
+    python benchmarks/realtime_loop.py --table ROWS.json
 
 Each built-in whose controller compensates or equalises the delays (the thesis's rows and
 the shipped lines and journeys) runs with ``simulation.compute_latency = "measured"``:
 every re-plan after the departure plan acts ``L`` control periods after its start and is
 abandoned if its wall time passes ``L T_S``. ``--budget`` sets ``controller.solve_budget_s``
 (L is it rounded up to whole periods), ``--periods`` sets L itself; without either, each
-built-in keeps its own. ``--jobs`` runs that many built-ins side by side, as the issue's
-"two runs in parallel on the 2 cores" asks. A row meets the targets when every stop is
-within 0.3 m, no arrival is more than 0.5 s past its window, no speed limit is passed and
-traction and braking are never applied together. The re-solve times leave out the
-departure plans (computed at rest before departure, with no deadline).
+built-in keeps its own. ``--jobs`` runs that many built-ins side by side (two: both cores
+busy); ``--hogs`` adds CPU-bound processes beside them. A row meets the targets it has
+without the real-time mode (those of ``railmpc reproduce`` for the thesis's rows): it
+arrives, passes no speed limit and never applies traction and braking together; a
+noise-free row also
+stops within 0.3 m and arrives at most 0.5 s past its window; a ``-kalman`` row (one
+seed) stops within 1 m, at most 1 s late; the rows planned from the raw noisy
+measurement, and the mode-dependent-delay baseline that assumes one braking delay, have
+no stop figure. The re-solve times leave out the departure plans (computed at rest before
+departure, with no deadline).
 """
 
 from __future__ import annotations
@@ -20,15 +26,20 @@ from __future__ import annotations
 import argparse
 import fnmatch
 import json
+import subprocess
 import sys
 import time
 from multiprocessing import Pool
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 STOP_TOL_M = 0.3
 LATE_TOL_S = 0.5
+KALMAN_STOP_M = 1.0  # one seed of a -kalman row (railmpc reproduce's figure)
+KALMAN_LATE_S = 1.0
+BASELINES = {"short-2km-mode-delays-constant"}  # assumes one braking delay: shows what that costs
 
 
 def _names(only: str) -> list[str]:
@@ -88,13 +99,19 @@ def _row(job: tuple[str, float | None, int | None]) -> dict[str, Any]:
         "solve_times_s": times,
         "wall_s": wall,
     }
-    out["meets_targets"] = bool(
-        out["arrived"]
-        and abs(worst) <= STOP_TOL_M
-        and out["max_lateness_s"] <= LATE_TOL_S
-        and out["max_overspeed_mps"] <= 0.0
-        and out["both_applied_s"] == 0.0
-    )
+    sim = spec.simulation
+    noisy = sim.sensor_position_var_m2 > 0 or sim.sensor_speed_var_m2ps2 > 0 or sim.process_accel_bound_mps2 > 0
+    safe = out["arrived"] and out["max_overspeed_mps"] <= 0.0 and out["both_applied_s"] == 0.0
+    if spec.controller.estimator == "kalman":
+        out["stop_figure"] = f"within {KALMAN_STOP_M} m, {KALMAN_LATE_S} s late"
+        on_mark = abs(worst) <= KALMAN_STOP_M and out["max_lateness_s"] <= KALMAN_LATE_S
+    elif noisy or name in BASELINES:
+        out["stop_figure"] = "none"
+        on_mark = True
+    else:
+        out["stop_figure"] = f"within {STOP_TOL_M} m, {LATE_TOL_S} s late"
+        on_mark = abs(worst) <= STOP_TOL_M and out["max_lateness_s"] <= LATE_TOL_S
+    out["meets_targets"] = bool(safe and on_mark)
     return out
 
 
@@ -109,30 +126,47 @@ def main() -> None:
     group.add_argument("--budget", type=float, default=None, help="controller.solve_budget_s for every row [s]")
     group.add_argument("--periods", type=int, default=None, help="controller.compute_periods for every row")
     ap.add_argument("--only", default="*", help="built-ins matching this pattern")
+    ap.add_argument("--hogs", type=int, default=0, help="CPU-bound processes run beside them (load)")
     ap.add_argument("--json", action="store_true", help="print the rows as JSON")
+    ap.add_argument("--table", type=Path, default=None, help="print the table of rows saved with --json, run none")
     args = ap.parse_args()
+    if args.table is not None:
+        table(json.loads(args.table.read_text()))
+        return
     names = _names(args.only)
     if not names:
         print(f"no compensating or equalising built-in matches {args.only!r}", file=sys.stderr)
         sys.exit(2)
     rows: dict[str, dict[str, Any]] = {}
-    with Pool(args.jobs) as pool:
-        jobs = [(n, args.budget, args.periods) for n in names]
-        for i, row in enumerate(pool.imap_unordered(_row, jobs), 1):
-            rows[row["name"]] = row
-            print(f"[{i}/{len(names)}] {row['name']} in {row['wall_s']:.0f} s", file=sys.stderr, flush=True)
+    hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(args.hogs)]
+    try:
+        with Pool(args.jobs) as pool:
+            jobs = [(n, args.budget, args.periods) for n in names]
+            for i, row in enumerate(pool.imap_unordered(_row, jobs), 1):
+                rows[row["name"]] = row
+                print(f"[{i}/{len(names)}] {row['name']} in {row['wall_s']:.0f} s", file=sys.stderr, flush=True)
+    finally:
+        for h in hogs:
+            h.kill()
+            h.wait()
     ordered = [rows[n] for n in names]
     if args.json:
         print(json.dumps(ordered, indent=1))
         return
-    print("| built-in | deadline [ms] | worst stop [m] | late [s] | targets | misses | max over [ms] "
+    table(ordered)
+
+
+def table(ordered: list[dict[str, Any]]) -> None:
+    """The rows as a Markdown table, with the re-solve times per formulation."""
+    print("| built-in | deadline [ms] | worst stop [m] | late [s] | stop figure | targets | misses | max over [ms] "
           "| re-solves | median [ms] | p99 [ms] | max [ms] |")  # fmt: skip
-    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in ordered:
         t = r["solve_times_s"]
+        verdict = "met" if r["meets_targets"] else "**missed**"
         print(
             f"| `{r['name']}` | {r['deadline_s'] * 1e3:.0f} | {r['worst_stop_error_m']:+.3f} | "
-            f"{max(r['max_lateness_s'], 0.0):.2f} | {'met' if r['meets_targets'] else '**missed**'} | "
+            f"{max(r['max_lateness_s'], 0.0):.2f} | {r['stop_figure']} | {verdict} | "
             f"{r['deadline_misses']} | {r['max_overrun_s'] * 1e3:.0f} | {r['re_solves']} | {_ms(t, 50):.1f} | "
             f"{_ms(t, 99):.1f} | {_ms(t, 100):.0f} |"
         )

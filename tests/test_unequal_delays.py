@@ -180,3 +180,28 @@ def test_ignoring_unequal_delays_overshoots() -> None:
     aware = run(load_scenario("thesis-tp2-min-time-short")).metrics
     assert abs(aware.stop_error_m) <= 0.3
     assert blind.stop_error_m >= 10.0, f"ignore stopped at {blind.stop_error_m:+.2f} m"
+
+
+def test_braking_does_not_wait_for_a_traction_tail_and_never_overlaps_it() -> None:
+    """An interior-point plan ends its traction with a tail far below the rate limit (here
+    1.6e-3 N over 0.5 s, the 1.25 N train of TP2) while braking starts: the reader starts
+    braking when the plan does (waiting for the tail to end started it 0.5 s late and
+    overshot a min-time stop by 5 m), and cuts the tail, so that no period has traction
+    acting, or ramping off, while braking acts."""
+    T, d_trk, d_brk, mu = 0.07, 1.4, 2.8, 0.2
+    plan = TimePlan(
+        knots_t=np.array([0.0, 9.5, 10.0, 10.5, 20.0]),
+        traction_n=np.array([0.1, 0.1, 1.6e-3, 0.0, 0.0]),
+        braking_n=np.array([0.0, 0.0, 0.0, 0.1, 1.25]),
+        t_nodes=np.array([0.0, 20.0]),
+        s_m=np.array([0.0, 100.0]),
+        v_mps=np.array([10.0, 0.0]),
+    )
+    reader = ChannelReader(T, 1.25, mu, first_order_hold=True)
+    cmds = [reader.command(plan, k * T, d_trk, d_brk) for k in range(200)]
+    lag = round((d_brk - d_trk) / T)  # braking issued at k acts with traction issued at k + lag
+    first_brake = next(k for k, c in enumerate(cmds) if c.braking_n > 0.0)
+    assert first_brake * T + d_brk + T == pytest.approx(10.0 + T, abs=T + 1e-9)  # when the plan brakes
+    for k in range(len(cmds) - lag):
+        if cmds[k].braking_n > 0.0:
+            assert cmds[k + lag].traction_n == 0.0 and cmds[k + lag - 1].traction_n == 0.0, k

@@ -18,6 +18,7 @@ from railmpc.formulations.base import Plan, TimePlan
 from railmpc.plant import Command
 
 TRACTION, BRAKING = ChannelName.TRACTION, ChannelName.BRAKING
+OFF_SHARE_OF_RAMP = 0.5  # a plan's force under this share of one period's ramp counts as off
 
 
 class PlanReader(Protocol):
@@ -91,19 +92,26 @@ class ChannelReader:
         trk = plan.sample(t + d_trk + lead, TRACTION)
         brk = plan.sample(t + d_brk + lead, BRAKING)
         if self.first_order_hold:
+            mu = self.rate_limit or math.inf
+            # a force the actuator sheds in a fraction of a period counts as off: an
+            # interior-point plan's channel tails off over a tau interval at a fraction of
+            # the rate limit (1.6e-3 N against 1.25 N), and braking waiting for such a tail
+            # to end started 0.5 s late and overshot a min-time stop by 5 m
+            off = OFF_SHARE_OF_RAMP * mu * T
             # on the plan's final traction ramp-down (traction would be off within the time
             # the ramp takes), traction runs one period early (see IntervalReader): braking
             # can then start when the plan starts it without the two ramps overlapping in
             # that period (without it the min-time runs had both on together for 0.05-0.07 s)
-            t_a, mu = t + d_trk + T, self.rate_limit or math.inf
-            if trk > 0.0 and plan.sample(t_a + trk / mu + 2 * T, TRACTION) <= 0.0:
+            t_a = t + d_trk + T
+            if trk > 0.0 and plan.sample(t_a + trk / mu + 2 * T, TRACTION) <= off:
                 trk = min(trk, plan.sample(t_a + T, TRACTION))
+                trk = 0.0 if trk <= off else trk
             # a rate-limited actuator ramps over the period its command acts in: start a
             # channel only once the other is off at the start of that period, so the two
             # ramps never overlap where the plan's force crosses zero
             t_b = t + d_brk
             trk_then = min(plan.sample(t_b, TRACTION), plan.sample(t_b + T, TRACTION))
-            if brk > 0.0 and trk_then > 0.0:
+            if brk > 0.0 and trk_then > off:
                 brk = 0.0
             if trk > 0.0 and plan.sample(t + d_trk, BRAKING) > 0.0:
                 trk = 0.0
