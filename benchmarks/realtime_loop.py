@@ -14,8 +14,8 @@ busy); ``--hogs`` adds CPU-bound processes beside them. A row meets the targets 
 without the real-time mode (those of ``railmpc reproduce`` for the thesis's rows): it
 arrives, passes no speed limit and never applies traction and braking together; a
 noise-free row also
-stops within 0.3 m and arrives at most 0.5 s past its window; a ``-kalman`` row (one
-seed) stops within 1 m, at most 1 s late; the rows planned from the raw noisy
+stops within 0.3 m and arrives at most 0.5 s past its window; a noisy row planned from a
+Kalman filter's estimate (one seed) stops within 1 m, at most 1 s late; the rows planned from the raw noisy
 measurement, and the mode-dependent-delay baseline that assumes one braking delay, have
 no stop figure. The re-solve times leave out the departure plans (computed at rest before
 departure, with no deadline).
@@ -102,12 +102,12 @@ def _row(job: tuple[str, float | None, int | None]) -> dict[str, Any]:
     sim = spec.simulation
     noisy = sim.sensor_position_var_m2 > 0 or sim.sensor_speed_var_m2ps2 > 0 or sim.process_accel_bound_mps2 > 0
     safe = out["arrived"] and out["max_overspeed_mps"] <= 0.0 and out["both_applied_s"] == 0.0
-    if spec.controller.estimator == "kalman":
-        out["stop_figure"] = f"within {KALMAN_STOP_M} m, {KALMAN_LATE_S} s late"
-        on_mark = abs(worst) <= KALMAN_STOP_M and out["max_lateness_s"] <= KALMAN_LATE_S
-    elif noisy or name in BASELINES:
+    if (noisy and spec.controller.estimator != "kalman") or name in BASELINES:
         out["stop_figure"] = "none"
         on_mark = True
+    elif noisy:
+        out["stop_figure"] = f"within {KALMAN_STOP_M} m, {KALMAN_LATE_S} s late"
+        on_mark = abs(worst) <= KALMAN_STOP_M and out["max_lateness_s"] <= KALMAN_LATE_S
     else:
         out["stop_figure"] = f"within {STOP_TOL_M} m, {LATE_TOL_S} s late"
         on_mark = abs(worst) <= STOP_TOL_M and out["max_lateness_s"] <= LATE_TOL_S

@@ -84,7 +84,9 @@ def test_injected_faults_keep_the_last_plan_and_the_trip_whole(formulation: str,
     injected = [r for r in log.solves if r.injected]
     assert m.injected_faults == len(injected) > 0
     assert {r.status.value for r in injected} == {"failed", "timeout"}
-    assert m.solve_time_max_s < 2.0  # a time-out's 2 s budget is not a computation
+    # an injected time-out records the budget, which is not a computation: left out
+    real = [r.solve_time_s for r in log.solves if not r.injected and r.status.value != "nothing_to_plan"]
+    assert m.solve_time_max_s == max(real)
 
 
 def test_lost_readings_are_bridged_never_passed_on() -> None:

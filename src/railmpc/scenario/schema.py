@@ -45,7 +45,7 @@ class ControllerSpec(Strict):
     w_t: NonNegative = Field(1.0, description="nonconvex: weight on the arrival time (thesis w_t)")
     w_dctrl: NonNegative = Field(0.0, description="nonconvex: weight on sum |dF/dt| (thesis w_dctrl)")
     solve_budget_s: Positive = Field(
-        2.0,
+        1.0,
         description="the re-solve's deadline [s]: the computing latency charged with simulation.compute_latency = "
         '"budget" or "measured" (unless compute_periods), and with "measured" its wall-clock limit',
     )
