@@ -32,9 +32,10 @@ DUAL_WARM_START_OPTIONS: dict[str, Any] = {
 
 class WallStop(ca.Callback):
     """IPOPT's iteration callback that stops the solve once the wall clock passes ``at``
-    (a ``time.perf_counter`` reading; infinite: never). IPOPT calls it after every
-    iteration, the restoration phase's too, so a solve stops within one iteration of its
-    deadline; the deadline is set per solve, unlike IPOPT's ``max_wall_time``."""
+    (a ``time.perf_counter`` reading; infinite: never); the deadline is set per solve,
+    unlike IPOPT's ``max_wall_time``. It is called between iterations, so an iteration in
+    progress runs to its end: a solve stops one iteration after its deadline at most, and
+    under heavy load one iteration has taken seconds (docs/benchmarks.md)."""
 
     def __init__(self, nx: int, ng: int, n_p: int) -> None:
         ca.Callback.__init__(self)
