@@ -60,6 +60,7 @@ from railmpc.formulations.convex.settings import (
 from railmpc.formulations.convex.template import FloatArray
 
 _Hats = tuple[FloatArray, FloatArray, FloatArray, FloatArray]  # rho, v_bar, f_bar per interval; v per node
+_Iterated = tuple[SolveStatus, Any, float, int, _Hats]  # status, solution, solver time, iterations, hats
 
 
 @dataclass
@@ -103,40 +104,35 @@ class ConvexFormulation(_Rows):
         at that speed: the train exerts no more, whatever its channel is at)."""
         r = request
         trk = min(r.traction_applied_n, float(self.model.traction.max_force(np.array([r.v_mps]))[0]))
-        self._until = math.inf if r.deadline_s is None else time.perf_counter() + r.deadline_s
-        try:
-            return self._solve(r.t_s, r.s_m, r.v_mps, trk - r.braking_applied_n)
-        finally:
-            self._until = math.inf
+        until = math.inf if r.deadline_s is None else time.perf_counter() + r.deadline_s
+        return self._solve(
+            r.t_s, r.s_m, r.v_mps, trk - r.braking_applied_n, Deadline(until, self.settings.time_limit_s)
+        )
 
     @property
     def _both_settings(self) -> tuple[clarabel.DefaultSettings, clarabel.DefaultSettings]:
         """Clarabel's fast settings and the robust ones for a retry."""
         return self._clarabel_settings, self._robust_settings
 
-    @property
-    def _deadline(self) -> Deadline:
-        """The running re-solve's deadline."""
-        return Deadline(self._until, self.settings.time_limit_s)
-
     def prepare_run(self, request: PlanRequest) -> None:
         """Nothing to build: the template is built with the formulation."""
 
-    def _solve(self, t0: float, s0: float, v0: float, start_force_n: float) -> SolveResult:
+    def _solve(self, t0: float, s0: float, v0: float, start_force_n: float, deadline: Deadline) -> SolveResult:
         """Plan from the (predicted) state (t0 [s], s0 [m], v0 [m/s]) to the stop.
 
         ``start_force_n`` is the signed force the actuators apply at ``t0`` (traction > 0);
         it matters only with a rate limit (:meth:`_foh_rows`). Rate limits and secant rows
         (:meth:`_secant_rows`) are linearised at the previous plan; a first plan, or one
         whose inverse speeds moved more than 5 % from the linearisation point, is solved
-        again from its own (at most ``rate_iterations`` solves).
+        again from its own (at most ``rate_iterations`` solves). No Clarabel solve starts
+        past ``deadline``, and each is given the time left.
         """
         wall0 = time.perf_counter()
         k0 = self._first_template_node(s0, v0)
         if k0 is None:
             return SolveResult(SolveStatus.NOTHING_TO_PLAN, None, time.perf_counter() - wall0, 0.0, 0, 0.0, np.nan)
         sub = self._sub_problem(t0, s0, v0, k0)
-        status, sol, solver_time, iterations, hats = self._iterate(sub, start_force_n)
+        status, sol, solver_time, iterations, hats = self._iterate(sub, start_force_n, deadline)
         wall = time.perf_counter() - wall0
         if status not in (SolveStatus.OPTIMAL, SolveStatus.INACCURATE):
             timeout = status is SolveStatus.TIMEOUT
@@ -354,7 +350,7 @@ class ConvexFormulation(_Rows):
         one = np.ones(brakes.size)
         return late * np.concatenate((np.where(brakes, 0.0, 1.0), one, BEYOND_LIMIT_WEIGHT * one))
 
-    def _iterate(self, sub: _SubProblem, start_force_n: float) -> tuple[SolveStatus, Any, float, int, _Hats]:
+    def _iterate(self, sub: _SubProblem, start_force_n: float, deadline: Deadline) -> _Iterated:
         """Solve, re-linearised at its own plan until consistent (sequential rows only):
         (status, Clarabel's solution, time in the solver, iterations, the plan's hats)."""
         s, cols, nx = self.settings, sub.cols, sub.cols.nx
@@ -401,7 +397,7 @@ class ConvexFormulation(_Rows):
             # or dual infeasible: a verdict of infeasibility is retried too
             doubt = bool(cols.nr and not cols.ng)
             stacked, blocks = (e_A + i_A + s_A, e_b + i_b + s_b), (e_A, i_A, n_s)
-            solved = clarabel_solve(sub.P, sub.q, stacked, blocks, self._both_settings, self._deadline, doubt)
+            solved = clarabel_solve(sub.P, sub.q, stacked, blocks, self._both_settings, deadline, doubt)
             status, sol, spent, iters = solved
             solver_time += spent
             iterations += iters

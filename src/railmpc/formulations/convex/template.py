@@ -5,7 +5,6 @@ ahead (:meth:`_Template._tail`) and builds fresh rows for its first interval onl
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, replace
 
 import clarabel
@@ -61,7 +60,6 @@ class _Template:
         self._vnode_hat = np.full(n_int + 1, np.nan)  # and node speeds (rate limits)
         self._stop_cone = True  # the energy cones (off only to compare with the bare form)
         self._stop_hat: tuple[float, float] | None = None  # last plan's (v, f) into the stop
-        self._until = math.inf  # the running re-solve's deadline (a time.perf_counter reading)
 
     def _assemble(self) -> None:
         """Everything that depends on the model's mass: the coefficients per unit of the
