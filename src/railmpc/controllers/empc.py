@@ -31,6 +31,7 @@ from railmpc.controllers.filters.safe_stop import SafeStopFilter
 from railmpc.controllers.final_approach import FinalApproach, left_plan
 from railmpc.controllers.latency import NO_LATENCY, ComputeLatency, LatencyMode
 from railmpc.controllers.readers import PlanReader
+from railmpc.controllers.worker import SolveWorker, forking_available
 from railmpc.delays import DelaySplit
 from railmpc.dynamics import KinematicState
 from railmpc.estimation import KalmanEstimator
@@ -68,7 +69,9 @@ class EmpcController:
         see ``IntervalReader``) instead of holding the train at once: the holding brake
         then comes when the train rests at the stop, not in its last moments of motion.
     latency: the computing latency a re-plan is charged and its deadline
-        (:mod:`railmpc.controllers.latency`); default none.
+        (:mod:`railmpc.controllers.latency`); default none. In the real-time mode the
+        re-solves run in a worker process, abandoned at their deadlines
+        (:mod:`railmpc.controllers.worker`).
     """
 
     def __init__(
@@ -89,7 +92,8 @@ class EmpcController:
         comfort_stop: bool = False,
         latency: ComputeLatency = NO_LATENCY,
     ) -> None:
-        self.formulation = formulation
+        real_time = latency.mode is LatencyMode.MEASURED and forking_available()
+        self.formulation: Formulation = SolveWorker(formulation) if real_time else formulation
         self.comfort_stop = comfort_stop
         self.latency = latency
         # a re-plan still computing: (the time its plan takes over, its result, the speed
@@ -177,9 +181,11 @@ class EmpcController:
 
     def close(self) -> None:
         """The run is over: a train left short of the stop with no creep to take it there
-        is an event."""
+        is an event; the worker process, if any, is stopped."""
         if self.creep.failed and not self.creep.events.number(EventKind.CREEP_FAILED):
             self.creep.events.add(self._t_last, EventKind.CREEP_FAILED)
+        if isinstance(self.formulation, SolveWorker):
+            self.formulation.close()
 
     # --- each period
     def step(self, y: Measurement, history: CommandHistory) -> Command:

@@ -216,3 +216,12 @@ class Formulation(Protocol):
         """Before the departure plan ``request`` in the real-time mode: build whatever the
         run's re-solves would otherwise build against their deadlines."""
         ...
+
+    def warm_state(self) -> object:
+        """What the next re-solve starts from (the last plan's warm start), as a copy that
+        can cross to another process."""
+        ...
+
+    def restore_warm_state(self, state: object) -> None:
+        """Start the next re-solve from ``state`` (from :meth:`warm_state`)."""
+        ...

@@ -26,7 +26,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, cast
 
 import clarabel
 import numpy as np
@@ -116,6 +116,17 @@ class ConvexFormulation(_Rows):
 
     def prepare_run(self, request: PlanRequest) -> None:
         """Nothing to build: the template is built with the formulation."""
+
+    def warm_state(self) -> object:
+        """The last plan's linearisation point: its inverse speeds, mean speeds and forces,
+        node speeds and entry into the stop."""
+        hats = (self._rho_hat, self._vbar_hat, self._fbar_hat, self._vnode_hat)
+        return (*(a.copy() for a in hats), self._stop_hat)
+
+    def restore_warm_state(self, state: object) -> None:
+        hats = cast(tuple[FloatArray, FloatArray, FloatArray, FloatArray, tuple[float, float] | None], state)
+        rho, vbar, fbar, vnode, self._stop_hat = hats
+        self._rho_hat, self._vbar_hat, self._fbar_hat, self._vnode_hat = (np.array(a) for a in (rho, vbar, fbar, vnode))
 
     def _solve(self, t0: float, s0: float, v0: float, start_force_n: float, deadline: Deadline) -> SolveResult:
         """Plan from the (predicted) state (t0 [s], s0 [m], v0 [m/s]) to the stop.

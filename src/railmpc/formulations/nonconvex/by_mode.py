@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import cast
 
 from railmpc.formulations.base import PlanRequest, SolveResult
 from railmpc.formulations.nonconvex.formulation import NonconvexFormulation
@@ -40,3 +41,11 @@ class ByBrakingMode:
     def set_mass(self, mass_kg: float) -> None:
         self.from_coasting.set_mass(mass_kg)
         self.from_traction.set_mass(mass_kg)
+
+    def warm_state(self) -> object:
+        return (self.from_coasting.warm_state(), self.from_traction.warm_state())
+
+    def restore_warm_state(self, state: object) -> None:
+        coasting, traction = cast(tuple[object, object], state)
+        self.from_coasting.restore_warm_state(coasting)
+        self.from_traction.restore_warm_state(traction)

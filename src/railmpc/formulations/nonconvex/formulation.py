@@ -28,6 +28,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
+from typing import Any, cast
 
 import numpy as np
 
@@ -400,6 +401,17 @@ class NonconvexFormulation:
 
     def reset_warm_start(self) -> None:
         self._warm = None
+
+    def warm_state(self) -> object:
+        """The primal warm start, and each problem's multipliers (dual warm start)."""
+        return (self._warm, {key: sol.duals for key, sol in self._solvers.items()})
+
+    def restore_warm_state(self, state: object) -> None:
+        warm, duals = cast(tuple[_Warm | None, dict[tuple[int, int], tuple[Any, Any] | None]], state)
+        self._warm = warm
+        for key, d in duals.items():
+            if key in self._solvers:  # (a problem built elsewhere is built here when needed)
+                self._solvers[key].duals = d
 
     def set_initial_guess(self, t_s: FloatArray, s_m: FloatArray, v_mps: FloatArray) -> None:
         """Start the next solve from this (t, s, v) trajectory with zero force (an open-loop
