@@ -7,10 +7,17 @@ one process, so the ratios compare like with like. The plans are compared by obj
 a faster variant that finds worse plans is no faster.
 
     python benchmarks/nonconvex_solvers.py [--scenario NAME ...] [--only "VARIANT;..."] [--json]
+    python benchmarks/nonconvex_solvers.py --shadow [--scenario NAME ...] [--every K] [--only "SOLVER;..."]
 
 Prints a markdown table per scenario: median, p95, p99 and max wall time of a re-solve,
 the median's ratio to today's, IPOPT iterations, failed re-solves and the worst relative
 objective difference to today's solver on the requests both solved.
+
+``--shadow`` compares other NLP solvers (an SQP real-time iteration: CasADi's sqpmethod,
+three OSQP steps) built from the same NLP: each call of
+today's solver in the replay is repeated by each of them from the same start and bounds;
+it reports their times, the share that converged, and their objective's relative distance
+and their worst constraint violation at the point they return.
 """
 
 from __future__ import annotations
@@ -19,10 +26,12 @@ import argparse
 import copy
 import dataclasses
 import json
+import math
 import sys
 import time
 from typing import Any
 
+import casadi as ca
 import numpy as np
 
 from railmpc import load_scenario
@@ -44,6 +53,19 @@ VARIANTS: dict[str, tuple[tuple[str, Any], ...]] = {
 }
 # variants that change a setting of the formulation rather than a solver option
 SETTINGS: dict[str, dict[str, Any]] = {"ipopt, dual warm start": {"dual_warm_start": True}}
+_QUIET = {"print_time": False, "print_header": False, "print_iteration": False, "print_status": False}
+_QP_QUIET = {"error_on_fail": False}
+# other NLP solvers, built from the same NLP (its CasADi oracle): name -> (plugin, options).
+# They shadow today's solver (same start, same bounds, each call) instead of closing a loop
+# of their own: a solver that returns unconverged iterates (a real-time iteration) cannot
+# drive the replay, whose warm start needs converged plans.
+SHADOWS: dict[str, tuple[str, dict[str, Any]]] = {
+    "sqpmethod + OSQP, 3 iterations (real-time iteration)": (
+        "sqpmethod",
+        {**_QUIET, "qpsol": "osqp", "max_iter": 3, "error_on_fail": False, "convexify_strategy": "regularize",
+         "qpsol_options": {**_QP_QUIET, "verbose": False, "osqp": {"verbose": False}, "warm_start_primal": True}},
+    ),
+}  # fmt: skip
 
 
 def record(name: str) -> tuple[NonconvexFormulation, list[PlanRequest]]:
@@ -80,6 +102,72 @@ def replay(
     return [f.solve(r) for r in requests]
 
 
+class _Shadowed:
+    """Today's solver, each call of which the shadows repeat from the same inputs."""
+
+    def __init__(self, today: Any, shadows: dict[str, Any], log: dict[str, list[tuple[float, ...]]]) -> None:
+        self.today, self.shadows, self.log = today, shadows, log
+
+    def stats(self) -> Any:
+        return self.today.stats()
+
+    def __call__(self, **kw: Any) -> Any:
+        t0 = time.perf_counter()
+        res = self.today(**kw)
+        self.log.setdefault("today", []).append((time.perf_counter() - t0,))
+        f_today = float(res["f"])
+        args = {k: kw[k] for k in ("x0", "p", "lbx", "ubx", "lbg", "ubg")}
+        lbg, ubg = (np.asarray(kw[k], dtype=float).ravel() for k in ("lbg", "ubg"))
+        for label, fn in self.shadows.items():
+            t1 = time.perf_counter()
+            try:
+                out = fn(**args)
+            except RuntimeError:
+                self.log.setdefault(label, []).append((time.perf_counter() - t1, math.nan, math.nan, 0.0))
+                continue
+            wall = time.perf_counter() - t1
+            g = np.asarray(out["g"], dtype=float).ravel()
+            violation = float(np.max(np.maximum(lbg - g, 0.0) + np.maximum(g - ubg, 0.0), initial=0.0))
+            diff = abs(float(out["f"]) - f_today) / max(abs(f_today), 1e-9)
+            converged = float(fn.stats().get("success", False))
+            self.log.setdefault(label, []).append((wall, diff, violation, converged))
+        return res
+
+
+def shadow(base: NonconvexFormulation, requests: list[PlanRequest], labels: list[str]) -> dict[str, dict[str, float]]:
+    """Today's solver over the requests, each of its calls repeated by the other NLP solvers
+    ``labels`` from the same start and bounds; their times, the share that converged, and
+    how far their objective and constraints end from today's solution."""
+    f = dataclasses.replace(base, _solvers={}, _warm=None, mass_ratio=1.0)
+    f.prepare_run(requests[0])  # every size built before the timed calls
+    log: dict[str, list[tuple[float, ...]]] = {}
+    for sol in f._solvers.values():
+        oracle = sol.solver.oracle()
+        others = {
+            lb: ca.nlpsol(f"shadow_{i}_{sol.n_tau}_{sol.n_pass}", SHADOWS[lb][0], oracle, SHADOWS[lb][1])
+            for i, lb in enumerate(labels)
+        }
+        sol.solver = _Shadowed(sol.solver, others, log)  # type: ignore[assignment]  # the benchmark's spy
+    for r in requests:
+        f.solve(r)
+    today = np.array([x[0] for x in log["today"]]) * 1e3
+    rows = {"ipopt (today)": {"median_ms": float(np.median(today)), "p99_ms": float(np.percentile(today, 99)),
+                              "max_ms": float(today.max()), "median_vs_today": 1.0}}  # fmt: skip
+    for label in labels:
+        a = np.array(log[label], dtype=float)
+        t = a[:, 0] * 1e3
+        rows[label] = {
+            "median_ms": float(np.median(t)),
+            "p99_ms": float(np.percentile(t, 99)),
+            "max_ms": float(t.max()),
+            "median_vs_today": float(np.median(t) / np.median(today)),
+            "converged_share": float(a[:, 3].mean()),
+            "objective_median_rel": float(np.nanmedian(a[:, 1])),
+            "violation_max": float(np.nanmax(a[:, 2])),
+        }
+    return rows
+
+
 def summary(results: list[SolveResult], reference: list[SolveResult] | None) -> dict[str, float]:
     t = np.array([r.solve_time_s for r in results]) * 1e3
     out = {
@@ -102,7 +190,10 @@ def main() -> None:
     ap.add_argument("--every", type=int, default=1, help="replay every K-th request only")
     ap.add_argument("--json", action="store_true", help="print the figures as JSON instead")
     ap.add_argument("--only", help="variant names separated by semicolons (today's is always run)")
+    ap.add_argument("--shadow", action="store_true", help="run the other NLP solvers (SHADOWS) instead")
     args = ap.parse_args()
+    if args.shadow:
+        return shadow_main(args)
     report: dict[str, dict[str, dict[str, float]]] = {}
     for name in args.scenario or DEFAULT:
         t0 = time.perf_counter()
@@ -139,6 +230,37 @@ def main() -> None:
                 f"{r['median_vs_today']:.2f} | {r['median_iterations']:.0f} | {r['failed']:.0f} | "
                 + ("-" if diff is None else f"{diff:.1e}")
                 + " |"
+            )
+
+
+def shadow_main(args: argparse.Namespace) -> None:
+    """``--shadow``: today's solver against the other NLP solvers, call by call."""
+    report: dict[str, dict[str, dict[str, float]]] = {}
+    labels = args.only.split(";") if args.only else list(SHADOWS)
+    for name in args.scenario or DEFAULT:
+        t0 = time.perf_counter()
+        base, requests = record(name)
+        requests = requests[:: args.every]
+        print(f"{name}: {len(requests)} requests recorded in {time.perf_counter() - t0:.0f} s", file=sys.stderr)
+        report[name] = shadow(base, requests, labels)
+    if args.json:
+        print(json.dumps(report, indent=1))
+        return
+    for name, rows in report.items():
+        print(f"\n{name} (each solver from today's start, call by call)\n")
+        head = ("solver", "median [ms]", "p99", "max", "median vs today", "converged", "objective (median)",
+                "worst violation")  # fmt: skip
+        print("| " + " | ".join(head) + " |")
+        print("|" + "---|" * len(head))
+        for label, r in rows.items():
+            rest = (
+                "- | - | -"
+                if label == "ipopt (today)"
+                else f"{r['converged_share']:.0%} | {r['objective_median_rel']:.1e} | {r['violation_max']:.1e}"
+            )
+            print(
+                f"| {label} | {r['median_ms']:.1f} | {r['p99_ms']:.1f} | {r['max_ms']:.0f} | "
+                f"{r['median_vs_today']:.2f} | {rest} |"
             )
 
 
