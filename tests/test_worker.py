@@ -6,6 +6,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
+import signal
 import time
 
 import numpy as np
@@ -58,7 +60,8 @@ class _Counting:
 def test_a_re_solve_not_done_by_its_deadline_is_abandoned_and_the_next_starts_from_the_last_answer() -> None:
     """A re-solve that never finishes is a time-out once its deadline has passed (the
     worker is killed); the worker forked after it starts from the state of the last answer
-    and from the mass set, and an error in the worker is raised in the loop's process."""
+    and from the mass set; an error in the worker is raised in the loop's process, and a
+    worker lost between re-solves fails the next one, which the spare then takes over."""
     w = SolveWorker(_Counting())
     ok = PlanRequest(0.0, 0.0, 0.0, deadline_s=None)
     assert [w.solve(ok).iterations for _ in range(2)] == [1, 2]
@@ -71,6 +74,11 @@ def test_a_re_solve_not_done_by_its_deadline_is_abandoned_and_the_next_starts_fr
     with pytest.raises(ValueError, match="no plan from here"):
         w.solve(dataclasses.replace(ok, s_m=RAISE))
     assert w.solve(ok).iterations == 4  # the worker goes on after an error
+    assert w._pool.active is not None
+    os.kill(w._pool.active.pid, signal.SIGKILL)  # a worker lost between re-solves
+    w._pool.active.reaped(wait=True)
+    assert w.solve(ok).status is SolveStatus.FAILED and w.restarts == 2
+    assert w.solve(ok).iterations == 5  # the spare, from the last answer
     w.close()
     assert not w._pool.living() and not w._pool.dead
 

@@ -116,7 +116,10 @@ class SolveWorker:
     def set_mass(self, mass_kg: float) -> None:
         self.inner.set_mass(mass_kg)
         for p in self._pool.living():
-            p.conn.send(("mass", mass_kg))
+            try:
+                p.conn.send(("mass", mass_kg))
+            except OSError:  # a worker that died: the next re-solve replaces it
+                pass
 
     def warm_state(self) -> object:
         return self.inner.warm_state()
@@ -133,7 +136,10 @@ class SolveWorker:
         if pool.active is None:
             pool.active = self._fork()
         conn = pool.active.conn
-        conn.send(("solve", request, self.inner.warm_state()))
+        try:
+            conn.send(("solve", request, self.inner.warm_state()))
+        except OSError:  # the worker died since its last answer
+            return self._lost(wall0, SolveStatus.FAILED)
         if pool.spare is None:  # forked while the active worker computes
             pool.spare = self._fork()
         left = None if request.deadline_s is None else max(request.deadline_s - (time.perf_counter() - wall0), 0.0)
