@@ -197,7 +197,7 @@ def test_a_run_charged_no_wall_clock_gives_the_same_kpis_under_load() -> None:
     wall clock limited them: in the deterministic mode only the iteration limit does (none
     is stopped by the clock), and the same run with two CPU-bound processes beside it gives
     the same KPIs to 1e-9."""
-    spec = _with("thesis-tp2-min-time-short", {"solve_budget_s": 0.01})
+    spec = _with("short-2km-nonconvex", {"solve_budget_s": 0.01})
     first = run(spec).metrics
     assert first.budget_exceeded == 0  # no re-solve was stopped by the wall clock
     alone = _kpis(first)
