@@ -75,8 +75,7 @@ def test_a_re_solve_not_done_by_its_deadline_is_abandoned_and_the_next_starts_fr
         w.solve(dataclasses.replace(ok, s_m=RAISE))
     assert w.solve(ok).iterations == 4  # the worker goes on after an error
     assert w._pool.active is not None
-    os.kill(w._pool.active.pid, signal.SIGKILL)  # a worker lost between re-solves
-    w._pool.active.reaped(wait=True)
+    os.kill(w._pool.active.pid, signal.SIGKILL)  # a worker lost between re-solves (not yet reaped)
     assert w.solve(ok).status is SolveStatus.FAILED and w.restarts == 2
     assert w.solve(ok).iterations == 5  # the spare, from the last answer
     w.close()

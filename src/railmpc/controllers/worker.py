@@ -146,7 +146,7 @@ class SolveWorker:
         if conn.poll(left):
             try:
                 kind, payload, warm = conn.recv()
-            except EOFError:  # the worker died (not at a deadline)
+            except (EOFError, OSError):  # the worker died (not at a deadline): closed or reset
                 return self._lost(wall0, SolveStatus.FAILED)
             if kind == "raised":
                 raise payload
