@@ -35,10 +35,12 @@ from typing import Any
 
 import numpy as np
 
-STOP_TOL_M = 0.3
-LATE_TOL_S = 0.5
-KALMAN_STOP_M = 1.0  # one seed of a -kalman row (railmpc reproduce's figure)
-KALMAN_LATE_S = 1.0
+# railmpc reproduce's figures: a noise-free row, and one seed of a -kalman row
+from railmpc.report.reproduce import CAMPAIGN_MAX_M as KALMAN_STOP_M
+from railmpc.report.reproduce import LATE_KALMAN_S as KALMAN_LATE_S
+from railmpc.report.reproduce import LATE_NOMINAL_S as LATE_TOL_S
+from railmpc.report.reproduce import STOP_WINDOW_M as STOP_TOL_M
+
 BASELINES = {"short-2km-mode-delays-constant"}  # assumes one braking delay: shows what that costs
 
 
@@ -99,8 +101,7 @@ def _row(job: tuple[str, float | None, int | None]) -> dict[str, Any]:
         "solve_times_s": times,
         "wall_s": wall,
     }
-    sim = spec.simulation
-    noisy = sim.sensor_position_var_m2 > 0 or sim.sensor_speed_var_m2ps2 > 0 or sim.process_accel_bound_mps2 > 0
+    noisy = spec.simulation.noisy
     safe = out["arrived"] and out["max_overspeed_mps"] <= 0.0 and out["both_applied_s"] == 0.0
     if (noisy and spec.controller.estimator != "kalman") or name in BASELINES:
         out["stop_figure"] = "none"

@@ -103,7 +103,6 @@ def case_of(spec: ScenarioSpec) -> Case:
     if ref is not None:
         m = re.search(r"Fig\. (8\.\d+)", ref.source)
         fig = m.group(1) if m else None
-    sim = spec.simulation
     return Case(
         name=name,
         family=key,
@@ -111,7 +110,7 @@ def case_of(spec: ScenarioSpec) -> Case:
         figure=fig,
         ours_only=kalman or ref is None,
         min_energy=spec.controller.w_e > 0,
-        noisy=sim.sensor_position_var_m2 > 0 or sim.sensor_speed_var_m2ps2 > 0 or sim.process_accel_bound_mps2 > 0,
+        noisy=spec.simulation.noisy,
         thesis_final_m=ref.final_position_m if ref else None,
         thesis_trip_s=ref.trip_time_s if ref else None,
         thesis_energy_j=ref.energy_j if ref else None,

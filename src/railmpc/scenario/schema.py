@@ -195,6 +195,11 @@ class SimulationSpec(Strict):
         0.0, ge=0.0, lt=1.0, description="share of readings lost (the controller sees NaN)"
     )
 
+    @property
+    def noisy(self) -> bool:
+        """Sensor or process noise: one seed is one draw."""
+        return self.sensor_position_var_m2 > 0 or self.sensor_speed_var_m2ps2 > 0 or self.process_accel_bound_mps2 > 0
+
 
 class GuardSpec(Strict):
     """The overspeed guard (``railmpc.guard``): an ATP-like supervisor between controller and plant."""
