@@ -10,11 +10,12 @@ computes.
 
 The workers are forked from the loop's process, so they start with every problem built
 there (:meth:`railmpc.formulations.base.Formulation.prepare_run` runs in the loop's process
-first). Each request carries the warm-start state the loop's process holds, and each
-answer carries the new one back (``warm_state`` / ``restore_warm_state``), so any worker
-starts a re-solve from the last plan the loop received, as a formulation solving in the
-loop's process would. Needs the ``fork`` start method (Linux and macOS); without it the re-solves
-run in the loop's process, held to their deadlines by the solvers' own checks only.
+first). Each answer carries the formulation's new warm-start state back, and a worker's
+first request carries the state the loop's process holds then (``warm_state`` /
+``restore_warm_state``), so any worker starts a re-solve from the last plan the loop
+received, as a formulation solving in the loop's process would. Needs the ``fork`` start
+method (Linux and macOS); without it the re-solves run in the loop's process, held to
+their deadlines by the solvers' own checks only.
 """
 
 from __future__ import annotations
@@ -42,6 +43,7 @@ class _Process:
 
     pid: int
     conn: Connection
+    current: bool = False  # it holds the loop's warm-start state (it has answered, or been sent it)
 
     def kill(self) -> None:
         """Kill it (it may be mid-solve: nothing it holds is needed); it is reaped later."""
@@ -137,7 +139,9 @@ class SolveWorker:
             pool.active = self._fork()
         conn = pool.active.conn
         try:
-            conn.send(("solve", request, self.inner.warm_state()))
+            warm = None if pool.active.current else self.inner.warm_state()
+            conn.send(("solve", request, warm))
+            pool.active.current = True
         except OSError:  # the worker died since its last answer
             return self._lost(wall0, SolveStatus.FAILED)
         if pool.spare is None:  # forked while the active worker computes
@@ -196,7 +200,8 @@ def _serve(inner: Formulation, conn: Connection) -> None:
             inner.set_mass(args[0])
             continue
         request, warm = args
-        inner.restore_warm_state(warm)
+        if warm is not None:  # sent with a worker's first request: its state from the fork may be stale
+            inner.restore_warm_state(warm)
         try:
             res = inner.solve(request)
         except Exception as exc:  # raised again in the loop's process
