@@ -94,9 +94,9 @@ class ChannelReader:
         if self.first_order_hold:
             mu = self.rate_limit or math.inf
             # a force the actuator sheds in a fraction of a period counts as off: an
-            # interior-point plan's channel tails off over a tau interval at a fraction of
-            # the rate limit (1.6e-3 N against 1.25 N), and braking waiting for such a tail
-            # to end started 0.5 s late and overshot a min-time stop by 5 m
+            # interior-point plan's channel tails off over a tau interval far below the rate
+            # limit (e.g. 1.6e-3 N against 1.25 N), and braking that waited for such a tail
+            # to end would start a tau interval late
             off = OFF_SHARE_OF_RAMP * mu * T
             # on the plan's final traction ramp-down (traction would be off within the time
             # the ramp takes), traction runs one period early (see IntervalReader): braking
