@@ -127,3 +127,18 @@ def test_the_worker_answers_as_the_formulation_in_the_loop_s_process_across_a_ki
         _same(a, b)
     assert there.restarts == 1 and math.isfinite(b.objective)
     there.close()
+
+
+def test_the_real_time_mode_without_fork_says_its_deadlines_hold_between_iterations_only(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """Where no worker can be forked, the real-time mode solves in the run's process and
+    warns that its deadlines are then held by the solvers' own checks only."""
+    import railmpc.controllers.empc as empc
+
+    monkeypatch.setattr(empc, "forking_available", lambda: False)
+    spec = load_scenario("thesis-tp1-min-time-2.8")
+    spec = spec.model_copy(update={"simulation": spec.simulation.model_copy(update={"compute_latency": "measured"})})
+    with pytest.warns(RuntimeWarning, match="without fork"):
+        built = build(spec)
+    assert not isinstance(built.controller.formulation, SolveWorker)

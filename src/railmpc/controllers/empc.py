@@ -20,6 +20,7 @@ with the nonconvex formulation and a channel reader (:mod:`railmpc.controllers.a
 from __future__ import annotations
 
 import math
+import warnings
 
 import numpy as np
 
@@ -93,6 +94,13 @@ class EmpcController:
         latency: ComputeLatency = NO_LATENCY,
     ) -> None:
         real_time = latency.mode is LatencyMode.MEASURED and forking_available()
+        if latency.mode is LatencyMode.MEASURED and not real_time:
+            warnings.warn(
+                "compute_latency = 'measured' without fork: the re-solves run in this process, and a deadline "
+                "holds only between solver iterations",
+                RuntimeWarning,
+                stacklevel=2,
+            )
         self.formulation: Formulation = SolveWorker(formulation) if real_time else formulation
         self.comfort_stop = comfort_stop
         self.latency = latency
