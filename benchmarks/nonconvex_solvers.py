@@ -13,11 +13,12 @@ Prints a markdown table per scenario: median, p95, p99 and max wall time of a re
 the median's ratio to today's, IPOPT iterations, failed re-solves and the worst relative
 objective difference to today's solver on the requests both solved.
 
-``--shadow`` compares other NLP solvers (an SQP real-time iteration: CasADi's sqpmethod,
-three OSQP steps) built from the same NLP: each call of
-today's solver in the replay is repeated by each of them from the same start and bounds;
-it reports their times, the share that converged, and their objective's relative distance
-and their worst constraint violation at the point they return.
+``--shadow`` compares other NLP solvers built from the same NLP (SHADOWS: an SQP
+real-time iteration with OSQP; fatrop, and SQP with HPIPM, on the NLP rewritten stage by
+stage by stage_form.py): each call of today's solver in the replay is repeated by each of
+them from the same start and bounds; it reports their times, the share that converged,
+their objective's relative distance and their worst constraint violation at the point
+they return.
 """
 
 from __future__ import annotations
@@ -39,6 +40,7 @@ from railmpc.closed_loop import simulate
 from railmpc.formulations.base import PlanRequest, SolveResult
 from railmpc.formulations.nonconvex import ByBrakingMode, NonconvexFormulation
 from railmpc.scenario import build
+from stage_form import StageForm, node_of, stage_form
 
 DEFAULT = ("thesis-tp2-min-time-short", "thesis-tp2-min-energy-short")
 # name -> CasADi nlpsol options over the defaults (formulations/nonconvex/build.py)
@@ -55,15 +57,38 @@ VARIANTS: dict[str, tuple[tuple[str, Any], ...]] = {
 SETTINGS: dict[str, dict[str, Any]] = {"ipopt, dual warm start": {"dual_warm_start": True}}
 _QUIET = {"print_time": False, "print_header": False, "print_iteration": False, "print_status": False}
 _QP_QUIET = {"error_on_fail": False}
-# other NLP solvers, built from the same NLP (its CasADi oracle): name -> (plugin, options).
-# They shadow today's solver (same start, same bounds, each call) instead of closing a loop
-# of their own: a solver that returns unconverged iterates (a real-time iteration) cannot
-# drive the replay, whose warm start needs converged plans.
-SHADOWS: dict[str, tuple[str, dict[str, Any]]] = {
+# other NLP solvers, built from the same NLP (its CasADi oracle): name -> (plugin, options,
+# form). They shadow today's solver (same start, same bounds, each call) instead of closing
+# a loop of their own: a solver that returns unconverged iterates (a real-time iteration)
+# cannot drive the replay, whose warm start needs converged plans. "stages": the NLP
+# rewritten stage by stage (stage_form.py), the options given its structure
+_HPIPM = {**_QP_QUIET, "hpipm": {"warm_start": 0, "mode": "speed"}}
+SHADOWS: dict[str, tuple[str, Any, str | None]] = {
     "sqpmethod + OSQP, 3 iterations (real-time iteration)": (
         "sqpmethod",
-        {**_QUIET, "qpsol": "osqp", "max_iter": 3, "error_on_fail": False, "convexify_strategy": "regularize",
-         "qpsol_options": {**_QP_QUIET, "verbose": False, "osqp": {"verbose": False}, "warm_start_primal": True}},
+        lambda st: {**_QUIET, "qpsol": "osqp", "max_iter": 3, "error_on_fail": False,
+                    "convexify_strategy": "regularize",
+                    "qpsol_options": {**_QP_QUIET, "verbose": False, "osqp": {"verbose": False},
+                                      "warm_start_primal": True}},
+        None,
+    ),
+    "fatrop, stage-wise": (
+        "fatrop",
+        lambda st: {"print_time": False, "structure_detection": "manual", **st,
+                    "fatrop": {"print_level": 0, "max_iter": 500, "tol": 1e-6, "mu_init": 1e-4}},
+        "stages",
+    ),
+    "sqpmethod + HPIPM, stage-wise, to convergence (at most 50 iterations)": (
+        "sqpmethod",
+        lambda st: {**_QUIET, "qpsol": "hpipm", "max_iter": 50, "error_on_fail": False,
+                    "convexify_strategy": "regularize", "qpsol_options": {**_HPIPM, **st}},
+        "stages, no last controls",
+    ),
+    "sqpmethod + HPIPM, stage-wise, 3 iterations (real-time iteration)": (
+        "sqpmethod",
+        lambda st: {**_QUIET, "qpsol": "hpipm", "max_iter": 3, "error_on_fail": False,
+                    "convexify_strategy": "regularize", "qpsol_options": {**_HPIPM, **st}},
+        "stages, no last controls",
     ),
 }  # fmt: skip
 
@@ -102,10 +127,40 @@ def replay(
     return [f.solve(r) for r in requests]
 
 
+class _Shadow:
+    """One other solver of one problem size: its CasADi function, and the stage form its
+    problem was rewritten to (None: the NLP as built)."""
+
+    def __init__(self, label: str, sol: Any, oracle: ca.Function) -> None:
+        plugin, options, form = SHADOWS[label]
+        self.form: StageForm | None = None
+        nlp: Any = oracle
+        structure: dict[str, Any] = {}
+        if form is not None:
+            x, p = ca.SX.sym("x", oracle.size1_in(0)), ca.SX.sym("p", oracle.size1_in(1))
+            out = oracle(x=x, p=p)
+            n_cc = sol.layout["s"].stop - sol.layout["s"].start - sol.n_tau - 1
+            self.form = stage_form(x, p, out["f"], out["g"], node_of(sol.layout, n_cc), form == "stages")
+            nlp, structure = self.form.nlp, self.form.structure
+        self.fn = ca.nlpsol(f"shadow_{plugin}_{sol.n_tau}_{sol.n_pass}", plugin, nlp, options(structure))
+
+    def __call__(self, **kw: Any) -> tuple[float, float, float]:
+        """Its objective, worst constraint violation and whether it converged, from today's
+        start and bounds."""
+        args = {k: kw[k] for k in ("x0", "lbx", "ubx", "lbg", "ubg")}
+        if self.form is not None:
+            args = self.form.inputs(**args)
+        out = self.fn(p=kw["p"], **args)
+        lbg, ubg = (np.asarray(args[k], dtype=float).ravel() for k in ("lbg", "ubg"))
+        g = np.asarray(out["g"], dtype=float).ravel()
+        violation = float(np.max(np.maximum(lbg - g, 0.0) + np.maximum(g - ubg, 0.0), initial=0.0))
+        return float(out["f"]), violation, float(self.fn.stats().get("success", False))
+
+
 class _Shadowed:
     """Today's solver, each call of which the shadows repeat from the same inputs."""
 
-    def __init__(self, today: Any, shadows: dict[str, Any], log: dict[str, list[tuple[float, ...]]]) -> None:
+    def __init__(self, today: Any, shadows: dict[str, _Shadow], log: dict[str, list[tuple[float, ...]]]) -> None:
         self.today, self.shadows, self.log = today, shadows, log
 
     def stats(self) -> Any:
@@ -116,21 +171,15 @@ class _Shadowed:
         res = self.today(**kw)
         self.log.setdefault("today", []).append((time.perf_counter() - t0,))
         f_today = float(res["f"])
-        args = {k: kw[k] for k in ("x0", "p", "lbx", "ubx", "lbg", "ubg")}
-        lbg, ubg = (np.asarray(kw[k], dtype=float).ravel() for k in ("lbg", "ubg"))
-        for label, fn in self.shadows.items():
+        for label, shadow in self.shadows.items():
             t1 = time.perf_counter()
             try:
-                out = fn(**args)
+                f, violation, converged = shadow(**kw)
             except RuntimeError:
                 self.log.setdefault(label, []).append((time.perf_counter() - t1, math.nan, math.nan, 0.0))
                 continue
-            wall = time.perf_counter() - t1
-            g = np.asarray(out["g"], dtype=float).ravel()
-            violation = float(np.max(np.maximum(lbg - g, 0.0) + np.maximum(g - ubg, 0.0), initial=0.0))
-            diff = abs(float(out["f"]) - f_today) / max(abs(f_today), 1e-9)
-            converged = float(fn.stats().get("success", False))
-            self.log.setdefault(label, []).append((wall, diff, violation, converged))
+            diff = abs(f - f_today) / max(abs(f_today), 1e-9)
+            self.log.setdefault(label, []).append((time.perf_counter() - t1, diff, violation, converged))
         return res
 
 
@@ -143,11 +192,7 @@ def shadow(base: NonconvexFormulation, requests: list[PlanRequest], labels: list
     log: dict[str, list[tuple[float, ...]]] = {}
     for sol in f._solvers.values():
         oracle = sol.solver.oracle()
-        others = {
-            lb: ca.nlpsol(f"shadow_{i}_{sol.n_tau}_{sol.n_pass}", SHADOWS[lb][0], oracle, SHADOWS[lb][1])
-            for i, lb in enumerate(labels)
-        }
-        sol.solver = _Shadowed(sol.solver, others, log)  # type: ignore[assignment]  # the benchmark's spy
+        sol.solver = _Shadowed(sol.solver, {lb: _Shadow(lb, sol, oracle) for lb in labels}, log)  # type: ignore[assignment]  # the benchmark's spy
     for r in requests:
         f.solve(r)
     today = np.array([x[0] for x in log["today"]]) * 1e3
