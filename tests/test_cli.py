@@ -78,7 +78,10 @@ def test_scenarios_lists_the_builtins() -> None:
         ({"w_rho = 1000.0": "w_rho = 1000.0\nw_x = 3"}, "controller.w_x: unknown key"),
         ({"destination_m = 2000.0": "destination_m = 2500.0"}, "beyond the track end"),
         ({'kind = "quadratic"': 'kind = "magic"'}, "train.traction"),
-        ({"braking_delay_s = 2.8": "braking_delay_s = 1.4"}, "equal traction and braking delays"),
+        (
+            {"braking_delay_s = 2.8": "braking_delay_s = 2.8\nbraking_delay_from_traction_s = 4.2"},
+            "train.braking_delay_from_traction_s: the convex controller compensates one braking delay",
+        ),
         ({"arrival_max_s = 1000.0": "arrival_max_s = 0.0"}, "schedule.arrival_max_s"),
         ({"[schedule]": "[schedule"}, "not valid TOML"),
         ({"limit_mps = 100.0": "limit_mps = 0.0"}, "track.speed_limits.0.limit_mps: Input should be greater than 0"),

@@ -50,13 +50,13 @@ def _matches_the_regression(out: Path, cases: tuple[str, ...] | list[str]) -> No
 
 @pytest.mark.slow
 def test_the_whole_reproduction_meets_its_figures_and_matches_the_regression(tmp_path: Path) -> None:
-    """All 39 cases (about 9 minutes on 2 cores; ``pytest -m slow``): every row within the
+    """All 43 cases (about 10 minutes on 2 cores; ``pytest -m slow``): every row within the
     tolerances of its reference, never traction and braking together, and every row that
     has figures to meet meets them (exit 0)."""
     out = tmp_path / "rep"
     res = CliRunner().invoke(app, ["reproduce", "thesis", "--out", str(out), "--jobs", "2"])
     cases = rp.thesis_cases()
-    assert len(cases) == 39
+    assert len(cases) == 43
     _matches_the_regression(out, cases)
     with (out / "table.csv").open() as fh:
         rows = list(csv.DictReader(fh))

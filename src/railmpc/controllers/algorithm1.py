@@ -25,7 +25,7 @@ from railmpc.controllers.filters.rate_limit import RateLimit
 from railmpc.controllers.filters.safe_stop import SafeStopFilter
 from railmpc.controllers.final_approach import FinalApproach
 from railmpc.controllers.latency import NO_LATENCY, ComputeLatency
-from railmpc.controllers.readers import IntervalReader
+from railmpc.controllers.readers import ChannelReader, IntervalReader, PlanReader
 from railmpc.delays import DelayMode
 from railmpc.estimation import KalmanEstimator
 from railmpc.formulations.base import Formulation
@@ -48,6 +48,7 @@ def algorithm1(
     final_replan_s: float = 0.25,
     stop_tolerance_m: float = 0.25,
     latency: ComputeLatency = NO_LATENCY,
+    by_channel: bool = False,
 ) -> EmpcController:
     """Args:
     formulation: the convex problem on ``nodes_m``.
@@ -64,20 +65,29 @@ def algorithm1(
     estimator, safe_stop, faults, padding: see :class:`EmpcController`.
     final_replan_s, stop_tolerance_m: the final approach (:class:`FinalApproach`).
     latency: the computing latency and deadline of a re-plan (:class:`ComputeLatency`).
+    by_channel: unequal delays compensated: the plan is a time plan, each channel read at
+        its own delay (:class:`ChannelReader`), and the rate limit is not exclusive (the
+        plant's interlock keeps the outputs apart, as for Algorithm 2).
     """
     blind = mode is DelayMode.IGNORE
     comfort_stop = predictor.model.max_deceleration_mps2 is not None  # it comes to rest within it
+    reader: PlanReader = (
+        ChannelReader(period_s, hold_brake_n, rate_limit_n_per_s, rate_limit_n_per_s is not None, off_share=0.0)
+        if by_channel
+        else IntervalReader(period_s, hold_brake_n, rate_limit_n_per_s, comfort_stop)
+    )
+    exclusive = not by_channel
     return EmpcController(
         formulation,
         predictor,
-        IntervalReader(period_s, hold_brake_n, rate_limit_n_per_s, comfort_stop),
+        reader,
         nodes_m,
         period_s,
         hold_brake_n,
         FinalApproach(stop_m, final_replan_s, stop_tolerance_m, not blind),
         blind,
         estimator=estimator,
-        rate_limit=None if rate_limit_n_per_s is None else RateLimit(rate_limit_n_per_s, period_s, exclusive=True),
+        rate_limit=None if rate_limit_n_per_s is None else RateLimit(rate_limit_n_per_s, period_s, exclusive),
         safe_stop=safe_stop,
         faults=faults,
         padding=padding,

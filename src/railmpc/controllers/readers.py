@@ -73,15 +73,24 @@ class ChannelReader:
     rate_limit_n_per_s: the actuators' rate limit (None: they jump to each command).
     first_order_hold: the actuators ramp to each command over its period (rate-limited);
         otherwise each command is held over its period.
+    off_share: a channel's planned force under this share of one period's ramp counts as
+        off (an interior-point plan's tails); 0 for plans whose channels end exactly (the
+        convex controller's, whose ramps through zero have a knot there).
     """
 
     def __init__(
-        self, period_s: float, hold_brake_n: float, rate_limit_n_per_s: float | None, first_order_hold: bool
+        self,
+        period_s: float,
+        hold_brake_n: float,
+        rate_limit_n_per_s: float | None,
+        first_order_hold: bool,
+        off_share: float = OFF_SHARE_OF_RAMP,
     ) -> None:
         self.period_s = period_s
         self.hold_brake_n = hold_brake_n
         self.rate_limit = rate_limit_n_per_s
         self.first_order_hold = first_order_hold
+        self.off_share = off_share
 
     def command(self, plan: Plan | TimePlan, t: float, d_trk: float, d_brk: float) -> Command:
         assert isinstance(plan, TimePlan)
@@ -97,7 +106,7 @@ class ChannelReader:
             # interior-point plan's channel tails off over a tau interval far below the rate
             # limit (e.g. 1.6e-3 N against 1.25 N), and braking that waited for such a tail
             # to end would start a tau interval late
-            off = OFF_SHARE_OF_RAMP * mu * T
+            off = self.off_share * mu * T
             # on the plan's final traction ramp-down (traction would be off within the time
             # the ramp takes), traction runs one period early (see IntervalReader): braking
             # can then start when the plan starts it without the two ramps overlapping in

@@ -6,7 +6,7 @@ from __future__ import annotations
 import os
 from typing import Any
 
-from railmpc.report.reproduce import Reproduction, num
+from railmpc.report.reproduce import APART, Reproduction, num
 
 
 def _by_family(rep: Reproduction) -> dict[str, dict[str, dict[str, Any]]]:
@@ -31,7 +31,7 @@ def reading(rep: Reproduction) -> list[str]:
     """A short reading of the table, each claim with its numbers (HTML paragraphs; the
     link to docs/thesis-interpretation.md is the placeholder ``{interp}``)."""
     out: list[str] = []
-    for paragraphs in (_ignoring, _compensating, _equalising, _estimating, _differing, _figures):
+    for paragraphs in (_ignoring, _compensating, _equalising, _apart, _estimating, _differing, _figures):
         out += paragraphs(rep)
     return out
 
@@ -80,7 +80,7 @@ def _ignoring(rep: Reproduction) -> list[str]:
 def _compensating(rep: Reproduction) -> list[str]:
     """How near the delay-aware rows stop."""
     out: list[str] = []
-    clean = [c for c in rep.cases if not c.noisy and c.variant in ("compensate", "equalize")]
+    clean = [c for c in rep.cases if not c.noisy and c.variant in ("compensate", "equalize", APART)]
     errs = [abs(e) for c in clean if (e := _err(rep.kpis[c.name])) is not None]
     if errs:
         late = [x for c in clean if c.min_energy and (x := num(rep.kpis[c.name].get("lateness_s"))) is not None]
@@ -140,6 +140,34 @@ def _equalising(rep: Reproduction) -> list[str]:
             )
         out.append(text)
     return out
+
+
+def _apart(rep: Reproduction) -> list[str]:
+    """The convex controller that keeps unequal delays apart, against Algorithm 2 and the
+    equalising one on the same rows."""
+    fam = _by_family(rep)
+    rows = []
+    for c in rep.cases:
+        if c.variant != APART:
+            continue
+        ks = ("trip_time_s", "energy_j", "solve_time_median_s")
+        by = [fam[c.family].get(v) for v in ("compensate", "equalize")] + [rep.kpis[c.name]]
+        vals = [[num(k.get(x)) if k is not None else None for x in ks] for k in by]
+        if any(v is None for row in vals for v in row):
+            continue
+        (ta, ja, ma), (te, je, _), (tc, jc, mc) = ([float(v) for v in row if v is not None] for row in vals)
+        rows.append((100 * (tc / ta - 1), 100 * (jc / ja - 1), 100 * (tc / te - 1), 100 * (jc / je - 1), ma / mc))
+    if not rows:
+        return []
+    f = "{:+.1f}"
+    return [
+        f"<b>The convex controller can keep unequal delays apart.</b> Over the {len(rows)} "
+        f"noise-free rows, against Algorithm 2 the trip time changes by {_span([r[0] for r in rows], f)} % and "
+        f"the energy by {_span([r[1] for r in rows], f)} %; against equalising by "
+        f"{_span([r[2] for r in rows], f)} % and {_span([r[3] for r in rows], f)} %. Its median re-solve is "
+        f"{_span([r[4] for r in rows], '{:.1f}')} times as fast as Algorithm 2's "
+        "(<code>docs/convex-unequal-delays.md</code>)."
+    ]
 
 
 def _estimating(rep: Reproduction) -> list[str]:

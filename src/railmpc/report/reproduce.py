@@ -65,7 +65,7 @@ class Case:
 
     name: str
     family: str  # the thesis case it belongs to (variants stripped), e.g. "tp2-min-time-short"
-    variant: str  # "compensate", "ignore", "equalize", "compensate + kalman", "equalize + kalman"
+    variant: str  # "compensate", "ignore", "equalize", APART, "compensate + kalman", "equalize + kalman"
     figure: str | None  # the thesis figure of its closed-loop response ("8.11"), None: not in the thesis
     ours_only: bool  # a variant the thesis did not run (the thesis columns show its family's case)
     min_energy: bool
@@ -89,14 +89,19 @@ class Case:
         return self.thesis_trip_s - self.arrival_max_s
 
 
+APART = "convex, delays apart"  # the -convex TP2 rows (docs/convex-unequal-delays.md)
+
+
 def case_of(spec: ScenarioSpec) -> Case:
     name = spec.name
     key = name.removeprefix("thesis-")
     kalman = key.endswith("-kalman")
     key = key.removesuffix("-kalman")
-    mode = spec.controller.delay_mode
-    key = key.removesuffix("-ignore").removesuffix("-equalize")
+    mode: str = spec.controller.delay_mode
+    key = key.removesuffix("-ignore").removesuffix("-equalize").removesuffix("-convex")
     key = re.sub(r"^tp([45])a-", r"tp\1-", key)  # TP4-A / TP5-A: TP4 / TP5 equalised
+    if mode == "compensate" and spec.controller.formulation == "convex" and name.endswith("-convex"):
+        mode = APART  # unequal delays kept apart by the convex controller
     variant = mode + (" + kalman" if kalman else "")
     ref = spec.reference
     fig = None

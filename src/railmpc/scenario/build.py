@@ -18,6 +18,7 @@ from railmpc.estimation import KalmanEstimator, KalmanSettings
 from railmpc.formulations.base import PassingPoint
 from railmpc.formulations.convex import ConvexFormulation, ConvexSettings, EnergyTerm
 from railmpc.formulations.convex.template import grid_through
+from railmpc.formulations.convex.window import CommittedWindow
 from railmpc.formulations.envelope_fit import EnvelopeFit, fit_envelope
 from railmpc.formulations.nonconvex import ByBrakingMode, EnergyAt, NonconvexFormulation, NonconvexSettings
 from railmpc.guard import GuardSettings, OverspeedGuard, plan_margin_mps
@@ -219,6 +220,11 @@ def build(spec: ScenarioSpec) -> Built:
     if mode is DelayMode.EQUALIZE:  # the controller sees both channels after the longer delay
         ctl_model = replace(model, traction_delay_s=delays.longer_s, braking_delay_s=delays.longer_s)
     passing = passing_points(spec)
+    # unequal delays compensated: the longer-delay channel's commands are committed over the
+    # difference (formulations/convex/window.py)
+    by_channel = mode is DelayMode.COMPENSATE and not delays.equal
+    slow = ChannelName.BRAKING if delays.shorter is ChannelName.TRACTION else ChannelName.TRACTION
+    window = CommittedWindow(delays.difference_periods, sim.period_s, slow) if by_channel else None
     nodes = grid_through(
         np.linspace(sch.origin_m, sch.destination_m - ctl.aim_short_m, ctl.nodes), [p.position_m for p in passing]
     )
@@ -237,6 +243,7 @@ def build(spec: ScenarioSpec) -> Built:
         speed_margin_mps=plan_speed_margin(spec),
         passing=passing,
         node_power_limits=ctl.node_power_limits,
+        window=window,
     )
     formulation = ConvexFormulation(ctl_model, track, nodes, envelope, settings)
     predictor = Predictor(ctl_model, track, sim.period_s, sim.substeps)
@@ -255,6 +262,7 @@ def build(spec: ScenarioSpec) -> Built:
         faults=fault_injector(spec),
         padding=Padding(pad, delays.shorter) if pad > 0 else None,
         latency=compute_latency(spec),
+        by_channel=by_channel,
     )
     guard = make_guard(spec, model, track)
     return Built(spec, model, true_train, track, nodes, envelope, plant, controller, timeout, guard)

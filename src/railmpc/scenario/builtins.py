@@ -167,18 +167,21 @@ def _tp2(key: str, mode: str) -> Callable[[], Scenario]:
 
     def make() -> Scenario:
         objective = "minimum time" if w_e == 0 else "minimum energy"
-        suffix = {"compensate": "", "ignore": "-ignore", "equalize": "-equalize"}[mode]
+        suffix = {"compensate": "", "ignore": "-ignore", "equalize": "-equalize", "convex": "-convex"}[mode]
         fig = fig_i if mode == "ignore" else fig_c
         what = {
             "compensate": "nonconvex EMPC (Algorithm 2), delays compensated",
             "ignore": "nonconvex EMPC with the delays ignored (the delay-blind baseline)",
             "equalize": f"convex EMPC (Algorithm 1) with the traction delay padded to {d_brk} s",
+            "convex": "convex EMPC with the delays kept apart (the braking's committed window, "
+            "docs/convex-unequal-delays.md)",
         }[mode]
+        convex = mode in ("equalize", "convex")
         controller: dict[str, Any] = {
-            "formulation": "convex" if mode == "equalize" else "nonconvex",
-            "delay_mode": mode,
+            "formulation": "convex" if convex else "nonconvex",
+            "delay_mode": "compensate" if mode == "convex" else mode,
         }
-        if mode == "equalize":  # the convex controller's weights (thesis TP1 values)
+        if convex:  # the convex controller's weights (thesis TP1 values)
             controller.update({"nodes": 401, "w_rho": 1000.0, "w_e": 0.0 if w_e == 0 else 10000.0})
         else:
             controller.update({"mileposts": 201, "w_t": w_t, "w_e": w_e, "w_dctrl": w_d})
@@ -193,7 +196,7 @@ def _tp2(key: str, mode: str) -> Callable[[], Scenario]:
             "controller": controller,
             "simulation": {"period_s": 0.07, "substeps": 4, "seed": 0},
         }
-        if mode != "equalize":
+        if not convex:
             ref = ref_i if mode == "ignore" else ref_c
             sc["reference"] = {
                 "source": f"thesis Fig. {fig} caption",
@@ -294,7 +297,7 @@ for _key in _TP1:
 for _key in _TP1:
     BUILTINS[f"thesis-tp1-{_key}-ignore"] = _tp1(_key, "ignore")
 for _key in _TP2:
-    for _mode in ("ignore", "compensate", "equalize"):
+    for _mode in ("ignore", "compensate", "equalize", "convex"):
         BUILTINS[_tp2(_key, _mode)()["name"]] = _tp2(_key, _mode)
 for _key, (_fig, _row, _mode, _err, _ref) in _DISTURBED.items():
     BUILTINS[f"thesis-{_key}"] = _disturbed(_key, kalman=False)

@@ -270,11 +270,11 @@ class ScenarioSpec(Strict):
             raise ValueError(f"controller.aim_short_m = {ctl.aim_short_m:g} m is not short of a {trip:g} m trip")
         delays = DelaySplit(t.traction_delay_s, t.braking_delay_s, period, t.braking_delay_from_traction_s)
         unequal = not delays.equal
-        if closed_loop and ctl.delay_mode == "compensate" and ctl.formulation == "convex" and unequal:
+        if closed_loop and ctl.delay_mode == "compensate" and ctl.formulation == "convex" and delays.mode_dependent:
             raise ValueError(
-                "train: the convex controller needs equal traction and braking delays "
-                f'(got {t.traction_delay_s} s and {t.braking_delay_s} s); use delay_mode = "equalize" '
-                'or formulation = "nonconvex"'
+                "train.braking_delay_from_traction_s: the convex controller compensates one braking delay "
+                f"(got {t.braking_delay_s} s, and {t.braking_delay_from_traction_s} s from traction); use "
+                'delay_mode = "equalize" or formulation = "nonconvex"'
             )
         sim = self.simulation
         for name, d in (("traction_delay_s", t.traction_delay_s), ("braking_delay_s", t.braking_delay_s)):

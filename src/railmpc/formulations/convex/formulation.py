@@ -36,7 +36,6 @@ from numpy.typing import NDArray
 from railmpc.formulations.base import (
     PASSING_SPEED_WEIGHT,
     PASSING_TIME_WEIGHT,
-    PassingPoint,
     Plan,
     PlanRequest,
     SolveResult,
@@ -58,6 +57,7 @@ from railmpc.formulations.convex.settings import (
     STOP_SLACK_WEIGHT,
 )
 from railmpc.formulations.convex.template import FloatArray
+from railmpc.formulations.convex.window import committed_output, time_plan, window_rows
 
 _Hats = tuple[FloatArray, FloatArray, FloatArray, FloatArray]  # rho, v_bar, f_bar per interval; v per node
 _Iterated = tuple[SolveStatus, Any, float, int, _Hats]  # status, solution, solver time, iterations, hats
@@ -105,8 +105,10 @@ class ConvexFormulation(_Rows):
         r = request
         trk = min(r.traction_applied_n, float(self.model.traction.max_force(np.array([r.v_mps]))[0]))
         until = math.inf if r.deadline_s is None else time.perf_counter() + r.deadline_s
+        window = self.settings.window
+        knots = None if window is None else committed_output(r, window, self.settings.rate_limit_n_per_s is not None)
         return self._solve(
-            r.t_s, r.s_m, r.v_mps, trk - r.braking_applied_n, Deadline(until, self.settings.time_limit_s)
+            r.t_s, r.s_m, r.v_mps, trk - r.braking_applied_n, Deadline(until, self.settings.time_limit_s), knots
         )
 
     @property
@@ -128,7 +130,15 @@ class ConvexFormulation(_Rows):
         rho, vbar, fbar, vnode, self._stop_hat = hats
         self._rho_hat, self._vbar_hat, self._fbar_hat, self._vnode_hat = (np.array(a) for a in (rho, vbar, fbar, vnode))
 
-    def _solve(self, t0: float, s0: float, v0: float, start_force_n: float, deadline: Deadline) -> SolveResult:
+    def _solve(
+        self,
+        t0: float,
+        s0: float,
+        v0: float,
+        start_force_n: float,
+        deadline: Deadline,
+        knots: tuple[FloatArray, FloatArray] | None = None,
+    ) -> SolveResult:
         """Plan from the (predicted) state (t0 [s], s0 [m], v0 [m/s]) to the stop.
 
         ``start_force_n`` is the signed force the actuators apply at ``t0`` (traction > 0);
@@ -136,14 +146,15 @@ class ConvexFormulation(_Rows):
         (:meth:`_secant_rows`) are linearised at the previous plan; a first plan, or one
         whose inverse speeds moved more than 5 % from the linearisation point, is solved
         again from its own (at most ``rate_iterations`` solves). No Clarabel solve starts
-        past ``deadline``, and each is given the time left.
+        past ``deadline``, and each is given the time left. ``knots``: with unequal delays,
+        the slow channel's output over its committed window (:func:`committed_output`).
         """
         wall0 = time.perf_counter()
         k0 = self._first_template_node(s0, v0)
         if k0 is None:
             return SolveResult(SolveStatus.NOTHING_TO_PLAN, None, time.perf_counter() - wall0, 0.0, 0, 0.0, np.nan)
         sub = self._sub_problem(t0, s0, v0, k0)
-        status, sol, solver_time, iterations, hats = self._iterate(sub, start_force_n, deadline)
+        status, sol, solver_time, iterations, hats = self._iterate(sub, start_force_n, deadline, t0, knots)
         wall = time.perf_counter() - wall0
         if status not in (SolveStatus.OPTIMAL, SolveStatus.INACCURATE):
             timeout = status is SolveStatus.TIMEOUT
@@ -160,7 +171,8 @@ class ConvexFormulation(_Rows):
         node_force = None if not cols.ng else x[cols.node_forces] * self._m
         plan, gap = self._extract(x[: cols.ncols], t0, s0, k0, sub.ds, sub.dt_per_rho, node_force, sub.grades)
         self._stop_hat = (float(plan.v_mps[-2]), float(plan.force_n[-1]) / self._m)
-        return SolveResult(status, plan, wall, solver_time, iterations, float(sol.obj_val) / self._qscale, gap)
+        out = plan if self.settings.window is None else time_plan(plan)
+        return SolveResult(status, out, wall, solver_time, iterations, float(sol.obj_val) / self._qscale, gap)
 
     def _first_template_node(self, s0: float, v0: float) -> int | None:
         """The first template node ahead of ``s0`` (the sub-problem's second node); None
@@ -267,61 +279,6 @@ class ConvexFormulation(_Rows):
             np.concatenate(([v0], self._vnode_hat[k0:])),
         )
 
-    def _window_rows(self, t0: float, dt_per_rho: FloatArray, cols: Columns) -> tuple[sp.csr_matrix, FloatArray]:
-        """The arrival window over all rho: t0 + sum ds rho - late <= t_max ; >= t_min - early
-        (and both slacks >= 0)."""
-        n = dt_per_rho.size
-        rho = cols.rho(np.arange(n))
-        late, early = Columns.LATE, Columns.EARLY
-        A = sp.csr_matrix(
-            (
-                np.concatenate((dt_per_rho, [-1.0], -dt_per_rho, [-1.0], [-1.0], [-1.0])),
-                (
-                    np.concatenate((np.zeros(n), [0], np.ones(n), [1], [2], [3])).astype(int),
-                    np.concatenate((rho, [late], rho, [early], [late], [early])).astype(int),
-                ),
-            ),
-            shape=(4, cols.nx),
-        )
-        s = self.settings
-        b = np.array([s.arrival_max_s - t0, -(s.arrival_min_s - t0), 0.0, 0.0])
-        if not np.isfinite(s.arrival_max_s):  # no limit: a bound far beyond any trip (1e9 made Clarabel
-            b[0] = 1e6  # report a feasible problem infeasible)
-        return A, b
-
-    def _passing_rows(
-        self, t0: float, dt_per_rho: FloatArray, cols: Columns, ahead: list[tuple[PassingPoint, int]]
-    ) -> tuple[sp.csr_matrix, FloatArray]:
-        """Each passing point ahead at its sub-problem node m: t0 + sum_{i<m} ds_i rho_i - late
-        <= latest, >= earliest - early; v_m - over <= max speed, v_m + under >= min speed;
-        the four slacks >= 0 (an unset bound: a row that cannot bind)."""
-        rows: list[int] = []
-        cs: list[int] = []
-        vals: list[float] = []
-        b: list[float] = []
-        for i, (pp, m) in enumerate(ahead):
-            late, early, over, under = cols.passing_slacks(i)
-            rho = cols.rho(np.arange(m))
-            r = len(b)
-            rows += [r] * m + [r] + [r + 1] * m + [r + 1]
-            cs += [*rho, late, *rho, early]
-            vals += [*dt_per_rho[:m], -1.0, *(-dt_per_rho[:m]), -1.0]
-            latest = pp.latest_s if pp.latest_s is not None else t0 + 1e6
-            earliest = pp.earliest_s if pp.earliest_s is not None else 0.0
-            b += [latest - t0, -(earliest - t0)]
-            rows += [r + 2, r + 2, r + 3, r + 3]
-            cs += [cols.v(m), over, cols.v(m), under]
-            vals += [1.0, -1.0, -1.0, -1.0]
-            b += [pp.max_speed_mps if pp.max_speed_mps is not None else 1e3, -(pp.min_speed_mps or 0.0)]
-        r = len(b)
-        slacks = np.arange(cols.all_passing_slacks.start, cols.all_passing_slacks.stop)
-        rows += list(r + np.arange(slacks.size))
-        cs += list(slacks)
-        vals += [-1.0] * slacks.size
-        b += [0.0] * slacks.size
-        A = sp.csr_matrix((vals, (rows, cs)), shape=(len(b), cols.nx))
-        return A, np.asarray(b)
-
     def _sub_cost(
         self, ds0: FloatArray, k0: int, ds_all: FloatArray, kappa: float, cols: Columns, brakes: NDArray[np.bool_]
     ) -> FloatArray:
@@ -361,48 +318,27 @@ class ConvexFormulation(_Rows):
         one = np.ones(brakes.size)
         return late * np.concatenate((np.where(brakes, 0.0, 1.0), one, BEYOND_LIMIT_WEIGHT * one))
 
-    def _iterate(self, sub: _SubProblem, start_force_n: float, deadline: Deadline) -> _Iterated:
+    def _iterate(
+        self,
+        sub: _SubProblem,
+        start_force_n: float,
+        deadline: Deadline,
+        t0: float,
+        knots: tuple[FloatArray, FloatArray] | None,
+    ) -> _Iterated:
         """Solve, re-linearised at its own plan until consistent (sequential rows only):
-        (status, Clarabel's solution, time in the solver, iterations, the plan's hats)."""
-        s, cols, nx = self.settings, sub.cols, sub.cols.nx
-        rate = s.rate_limit_n_per_s
+        (status, Clarabel's solution, time in the solver, iterations, the plan's hats).
+        ``knots``: the slow channel's committed output (unequal delays), tied to the plan
+        from the first linearised solve on."""
+        s, cols = self.settings, sub.cols
         rho_hat, vbar_hat, fbar_hat, vnode_hat = sub.hats
         solver_time, iterations = 0.0, 0
         retried = False
         for _ in range(max(1, s.rate_iterations) if self._sequential else 1):
             lin = self._sequential and bool(np.all(np.isfinite(rho_hat)))
-            e_A, e_b, i_A, i_b = list(sub.eq_A), list(sub.eq_b), list(sub.in_A), list(sub.in_b)
-            if rate is not None:
-                hat = (rho_hat, fbar_hat, vnode_hat) if lin else None
-                foh = self._foh_rows(sub.ds, hat, rate, start_force_n, cols.ncols, nx)
-                e_A.append(foh[0])
-                e_b.append(foh[1])
-                i_A.append(foh[2])
-                i_b.append(foh[3])
-            s_A, s_b, n_s = list(sub.soc_A), list(sub.soc_b), sub.n_soc
-            if lin and cols.nstop:
-                br = self._braking_energy_cones(sub.ds, sub.grades, fbar_hat, vnode_hat, cols)
-                if br is not None:
-                    s_A.append(br[0])
-                    s_b.append(br[1])
-                    n_s += br[0].shape[0] // 3
-            if sub.brakes.any():
-                rc = self._reserve_cones(sub.ds, sub.grades, sub.brakes, vnode_hat, sub.v_ref, cols)
-                if rc is not None:
-                    s_A.append(rc[0])
-                    s_b.append(rc[1])
-                    n_s += rc[0].shape[0] // 3
-            if lin and self._secants:
-                sec_A, sec_b = self._secant_rows(vbar_hat, nx)
-                i_A.append(sec_A)
-                i_b.append(sec_b)
-            if lin and self._power_limits:
-                if cols.ng:
-                    pw_A, pw_b = node_force_power_rows(self._power_limits, vnode_hat, cols)
-                else:
-                    pw_A, pw_b = interval_power_rows(self._power_limits, vnode_hat, fbar_hat, cols)
-                i_A.append(pw_A)
-                i_b.append(pw_b)
+            hats = (rho_hat, vbar_hat, fbar_hat, vnode_hat)
+            e_A, e_b, i_A, i_b = self._linear_rows(sub, hats, lin, start_force_n, t0, knots)
+            s_A, s_b, n_s = self._cones(sub, hats, lin)
             # the reserve's slacks keep a piecewise-constant re-solve feasible but for a hard
             # speed limit, and without equilibration Clarabel can call such problems primal
             # or dual infeasible: a verdict of infeasibility is retried too
@@ -440,6 +376,61 @@ class ConvexFormulation(_Rows):
             if done:
                 break
         return status, sol, solver_time, iterations, (rho_hat, vbar_hat, fbar_hat, vnode_hat)
+
+    def _linear_rows(
+        self,
+        sub: _SubProblem,
+        hats: _Hats,
+        lin: bool,
+        start_force_n: float,
+        t0: float,
+        knots: tuple[FloatArray, FloatArray] | None,
+    ) -> tuple[list[sp.csr_matrix], list[FloatArray], list[sp.csr_matrix], list[FloatArray]]:
+        """The sub-problem's equalities and inequalities with the rows linearised at
+        ``hats`` (``lin``: there is a last plan to linearise at)."""
+        s, cols, nx = self.settings, sub.cols, sub.cols.nx
+        rho_hat, vbar_hat, fbar_hat, vnode_hat = hats
+        e_A, e_b, i_A, i_b = list(sub.eq_A), list(sub.eq_b), list(sub.in_A), list(sub.in_b)
+        parts: list[tuple[sp.csr_matrix, FloatArray, sp.csr_matrix, FloatArray]] = []
+        if s.rate_limit_n_per_s is not None:
+            hat = (rho_hat, fbar_hat, vnode_hat) if lin else None
+            parts.append(self._foh_rows(sub.ds, hat, s.rate_limit_n_per_s, start_force_n, cols.ncols, nx))
+        if lin and knots is not None and s.window is not None:
+            parts.append(window_rows(s.window, knots, t0, sub.dt_per_rho, rho_hat, cols, self._m, self._bmax))
+        for A_eq, b_eq, A_in, b_in in parts:
+            e_A.append(A_eq)
+            e_b.append(b_eq)
+            i_A.append(A_in)
+            i_b.append(b_in)
+        if lin and self._secants:
+            sec_A, sec_b = self._secant_rows(vbar_hat, nx)
+            i_A.append(sec_A)
+            i_b.append(sec_b)
+        if lin and self._power_limits:
+            if cols.ng:
+                pw_A, pw_b = node_force_power_rows(self._power_limits, vnode_hat, cols)
+            else:
+                pw_A, pw_b = interval_power_rows(self._power_limits, vnode_hat, fbar_hat, cols)
+            i_A.append(pw_A)
+            i_b.append(pw_b)
+        return e_A, e_b, i_A, i_b
+
+    def _cones(self, sub: _SubProblem, hats: _Hats, lin: bool) -> tuple[list[sp.csr_matrix], list[FloatArray], int]:
+        """The sub-problem's second-order cones, with those linearised at ``hats``."""
+        cols = sub.cols
+        _, _, fbar_hat, vnode_hat = hats
+        s_A, s_b, n_s = list(sub.soc_A), list(sub.soc_b), sub.n_soc
+        extra = []
+        if lin and cols.nstop:
+            extra.append(self._braking_energy_cones(sub.ds, sub.grades, fbar_hat, vnode_hat, cols))
+        if sub.brakes.any():
+            extra.append(self._reserve_cones(sub.ds, sub.grades, sub.brakes, vnode_hat, sub.v_ref, cols))
+        for cone in extra:
+            if cone is not None:
+                s_A.append(cone[0])
+                s_b.append(cone[1])
+                n_s += cone[0].shape[0] // 3
+        return s_A, s_b, n_s
 
     def _extract(
         self,

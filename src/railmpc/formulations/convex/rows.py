@@ -1,7 +1,8 @@
 """The rows a re-solve linearises at the previous plan: the secant form of the binding
 traction pieces, the rate-limited (first-order-hold) node forces, and the kinetic-energy
-cones of the braking intervals and of the interval into the stop; and the learned duration
-of the interval into the stop."""
+cones of the braking intervals and of the interval into the stop; the learned duration
+of the interval into the stop; and the rows of the arrival window and the passing points
+over the re-solve's inverse speeds."""
 
 from __future__ import annotations
 
@@ -9,6 +10,7 @@ import numpy as np
 import scipy.sparse as sp
 from numpy.typing import NDArray
 
+from railmpc.formulations.base import PassingPoint
 from railmpc.formulations.convex.layout import Columns
 from railmpc.formulations.convex.template import FloatArray, _Template
 
@@ -344,6 +346,61 @@ class _Rows(_Template):
         t_true = 0.5 * v1 * float(np.sum(w / decel))
         dist = 0.5 * v1 * float(np.sum(w * v / decel))
         return t_true * v1 / (2.0 * dist)
+
+    def _window_rows(self, t0: float, dt_per_rho: FloatArray, cols: Columns) -> tuple[sp.csr_matrix, FloatArray]:
+        """The arrival window over all rho: t0 + sum ds rho - late <= t_max ; >= t_min - early
+        (and both slacks >= 0)."""
+        n = dt_per_rho.size
+        rho = cols.rho(np.arange(n))
+        late, early = Columns.LATE, Columns.EARLY
+        A = sp.csr_matrix(
+            (
+                np.concatenate((dt_per_rho, [-1.0], -dt_per_rho, [-1.0], [-1.0], [-1.0])),
+                (
+                    np.concatenate((np.zeros(n), [0], np.ones(n), [1], [2], [3])).astype(int),
+                    np.concatenate((rho, [late], rho, [early], [late], [early])).astype(int),
+                ),
+            ),
+            shape=(4, cols.nx),
+        )
+        s = self.settings
+        b = np.array([s.arrival_max_s - t0, -(s.arrival_min_s - t0), 0.0, 0.0])
+        if not np.isfinite(s.arrival_max_s):  # no limit: a bound far beyond any trip (1e9 made Clarabel
+            b[0] = 1e6  # report a feasible problem infeasible)
+        return A, b
+
+    def _passing_rows(
+        self, t0: float, dt_per_rho: FloatArray, cols: Columns, ahead: list[tuple[PassingPoint, int]]
+    ) -> tuple[sp.csr_matrix, FloatArray]:
+        """Each passing point ahead at its sub-problem node m: t0 + sum_{i<m} ds_i rho_i - late
+        <= latest, >= earliest - early; v_m - over <= max speed, v_m + under >= min speed;
+        the four slacks >= 0 (an unset bound: a row that cannot bind)."""
+        rows: list[int] = []
+        cs: list[int] = []
+        vals: list[float] = []
+        b: list[float] = []
+        for i, (pp, m) in enumerate(ahead):
+            late, early, over, under = cols.passing_slacks(i)
+            rho = cols.rho(np.arange(m))
+            r = len(b)
+            rows += [r] * m + [r] + [r + 1] * m + [r + 1]
+            cs += [*rho, late, *rho, early]
+            vals += [*dt_per_rho[:m], -1.0, *(-dt_per_rho[:m]), -1.0]
+            latest = pp.latest_s if pp.latest_s is not None else t0 + 1e6
+            earliest = pp.earliest_s if pp.earliest_s is not None else 0.0
+            b += [latest - t0, -(earliest - t0)]
+            rows += [r + 2, r + 2, r + 3, r + 3]
+            cs += [cols.v(m), over, cols.v(m), under]
+            vals += [1.0, -1.0, -1.0, -1.0]
+            b += [pp.max_speed_mps if pp.max_speed_mps is not None else 1e3, -(pp.min_speed_mps or 0.0)]
+        r = len(b)
+        slacks = np.arange(cols.all_passing_slacks.start, cols.all_passing_slacks.stop)
+        rows += list(r + np.arange(slacks.size))
+        cs += list(slacks)
+        vals += [-1.0] * slacks.size
+        b += [0.0] * slacks.size
+        A = sp.csr_matrix((vals, (rows, cs)), shape=(len(b), cols.nx))
+        return A, np.asarray(b)
 
 
 _GAUSS_32 = np.polynomial.legendre.leggauss(32)  # nodes and weights on [-1, 1]

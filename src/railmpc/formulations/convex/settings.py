@@ -6,6 +6,7 @@ from dataclasses import dataclass
 from enum import StrEnum
 
 from railmpc.formulations.base import PassingPoint
+from railmpc.formulations.convex.window import CommittedWindow
 
 # the cost of the stop cone's slack per N/kg of braking it stands for, in units of the
 # lateness weight: far above the braking reserve (LAST_RESERVE_WEIGHT on both node forces
@@ -69,6 +70,9 @@ class ConvexSettings:
     node_power_limits: keep a constant-power limit (traction, electric brake) at both
         nodes of every interval (``power.py``); False: at the interval's mean speed only,
         through the envelope pieces (thesis Eq. 5.2.1.17).
+    window: unequal delays: the longer-delay channel's committed window (``window.py``),
+        and the plan is a :class:`~railmpc.formulations.base.TimePlan` read channel by
+        channel; None: equal delays (both channels act together).
     """
 
     w_rho: float = 1000.0
@@ -90,3 +94,4 @@ class ConvexSettings:
     speed_margin_mps: float = 0.0
     passing: tuple[PassingPoint, ...] = ()
     node_power_limits: bool = True
+    window: CommittedWindow | None = None

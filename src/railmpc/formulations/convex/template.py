@@ -120,7 +120,11 @@ class _Template:
                 for (a, b, c), p in zip(self._bpieces, self.braking_fit.pieces, strict=True)
                 if a > 0.0
             ]
-        self._sequential = settings.rate_limit_n_per_s is not None or bool(self._secants or self._power_limits)
+        self._sequential = (
+            settings.rate_limit_n_per_s is not None
+            or bool(self._secants or self._power_limits)
+            or settings.window is not None
+        )
         # a piecewise-constant plan's reserve cones linearise at the last plan too
         self._keeps_hats = self._sequential or settings.braking_reserve > 0
 
