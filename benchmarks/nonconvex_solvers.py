@@ -52,6 +52,9 @@ VARIANTS: dict[str, tuple[tuple[str, Any], ...]] = {
     # the NLP's functions compiled to C by the machine's gcc (CasADi's "shell" compiler)
     "ipopt, jit -O1": (("jit", True), ("compiler", "shell"), ("jit_options", {"flags": ["-O1"], "verbose": False})),
     "ipopt, limited-memory Hessian": (("ipopt.hessian_approximation", "limited-memory"),),
+    # IPOPT's scaling of the NLP: off, or gradients scaled to at most 1 (default 100)
+    "ipopt, no NLP scaling": (("ipopt.nlp_scaling_method", "none"),),
+    "ipopt, gradients scaled to 1": (("ipopt.nlp_scaling_max_gradient", 1.0),),
 }
 # variants that change a setting of the formulation rather than a solver option
 SETTINGS: dict[str, dict[str, Any]] = {"ipopt, dual warm start": {"dual_warm_start": True}}
