@@ -57,7 +57,7 @@ from railmpc.formulations.convex.settings import (
     STOP_SLACK_WEIGHT,
 )
 from railmpc.formulations.convex.template import FloatArray
-from railmpc.formulations.convex.window import committed_output, time_plan, window_rows
+from railmpc.formulations.convex.window import WINDOW_BAND_SHARE, committed_output, time_plan, window_rows
 
 _Hats = tuple[FloatArray, FloatArray, FloatArray, FloatArray]  # rho, v_bar, f_bar per interval; v per node
 _Iterated = tuple[SolveStatus, Any, float, int, _Hats]  # status, solution, solver time, iterations, hats
@@ -396,7 +396,9 @@ class ConvexFormulation(_Rows):
             hat = (rho_hat, fbar_hat, vnode_hat) if lin else None
             parts.append(self._foh_rows(sub.ds, hat, s.rate_limit_n_per_s, start_force_n, cols.ncols, nx))
         if lin and knots is not None and s.window is not None:
-            parts.append(window_rows(s.window, knots, t0, sub.dt_per_rho, rho_hat, cols, self._m, self._bmax))
+            mu = s.rate_limit_n_per_s  # the band: a share of one period's ramp (per unit mass)
+            band = WINDOW_BAND_SHARE * (mu * s.window.period_s / self._m if mu is not None else 1e-2 * self._bmax)
+            parts.append(window_rows(s.window, knots, t0, sub.dt_per_rho, rho_hat, cols, self._m, self._bmax, band))
         for A_eq, b_eq, A_in, b_in in parts:
             e_A.append(A_eq)
             e_b.append(b_eq)

@@ -14,7 +14,11 @@ window``) the plan's signed force is tied to that output by linear rows
   (sigma = +1 for a slow brake, -1 for slow traction), and the other channel is off;
 - where it is off, only the other channel may act: ``sigma g_k >= 0`` (the brake's
   side of the signed force is closed when braking is the slow channel, traction's when
-  traction is).
+  traction is);
+- the same on the ramp that crosses the window's end, at the window's end.
+
+Each tie holds within a band of half a period's ramp, and the interval into the stop
+(one force, the braking to rest) is left free.
 
 Every row is linear in the columns, so the re-solve stays a second-order cone program;
 its nonconvexity (which nodes lie in the window, and when) goes into the linearisation
@@ -38,6 +42,9 @@ FloatArray = NDArray[np.float64]
 # the slow channel counts as off below this share of the braking limit (per unit mass)
 OFF_SHARE = 1e-6
 _Rows = tuple[list[int], list[int], list[float], list[float]]  # COO rows: row, column, value; and rhs
+# the tie of the plan's force to the committed output holds to this share of one period's
+# ramp at the rate limit (of 1 % of the braking limit without one)
+WINDOW_BAND_SHARE = 0.5
 
 
 @dataclass(frozen=True)
@@ -94,22 +101,29 @@ def window_rows(
     cols: Columns,
     m: float,
     bmax: float,
+    band: float,
 ) -> tuple[sp.csr_matrix, FloatArray, sp.csr_matrix, FloatArray]:
     """``(A_eq, b_eq, A_in, b_in)``: the plan's force on the slow channel's output over
     the window (forces per unit mass ``m``; ``bmax`` the braking limit per unit mass),
-    linearised at the inverse speeds ``rho_hat``. A rate-limited plan (node forces) is
+    linearised at the inverse speeds ``rho_hat``, to within ``band`` (per unit mass: a
+    committed ramp at the rate limit and the plan's own rate-limit rows leave an exact
+    tie no interior, and the interior-point solver then ends inaccurate). A rate-limited plan (node forces) is
     tied at the nodes after the first (whose force is the applied one), a piecewise-
     constant one per interval (its mean output over the interval's time)."""
     sigma, end = window.sigma, t0 + window.length_s
     t_hat = t0 + np.concatenate(([0.0], np.cumsum(dt_per_rho * rho_hat)))
     kt, kf = knots[0], knots[1] / m
-    eq: _Rows = ([], [], [], [])
+    eq: _Rows = ([], [], [], [])  # (none: every tie has a band)
     ineq: _Rows = ([], [], [], [])
     nodes = bool(cols.ng)
-    for k in range(1, cols.n_int + 1) if nodes else range(cols.n_int):
+    # the interval into the stop holds one force, the plan's braking to rest: the window
+    # leaves it free (tied to the committed output too, it made the re-plans of the last
+    # metres infeasible: the committed braking and one force cannot both end at rest on
+    # the mark)
+    for k in range(1, cols.n_int) if nodes else range(cols.n_int - 1):
         if t_hat[k] >= end - 1e-9:
             if nodes:  # the ramp into node k crosses the window's end: its force there
-                _window_end(eq, ineq, window, (kt, kf), t_hat, k, cols, bmax)
+                _window_end(ineq, window, (kt, kf), t_hat, k, cols, bmax, band)
             break
         if nodes:
             c = float(np.interp(t_hat[k], kt, kf))
@@ -125,23 +139,18 @@ def window_rows(
             ineq[2].append(-sigma)
             ineq[3].append(0.0)
             continue
-        r = len(eq[3])
-        if nodes:  # g_k + sigma c' sum_{i<k} dt_i rho_i = -sigma (c - c' sum dt_i rho_hat_i)
+        if nodes:  # g_k + sigma c' sum_{i<k} dt_i rho_i = -sigma (c - c' sum dt_i rho_hat_i), within band
             slope = _slope(kt, kf, float(t_hat[k]))
-            eq[0].extend([r] * (k + 1))
-            eq[1].extend([force_col, *cols.rho(np.arange(k))])
-            eq[2].extend([1.0, *(sigma * slope * dt_per_rho[:k])])
-            eq[3].append(-sigma * (c - slope * float(t_hat[k] - t0)))
-        else:  # gamma_k = rho_k F_k with F_k = -sigma c
-            eq[0].extend([r, r])
-            eq[1].extend([force_col, int(cols.rho(k))])
-            eq[2].extend([1.0, sigma * c])
-            eq[3].append(0.0)
+            cs = [force_col, *cols.rho(np.arange(k))]
+            vs = [1.0, *(sigma * slope * dt_per_rho[:k])]
+            rhs = -sigma * (c - slope * float(t_hat[k] - t0))
+        else:  # gamma_k = rho_k F_k with F_k = -sigma c, within band (times rho)
+            cs, vs, rhs = [force_col, int(cols.rho(k))], [1.0, sigma * c], 0.0
+        _within(ineq, cs, vs, rhs, band, None if nodes else int(cols.rho(k)))
     return _csr(eq, cols.nx), np.asarray(eq[3]), _csr(ineq, cols.nx), np.asarray(ineq[3])
 
 
 def _window_end(
-    eq: _Rows,
     ineq: _Rows,
     window: CommittedWindow,
     knots: tuple[FloatArray, FloatArray],
@@ -149,15 +158,17 @@ def _window_end(
     k: int,
     cols: Columns,
     bmax: float,
+    band: float,
 ) -> None:
     """The force where the ramp from node ``k - 1`` to node ``k`` crosses the window's
-    end (weights from the last plan's node times): the slow channel's output there, or,
-    where it is off, the other channel's side, so that the ramp reaches the slow channel's
-    side only after the window (a node or two can span more than the window in time)."""
+    end (weights from the last plan's node times): the slow channel's output there
+    (within ``band``), or, where it is off, the other channel's side, so that the ramp
+    reaches the slow channel's side only after the window (a node or two can span more
+    than the window in time)."""
     end = t_hat[0] + window.length_s
     w = float((end - t_hat[k - 1]) / max(t_hat[k] - t_hat[k - 1], 1e-9))
     c = float(np.interp(end, *knots))
-    g = cols.node_forces.start + np.array([k - 1, k])
+    g = [int(x) for x in cols.node_forces.start + np.array([k - 1, k])]
     if c <= OFF_SHARE * bmax:
         r = len(ineq[3])
         ineq[0].extend([r, r])
@@ -165,11 +176,22 @@ def _window_end(
         ineq[2].extend([-window.sigma * (1.0 - w), -window.sigma * w])
         ineq[3].append(0.0)
         return
-    r = len(eq[3])
-    eq[0].extend([r, r])
-    eq[1].extend(g)
-    eq[2].extend([1.0 - w, w])
-    eq[3].append(-window.sigma * c)
+    _within(ineq, g, [1.0 - w, w], -window.sigma * c, band, None)
+
+
+def _within(ineq: _Rows, cs: list[int], vs: list[float], rhs: float, band: float, scale_col: int | None) -> None:
+    """``|sum vs x[cs] - rhs| <= band`` as two rows (``band`` times ``x[scale_col]`` when
+    given: a force tied through its impulse ``gamma = rho F``)."""
+    for sign in (1.0, -1.0):
+        r = len(ineq[3])
+        ineq[0].extend([r] * len(cs))
+        ineq[1].extend(cs)
+        ineq[2].extend([sign * v for v in vs])
+        ineq[3].append(sign * rhs + (0.0 if scale_col is not None else band))
+        if scale_col is not None:
+            ineq[0].append(r)
+            ineq[1].append(scale_col)
+            ineq[2].append(-band)
 
 
 def _slope(kt: FloatArray, kf: FloatArray, t: float) -> float:
