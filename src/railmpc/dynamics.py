@@ -71,6 +71,15 @@ class Channel:
         """Commands issued but not yet acting, as (arrival time, value)."""
         return list(self.queue)
 
+    def input_at(self, t: float) -> float:
+        """The actuator input at ``t`` from the commands already issued (the last one to
+        arrive by then; the input now if none does)."""
+        val = self.target
+        for arrival, value in self.queue:
+            if arrival <= t:
+                val = value
+        return val
+
     def copy(self) -> Channel:
         return Channel(self.delay_s, self.rate_limit, self.target, self.applied, deque(self.queue))
 

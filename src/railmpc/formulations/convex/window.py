@@ -78,14 +78,7 @@ def committed_output(request: PlanRequest, window: CommittedWindow, ramps: bool)
     acts = request.committed
     if acts is not None:
         ch = acts.braking if slow_braking else acts.traction
-        pending = ch.pending()
-        for j in range(n):
-            tj = t0 + (j + 0.5) * T
-            val = ch.target
-            for arrival, value in pending:
-                if arrival <= tj:
-                    val = value
-            commands[j] = val
+        commands = np.array([ch.input_at(t0 + (j + 0.5) * T) for j in range(n)])
     if ramps:
         return t0 + T * np.arange(n + 1), np.concatenate(([applied], commands))
     times = np.repeat(t0 + T * np.arange(n + 1), 2)[1:-1]  # a jump at each period's start

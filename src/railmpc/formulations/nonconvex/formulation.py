@@ -147,14 +147,8 @@ class NonconvexFormulation:
         if acts is None:
             return out
         ch = acts.braking if self.free_channel is ChannelName.TRACTION else acts.traction
-        pending = ch.pending()
         for j in range(self.n_cc):
-            tj = request.t_s + (j + 0.5) * self.period_s
-            val = ch.target
-            for arrival, value in pending:
-                if arrival <= tj:
-                    val = value
-            out[j] = val
+            out[j] = ch.input_at(request.t_s + (j + 0.5) * self.period_s)
         return out
 
     def _solve(
