@@ -57,7 +57,7 @@ from railmpc.formulations.convex.settings import (
     STOP_SLACK_WEIGHT,
 )
 from railmpc.formulations.convex.template import FloatArray
-from railmpc.formulations.convex.window import WINDOW_BAND_SHARE, committed_output, time_plan, window_rows
+from railmpc.formulations.convex.window import committed_output, committed_window_rows, time_plan
 
 _Hats = tuple[FloatArray, FloatArray, FloatArray, FloatArray]  # rho, v_bar, f_bar per interval; v per node
 _Iterated = tuple[SolveStatus, Any, float, int, _Hats]  # status, solution, solver time, iterations, hats
@@ -391,19 +391,19 @@ class ConvexFormulation(_Rows):
         s, cols, nx = self.settings, sub.cols, sub.cols.nx
         rho_hat, vbar_hat, fbar_hat, vnode_hat = hats
         e_A, e_b, i_A, i_b = list(sub.eq_A), list(sub.eq_b), list(sub.in_A), list(sub.in_b)
-        parts: list[tuple[sp.csr_matrix, FloatArray, sp.csr_matrix, FloatArray]] = []
         if s.rate_limit_n_per_s is not None:
             hat = (rho_hat, fbar_hat, vnode_hat) if lin else None
-            parts.append(self._foh_rows(sub.ds, hat, s.rate_limit_n_per_s, start_force_n, cols.ncols, nx))
-        if lin and knots is not None and s.window is not None:
-            mu = s.rate_limit_n_per_s  # the band: a share of one period's ramp (per unit mass)
-            band = WINDOW_BAND_SHARE * (mu * s.window.period_s / self._m if mu is not None else 1e-2 * self._bmax)
-            parts.append(window_rows(s.window, knots, t0, sub.dt_per_rho, rho_hat, cols, self._m, self._bmax, band))
-        for A_eq, b_eq, A_in, b_in in parts:
+            A_eq, b_eq, A_in, b_in = self._foh_rows(sub.ds, hat, s.rate_limit_n_per_s, start_force_n, cols.ncols, nx)
             e_A.append(A_eq)
             e_b.append(b_eq)
             i_A.append(A_in)
             i_b.append(b_in)
+        if lin and knots is not None and s.window is not None:
+            w_A, w_b = committed_window_rows(
+                s.window, knots, t0, sub.dt_per_rho, rho_hat, cols, self._m, self._bmax, s.rate_limit_n_per_s
+            )
+            i_A.append(w_A)
+            i_b.append(w_b)
         if lin and self._secants:
             sec_A, sec_b = self._secant_rows(vbar_hat, nx)
             i_A.append(sec_A)

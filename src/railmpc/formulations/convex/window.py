@@ -7,7 +7,7 @@ time: :func:`committed_output`, from the request's delay lines. In the position 
 a node's time is ``t_k = t0 + sum_{i<k} dt_i rho_i``, linear in the inverse speeds, so
 for the nodes (or intervals) the last plan puts inside the window (``t_hat_k < t0 +
 window``) the plan's signed force is tied to that output by linear rows
-(:func:`window_rows`):
+(:func:`committed_window_rows`):
 
 - where the slow channel is on, the force is its output at the node's time, linearised
   at the last plan's time: ``g_k = -sigma (c(t_hat_k) + c'(t_hat_k) (t_k - t_hat_k))``
@@ -85,7 +85,7 @@ def committed_output(request: PlanRequest, window: CommittedWindow, ramps: bool)
     return times, np.repeat(commands, 2)
 
 
-def window_rows(
+def committed_window_rows(
     window: CommittedWindow,
     knots: tuple[FloatArray, FloatArray],
     t0: float,
@@ -94,19 +94,22 @@ def window_rows(
     cols: Columns,
     m: float,
     bmax: float,
-    band: float,
-) -> tuple[sp.csr_matrix, FloatArray, sp.csr_matrix, FloatArray]:
-    """``(A_eq, b_eq, A_in, b_in)``: the plan's force on the slow channel's output over
+    rate_limit_n_per_s: float | None,
+) -> tuple[sp.csr_matrix, FloatArray]:
+    """``(A, b)``, rows ``A x <= b``: the plan's force on the slow channel's output over
     the window (forces per unit mass ``m``; ``bmax`` the braking limit per unit mass),
-    linearised at the inverse speeds ``rho_hat``, to within ``band`` (per unit mass: a
-    committed ramp at the rate limit and the plan's own rate-limit rows leave an exact
-    tie no interior, and the interior-point solver then ends inaccurate). A rate-limited plan (node forces) is
-    tied at the nodes after the first (whose force is the applied one), a piecewise-
-    constant one per interval (its mean output over the interval's time)."""
+    linearised at the inverse speeds ``rho_hat``. Each tie holds within a band of
+    ``WINDOW_BAND_SHARE`` of one period's ramp at the rate limit (1 % of the braking limit
+    without one): a committed ramp at the rate limit and the plan's own rate-limit rows
+    leave an exact tie no interior, and the interior-point solver then ends inaccurate.
+    A rate-limited plan (node forces) is tied at the nodes after the first (whose force is
+    the applied one), a piecewise-constant one per interval (its mean output over the
+    interval's time)."""
+    ramp = rate_limit_n_per_s * window.period_s / m if rate_limit_n_per_s is not None else 1e-2 * bmax
+    band = WINDOW_BAND_SHARE * ramp
     sigma, end = window.sigma, t0 + window.length_s
     t_hat = t0 + np.concatenate(([0.0], np.cumsum(dt_per_rho * rho_hat)))
     kt, kf = knots[0], knots[1] / m
-    eq: _Rows = ([], [], [], [])  # (none: every tie has a band)
     ineq: _Rows = ([], [], [], [])
     nodes = bool(cols.ng)
     # the interval into the stop holds one force, the plan's braking to rest: the window
@@ -140,7 +143,7 @@ def window_rows(
         else:  # gamma_k = rho_k F_k with F_k = -sigma c, within band (times rho)
             cs, vs, rhs = [force_col, int(cols.rho(k))], [1.0, sigma * c], 0.0
         _within(ineq, cs, vs, rhs, band, None if nodes else int(cols.rho(k)))
-    return _csr(eq, cols.nx), np.asarray(eq[3]), _csr(ineq, cols.nx), np.asarray(ineq[3])
+    return _csr(ineq, cols.nx), np.asarray(ineq[3])
 
 
 def _window_end(
