@@ -93,6 +93,9 @@ def main() -> None:
     ap.add_argument("--figure", help="write the convergence figure (PNG) here")
     args = ap.parse_args()
     rows = args.only.split(";") if args.only else list(ROWS)
+    unknown = [r for r in rows if r not in ROWS]
+    if unknown:
+        raise SystemExit(f"--only: unknown row {unknown[0]!r} (the rows: {'; '.join(ROWS)})")
     report: dict[str, dict[str, dict[str, float]]] = {}
     passes: dict[str, list[list[float]]] = {}
     for row in rows:
