@@ -79,8 +79,19 @@ def test_scenarios_lists_the_builtins() -> None:
         ({"destination_m = 2000.0": "destination_m = 2500.0"}, "beyond the track end"),
         ({'kind = "quadratic"': 'kind = "magic"'}, "train.traction"),
         (
-            {"braking_delay_s = 2.8": "braking_delay_s = 2.8\nbraking_delay_from_traction_s = 4.2"},
-            "train.braking_delay_from_traction_s: the convex controller compensates one braking delay",
+            {"braking_delay_s = 2.8": "braking_delay_s = 2.8\nbraking_delay_from_traction_s = 4.25"},
+            "train.braking_delay_from_traction_s = 4.25 s must exceed traction_delay_s by a whole number",
+        ),
+        (
+            {
+                "braking_delay_s = 2.8": "braking_delay_s = 2.8\nbraking_delay_from_traction_s = 4.2",
+                'delay_mode = "compensate"': 'delay_mode = "equalize"',
+            },
+            "train.braking_delay_from_traction_s: equalising pads to one braking delay",
+        ),
+        (
+            {"braking_delay_s = 2.8": "braking_delay_s = 2.1\nbraking_delay_from_traction_s = 4.2"},
+            "train.braking_delay_s = 2.1 s: with mode-dependent delays the convex controller needs it at least",
         ),
         ({"arrival_max_s = 1000.0": "arrival_max_s = 0.0"}, "schedule.arrival_max_s"),
         ({"[schedule]": "[schedule"}, "not valid TOML"),

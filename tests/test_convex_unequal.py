@@ -14,7 +14,7 @@ from railmpc import load_scenario
 from railmpc.closed_loop import simulate
 from railmpc.controllers.readers import ChannelReader
 from railmpc.delays import ChannelName
-from railmpc.dynamics import Actuators, Channel
+from railmpc.dynamics import Actuators, Channel, ModeChannel
 from railmpc.formulations.base import Plan, PlanRequest
 from railmpc.formulations.convex import formulation as convex_formulation
 from railmpc.formulations.convex.window import CommittedWindow, committed_output, time_plan
@@ -46,7 +46,8 @@ def test_the_committed_window_is_what_the_delay_line_will_apply() -> None:
         acts.braking.slew(T)
     assert len(applied_at) == 21
     request = PlanRequest(t0, 0.0, 10.0, 0.0, applied_at[0], committed=committed)
-    kt, kf = committed_output(request, CommittedWindow(20, T, ChannelName.BRAKING), ramps=True)
+    out = committed_output(request, CommittedWindow(20, T, ChannelName.BRAKING), ramps=True)
+    kt, kf = out.times_s, out.forces_n
     np.testing.assert_allclose(kt, t0 + T * np.arange(21), atol=1e-12)
     np.testing.assert_allclose(kf, applied_at, atol=1e-12)
     assert kf.max() > 0.3  # the window holds braking (not an empty check)
@@ -91,3 +92,50 @@ def test_reading_by_channel_with_equal_delays_is_the_interval_reading(monkeypatc
     assert got.final_s_m == pytest.approx(ref.final_s_m, abs=1e-6)
     assert got.final_t_s == pytest.approx(ref.final_t_s, abs=1e-6)
     assert got.energy_j == pytest.approx(ref.energy_j, rel=1e-9)
+
+
+def test_a_braking_command_waits_behind_a_slower_episode_still_on_its_way() -> None:
+    """Braking 1.5 s after coasting, 3.5 s after traction (short-2km-mode-delays): an episode
+    begun from traction is released, and the next brake, begun from coasting, cannot arrive
+    before that release. ``arrival_delay`` is the arrival the channel itself then gives."""
+    acts = Actuators(Channel(0.7), ModeChannel(1.5, from_traction_s=3.5))
+    T2 = 0.1
+    acts.issue(0.0, 100.0, 0.0)  # traction on
+    acts.issue(T2, 0.0, 50.0)  # brake from traction: 3.5 s
+    acts.issue(2 * T2, 0.0, 0.0)  # its release, also 3.5 s
+    brk = acts.braking
+    assert isinstance(brk, ModeChannel)
+    for t in (1.0, 3.0):  # traction off long since: coasting, but the release is on its way
+        acts.traction.pull(t)
+        acts.traction.slew(T2)
+        promised = brk.arrival_delay(t, 50.0, acts.traction)
+        trial = brk.copy()
+        trial.issue_after(t, 50.0, acts.traction)
+        assert trial.queue[-1][0] - t == pytest.approx(promised, abs=1e-12)
+    assert brk.arrival_delay(1.0, 50.0, acts.traction) == pytest.approx(2 * T2 + 3.5 - 1.0)
+    assert brk.arrival_delay(3.0, 50.0, acts.traction) == pytest.approx(1.5)
+
+
+def test_the_window_stretches_to_the_braking_delay_of_the_mode() -> None:
+    """short-2km-mode-delays-convex: the braking channel's committed window spans the
+    request's braking delay less the traction delay, 0.8 s from coasting, 2.8 s from
+    traction."""
+    b = build(load_scenario("short-2km-mode-delays-convex"))
+    f = b.controller.formulation
+    assert isinstance(f, convex_formulation.ConvexFormulation)
+    for delay, periods in ((1.5, 8), (3.5, 28)):
+        w = f._window_for(PlanRequest(0.0, 0.0, 10.0, braking_delay_s=delay))
+        assert w is not None and w.periods == periods and w.slow is ChannelName.BRAKING
+
+
+def test_mode_dependent_delays_kept_apart_stop_on_the_mark() -> None:
+    """short-2km-mode-delays-convex, noise-free: within 0.3 m of the stop, on time, never
+    over a limit, never both channels applied (the thesis's safety bar for every row)."""
+    spec = load_scenario("short-2km-mode-delays-convex")
+    b = build(spec)
+    log = simulate(b.plant, b.controller, b.timeout_s, None, b.guard)
+    assert log.status == "arrived"
+    assert abs(log.final_s_m - spec.schedule.destination_m) <= 0.3
+    assert log.final_t_s <= spec.schedule.arrival_max_s + 0.5
+    assert log.max_overspeed_mps <= 0.0
+    assert log.both_applied_s == 0.0

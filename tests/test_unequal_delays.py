@@ -134,6 +134,7 @@ def _complementarity_min_time(train: Train, length: float, n: int) -> float:
     return float(sol.value(h))
 
 
+@pytest.mark.slow  # 45-60 s: two NLPs of 200 intervals
 def test_signed_force_split_has_the_complementarity_optimum() -> None:
     """Our NLP carries one signed force F and splits it after solving (traction = F+,
     braking = F-); the complementarity form is the textbook statement of 'never both'.

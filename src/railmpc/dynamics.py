@@ -91,6 +91,10 @@ class Channel:
         """The delay a command of ``value`` issued now would have."""
         return self.delay_s
 
+    def arrival_delay(self, t: float, value: float, other: Channel | None = None) -> float:
+        """How long after ``t`` a command of ``value`` issued then would act."""
+        return self.delay_for(value, other)
+
 
 @dataclass
 class ModeChannel(Channel):
@@ -116,6 +120,11 @@ class ModeChannel(Channel):
             return self.delay_s
         traction_on = other is not None and other.busy()
         return self.from_traction_s if traction_on else self.delay_s
+
+    def arrival_delay(self, t: float, value: float, other: Channel | None = None) -> float:
+        """Its delay, or longer behind a command of a slower episode still on its way."""
+        last = self.queue[-1][0] - t if self.queue else 0.0
+        return max(self.delay_for(value, other), last)
 
     def issue_after(self, t: float, value: float, other: Channel) -> None:
         """Issue ``value`` at ``t``; ``other`` is the traction channel as it is before this

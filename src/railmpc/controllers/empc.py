@@ -143,11 +143,12 @@ class EmpcController:
     @property
     def braking_delay_s(self) -> float:
         """The delay of a braking command issued now: with mode-dependent delays, that of
-        the mode it switches from (the predictor's mirror of the delay lines knows)."""
+        the mode it switches from, or longer while a command of a slower episode is still on
+        its way (the predictor's mirror of the delay lines knows)."""
         if self.blind:
             return 0.0
         acts = self.predictor.actuators
-        return acts.braking.delay_for(1.0, acts.traction)
+        return acts.braking.arrival_delay(self._t_last, 1.0, acts.traction)
 
     @property
     def prediction_horizon_s(self) -> float:

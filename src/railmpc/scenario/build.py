@@ -215,15 +215,19 @@ def build(spec: ScenarioSpec) -> Built:
         built = _build_nonconvex(spec, model, true_train, track, plant, timeout)
         built.guard = make_guard(spec, model, track)
         return built
-    delays = DelaySplit.of(model, sim.period_s)
     ctl_model = model
+    if ctl.constant_delays or mode is DelayMode.IGNORE:  # it does not know that the delays depend on the mode
+        ctl_model = replace(model, braking_delay_from_traction_s=None)
+    delays = DelaySplit.of(ctl_model, sim.period_s)
     if mode is DelayMode.EQUALIZE:  # the controller sees both channels after the longer delay
-        ctl_model = replace(model, traction_delay_s=delays.longer_s, braking_delay_s=delays.longer_s)
+        ctl_model = replace(ctl_model, traction_delay_s=delays.longer_s, braking_delay_s=delays.longer_s)
     passing = passing_points(spec)
     # unequal delays compensated: the longer-delay channel's commands are committed over the
-    # difference (formulations/convex/window.py)
-    by_channel = mode is DelayMode.COMPENSATE and not delays.equal
+    # difference (formulations/convex/window.py), in each braking mode
+    compensate = mode is DelayMode.COMPENSATE
+    by_channel = compensate and (not delays.equal or delays.mode_dependent)
     slow = ChannelName.BRAKING if delays.shorter is ChannelName.TRACTION else ChannelName.TRACTION
+    # (with mode-dependent delays it stretches to the braking delay of the mode the train is in)
     window = CommittedWindow(delays.difference_periods, sim.period_s, slow) if by_channel else None
     nodes = grid_through(
         np.linspace(sch.origin_m, sch.destination_m - ctl.aim_short_m, ctl.nodes), [p.position_m for p in passing]

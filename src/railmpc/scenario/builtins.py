@@ -394,25 +394,30 @@ BUILTINS["short-2km-convex"] = _short("convex")
 BUILTINS["short-2km-nonconvex"] = _short("nonconvex")
 
 
-def _mode_delays(constant: bool) -> Callable[[], Scenario]:
-    """short-2km-nonconvex at minimum time (its braking follows its traction) with braking
-    1.5 s after coasting and 3.5 s after traction (metro interface limits: build-up <= 1.5 s,
-    traction to brake <= 3.5 s in total), no noise."""
+def _mode_delays(constant: bool, formulation: str = "nonconvex") -> Callable[[], Scenario]:
+    """short-2km-nonconvex (or -convex, with delay_mode = "compensate") at minimum time (its
+    braking follows its traction) with braking 1.5 s after coasting and 3.5 s after
+    traction (metro interface limits: build-up <= 1.5 s, traction to brake <= 3.5 s in
+    total), no noise."""
+    convex = formulation == "convex"
 
     def make() -> Scenario:
-        sc = _short("nonconvex")()
-        sc["name"] = "short-2km-mode-delays" + ("-constant" if constant else "")
+        sc = _short(formulation)()
+        sc["name"] = "short-2km-mode-delays" + ("-convex" if convex else "") + ("-constant" if constant else "")
+        planner = "the convex controller keeps the channels apart and" if convex else "Algorithm 2"
         sc["description"] = (
-            "short-2km-nonconvex at minimum time, no noise, with mode-dependent delays: braking 1.5 s after "
+            f"short-2km-{formulation} at minimum time, no noise, with mode-dependent delays: braking 1.5 s after "
             "coasting, 3.5 s straight after traction; "
             + (
                 "the controller assumes 1.5 s throughout (the baseline)."
                 if constant
-                else "Algorithm 2 plans with the delay of the mode it is in."
+                else f"{planner} plans with the delay of the mode it is in."
             )
         )
         sc["train"]["braking_delay_from_traction_s"] = 3.5
         sc["controller"] = {**sc["controller"], "w_e": 0.0, "constant_delays": constant}
+        if convex:
+            sc["controller"]["delay_mode"] = "compensate"
         for key in ("sensor_position_var_m2", "sensor_speed_var_m2ps2", "process_accel_bound_mps2"):
             sc["simulation"][key] = 0.0
         return sc
@@ -422,5 +427,7 @@ def _mode_delays(constant: bool) -> Callable[[], Scenario]:
 
 BUILTINS["short-2km-mode-delays"] = _mode_delays(False)
 BUILTINS["short-2km-mode-delays-constant"] = _mode_delays(True)
+BUILTINS["short-2km-mode-delays-convex"] = _mode_delays(False, "convex")
+BUILTINS["short-2km-mode-delays-convex-constant"] = _mode_delays(True, "convex")
 
 DEFAULT_SCENARIO = "thesis-tp1-min-time-2.8"

@@ -270,11 +270,11 @@ class ScenarioSpec(Strict):
             raise ValueError(f"controller.aim_short_m = {ctl.aim_short_m:g} m is not short of a {trip:g} m trip")
         delays = DelaySplit(t.traction_delay_s, t.braking_delay_s, period, t.braking_delay_from_traction_s)
         unequal = not delays.equal
-        if closed_loop and ctl.delay_mode == "compensate" and ctl.formulation == "convex" and delays.mode_dependent:
+        if closed_loop and ctl.delay_mode == "equalize" and delays.mode_dependent and not ctl.constant_delays:
             raise ValueError(
-                "train.braking_delay_from_traction_s: the convex controller compensates one braking delay "
-                f"(got {t.braking_delay_s} s, and {t.braking_delay_from_traction_s} s from traction); use "
-                'delay_mode = "equalize" or formulation = "nonconvex"'
+                "train.braking_delay_from_traction_s: equalising pads to one braking delay (got "
+                f"{t.braking_delay_s} s, and {t.braking_delay_from_traction_s} s from traction); use "
+                'delay_mode = "compensate" or controller.constant_delays = true'
             )
         sim = self.simulation
         for name, d in (("traction_delay_s", t.traction_delay_s), ("braking_delay_s", t.braking_delay_s)):
@@ -295,12 +295,13 @@ class ScenarioSpec(Strict):
             )
         long = t.braking_delay_from_traction_s
         if long is not None:
-            if closed_loop and ctl.formulation != "nonconvex":
+            convex_apart = ctl.formulation == "convex" and ctl.delay_mode == "compensate" and not ctl.constant_delays
+            if closed_loop and convex_apart and delays.mode_dependent and t.braking_delay_s < t.traction_delay_s:
                 raise ValueError(
-                    'train.braking_delay_from_traction_s: mode-dependent delays need formulation = "nonconvex" '
-                    "(Algorithm 2 chooses the time region of the mode it is in)"
+                    f"train.braking_delay_s = {t.braking_delay_s:g} s: with mode-dependent delays the convex "
+                    f"controller needs it at least traction_delay_s = {t.traction_delay_s:g} s (one slow channel)"
                 )
-            if closed_loop and not delays.from_traction_whole:
+            if closed_loop and ctl.delay_mode == "compensate" and not delays.from_traction_whole:
                 raise ValueError(
                     f"train.braking_delay_from_traction_s = {long:g} s must exceed traction_delay_s by a whole "
                     f"number of control periods (simulation.period_s = {period:g} s)"

@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any, cast
 
 import clarabel
@@ -33,6 +33,7 @@ import numpy as np
 import scipy.sparse as sp
 from numpy.typing import NDArray
 
+from railmpc.delays import ChannelName
 from railmpc.formulations.base import (
     PASSING_SPEED_WEIGHT,
     PASSING_TIME_WEIGHT,
@@ -57,7 +58,13 @@ from railmpc.formulations.convex.settings import (
     STOP_SLACK_WEIGHT,
 )
 from railmpc.formulations.convex.template import FloatArray
-from railmpc.formulations.convex.window import committed_output, committed_window_rows, time_plan
+from railmpc.formulations.convex.window import (
+    CommittedOutput,
+    CommittedWindow,
+    committed_output,
+    committed_window_rows,
+    time_plan,
+)
 
 _Hats = tuple[FloatArray, FloatArray, FloatArray, FloatArray]  # rho, v_bar, f_bar per interval; v per node
 _Iterated = tuple[SolveStatus, Any, float, int, _Hats]  # status, solution, solver time, iterations, hats
@@ -105,11 +112,23 @@ class ConvexFormulation(_Rows):
         r = request
         trk = min(r.traction_applied_n, float(self.model.traction.max_force(np.array([r.v_mps]))[0]))
         until = math.inf if r.deadline_s is None else time.perf_counter() + r.deadline_s
-        window = self.settings.window
+        window = self._window_for(r)
         knots = None if window is None else committed_output(r, window, self.settings.rate_limit_n_per_s is not None)
         return self._solve(
             r.t_s, r.s_m, r.v_mps, trk - r.braking_applied_n, Deadline(until, self.settings.time_limit_s), knots
         )
+
+    def _window_for(self, request: PlanRequest) -> CommittedWindow | None:
+        """The committed window of the request: the slow braking channel's stretches to the
+        request's braking delay where that is longer than the model's (mode-dependent
+        delays: braking from traction); None if it is empty."""
+        w = self.settings.window
+        if w is None:
+            return None
+        if w.slow is ChannelName.BRAKING:
+            lead = request.braking_delay_s - self.model.traction_delay_s
+            w = replace(w, periods=max(w.periods, round(lead / w.period_s)))
+        return w if w.periods > 0 else None
 
     @property
     def _both_settings(self) -> tuple[clarabel.DefaultSettings, clarabel.DefaultSettings]:
@@ -137,7 +156,7 @@ class ConvexFormulation(_Rows):
         v0: float,
         start_force_n: float,
         deadline: Deadline,
-        knots: tuple[FloatArray, FloatArray] | None = None,
+        knots: CommittedOutput | None = None,
     ) -> SolveResult:
         """Plan from the (predicted) state (t0 [s], s0 [m], v0 [m/s]) to the stop.
 
@@ -324,7 +343,7 @@ class ConvexFormulation(_Rows):
         start_force_n: float,
         deadline: Deadline,
         t0: float,
-        knots: tuple[FloatArray, FloatArray] | None,
+        knots: CommittedOutput | None,
     ) -> _Iterated:
         """Solve, re-linearised at its own plan until consistent (sequential rows only):
         (status, Clarabel's solution, time in the solver, iterations, the plan's hats).
@@ -384,7 +403,7 @@ class ConvexFormulation(_Rows):
         lin: bool,
         start_force_n: float,
         t0: float,
-        knots: tuple[FloatArray, FloatArray] | None,
+        knots: CommittedOutput | None,
     ) -> tuple[list[sp.csr_matrix], list[FloatArray], list[sp.csr_matrix], list[FloatArray]]:
         """The sub-problem's equalities and inequalities with the rows linearised at
         ``hats`` (``lin``: there is a last plan to linearise at)."""
@@ -398,9 +417,9 @@ class ConvexFormulation(_Rows):
             e_b.append(b_eq)
             i_A.append(A_in)
             i_b.append(b_in)
-        if lin and knots is not None and s.window is not None:
+        if lin and knots is not None:
             w_A, w_b = committed_window_rows(
-                s.window, knots, t0, sub.dt_per_rho, rho_hat, cols, self._m, self._bmax, s.rate_limit_n_per_s
+                knots, t0, sub.dt_per_rho, rho_hat, cols, self._m, self._bmax, s.rate_limit_n_per_s
             )
             i_A.append(w_A)
             i_b.append(w_b)

@@ -17,8 +17,8 @@ window``) the plan's signed force is tied to that output by linear rows
   traction is);
 - the same on the ramp that crosses the window's end, at the window's end.
 
-Each tie holds within a band of half a period's ramp, and the interval into the stop
-(one force, the braking to rest) is left free.
+Each tie holds within a band of half a period's ramp, never on the other channel's side
+of zero, and the interval into the stop (one force, the braking to rest) is left free.
 
 Every row is linear in the columns, so the re-solve stays a second-order cone program;
 its nonconvexity (which nodes lie in the window, and when) goes into the linearisation
@@ -66,11 +66,20 @@ class CommittedWindow:
         return 1.0 if self.slow is ChannelName.BRAKING else -1.0
 
 
-def committed_output(request: PlanRequest, window: CommittedWindow, ramps: bool) -> tuple[FloatArray, FloatArray]:
-    """The slow channel's output over the window as knots (times [s], forces [N]) of a
-    piecewise-linear function: with ``ramps`` (rate-limited actuators) it ramps from its
-    applied output to each command, reaching it at the end of the command's period;
-    otherwise each command holds over its period."""
+@dataclass(frozen=True)
+class CommittedOutput:
+    """The slow channel's output over a committed window, as the knots (``times_s``,
+    ``forces_n``) of a piecewise-linear function of time."""
+
+    window: CommittedWindow
+    times_s: FloatArray
+    forces_n: FloatArray
+
+
+def committed_output(request: PlanRequest, window: CommittedWindow, ramps: bool) -> CommittedOutput:
+    """The slow channel's output over the window: with ``ramps`` (rate-limited actuators)
+    it ramps from its applied output to each command, reaching it at the end of the
+    command's period; otherwise each command holds over its period."""
     t0, T, n = request.t_s, window.period_s, window.periods
     slow_braking = window.slow is ChannelName.BRAKING
     applied = request.braking_applied_n if slow_braking else request.traction_applied_n
@@ -80,14 +89,13 @@ def committed_output(request: PlanRequest, window: CommittedWindow, ramps: bool)
         ch = acts.braking if slow_braking else acts.traction
         commands = np.array([ch.input_at(t0 + (j + 0.5) * T) for j in range(n)])
     if ramps:
-        return t0 + T * np.arange(n + 1), np.concatenate(([applied], commands))
+        return CommittedOutput(window, t0 + T * np.arange(n + 1), np.concatenate(([applied], commands)))
     times = np.repeat(t0 + T * np.arange(n + 1), 2)[1:-1]  # a jump at each period's start
-    return times, np.repeat(commands, 2)
+    return CommittedOutput(window, times, np.repeat(commands, 2))
 
 
 def committed_window_rows(
-    window: CommittedWindow,
-    knots: tuple[FloatArray, FloatArray],
+    committed: CommittedOutput,
     t0: float,
     dt_per_rho: FloatArray,
     rho_hat: FloatArray,
@@ -96,8 +104,8 @@ def committed_window_rows(
     bmax: float,
     rate_limit_n_per_s: float | None,
 ) -> tuple[sp.csr_matrix, FloatArray]:
-    """``(A, b)``, rows ``A x <= b``: the plan's force on the slow channel's output over
-    the window (forces per unit mass ``m``; ``bmax`` the braking limit per unit mass),
+    """``(A, b)``, rows ``A x <= b``: the plan's force on the slow channel's ``committed``
+    output over its window (forces per unit mass ``m``; ``bmax`` the braking limit per unit mass),
     linearised at the inverse speeds ``rho_hat``. Each tie holds within a band of
     ``WINDOW_BAND_SHARE`` of one period's ramp at the rate limit (1 % of the braking limit
     without one): a committed ramp at the rate limit and the plan's own rate-limit rows
@@ -105,11 +113,12 @@ def committed_window_rows(
     A rate-limited plan (node forces) is tied at the nodes after the first (whose force is
     the applied one), a piecewise-constant one per interval (its mean output over the
     interval's time)."""
+    window = committed.window
     ramp = rate_limit_n_per_s * window.period_s / m if rate_limit_n_per_s is not None else 1e-2 * bmax
     band = WINDOW_BAND_SHARE * ramp
     sigma, end = window.sigma, t0 + window.length_s
     t_hat = t0 + np.concatenate(([0.0], np.cumsum(dt_per_rho * rho_hat)))
-    kt, kf = knots[0], knots[1] / m
+    kt, kf = committed.times_s, committed.forces_n / m
     ineq: _Rows = ([], [], [], [])
     nodes = bool(cols.ng)
     # the interval into the stop holds one force, the plan's braking to rest: the window
@@ -128,12 +137,15 @@ def committed_window_rows(
             grid = np.linspace(t_hat[k], min(t_hat[k + 1], end), 9)
             c = float(np.mean(np.interp(grid, kt, kf)))
             force_col = cols.gamma(k)
-        if c <= OFF_SHARE * bmax:  # the slow channel is off: the other one alone
-            r = len(ineq[3])
-            ineq[0].append(r)
-            ineq[1].append(force_col)
-            ineq[2].append(-sigma)
-            ineq[3].append(0.0)
+        # the slow channel's side: closed where it is off (the other channel alone), and
+        # where it is on the other channel is off (sigma g <= 0, whatever the band allows)
+        on = c > OFF_SHARE * bmax
+        r = len(ineq[3])
+        ineq[0].append(r)
+        ineq[1].append(force_col)
+        ineq[2].append(sigma if on else -sigma)
+        ineq[3].append(0.0)
+        if not on:
             continue
         if nodes:  # g_k + sigma c' sum_{i<k} dt_i rho_i = -sigma (c - c' sum dt_i rho_hat_i), within band
             slope = _slope(kt, kf, float(t_hat[k]))
@@ -165,14 +177,15 @@ def _window_end(
     w = float((end - t_hat[k - 1]) / max(t_hat[k] - t_hat[k - 1], 1e-9))
     c = float(np.interp(end, *knots))
     g = [int(x) for x in cols.node_forces.start + np.array([k - 1, k])]
-    if c <= OFF_SHARE * bmax:
-        r = len(ineq[3])
-        ineq[0].extend([r, r])
-        ineq[1].extend(g)
-        ineq[2].extend([-window.sigma * (1.0 - w), -window.sigma * w])
-        ineq[3].append(0.0)
-        return
-    _within(ineq, g, [1.0 - w, w], -window.sigma * c, band, None)
+    on = c > OFF_SHARE * bmax
+    side = window.sigma if on else -window.sigma  # as in the window (committed_window_rows)
+    r = len(ineq[3])
+    ineq[0].extend([r, r])
+    ineq[1].extend(g)
+    ineq[2].extend([side * (1.0 - w), side * w])
+    ineq[3].append(0.0)
+    if on:
+        _within(ineq, g, [1.0 - w, w], -window.sigma * c, band, None)
 
 
 def _within(ineq: _Rows, cs: list[int], vs: list[float], rhs: float, band: float, scale_col: int | None) -> None:
