@@ -129,6 +129,19 @@ def test_nothing_to_plan_at_the_stop(train: Train, track: Track) -> None:
     assert _formulation(train, track).solve(PlanRequest(0.0, 10000.0, 0.0)).status is SolveStatus.NOTHING_TO_PLAN
 
 
+@pytest.mark.parametrize("short_m", [0.6, 5.0, 20.0])
+def test_nothing_to_plan_at_rest_in_the_interval_into_the_stop(train: Train, track: Track, short_m: float) -> None:
+    """At rest short of the stop, inside the last interval: that interval would start and
+    end at rest (v_bar = 0, so rho v_bar >= 1 has no solution). There is no plan to make,
+    and the creep takes the train on, instead of a solver failure at every re-plan."""
+    f = _formulation(train, track)
+    assert f.nodes[-1] - f.nodes[-2] > short_m
+    res = f.solve(PlanRequest(0.0, float(f.nodes[-1]) - short_m, 0.0))
+    assert res.status is SolveStatus.NOTHING_TO_PLAN
+    moving = f.solve(PlanRequest(0.0, float(f.nodes[-1]) - short_m, 0.5))  # still rolling: a plan
+    assert moving.ok
+
+
 def test_field_weakening_fit_lies_under_the_curve() -> None:
     env = TractionEnvelope(EnvelopeKind.FIELD_WEAKENING, 1.25, power_w=12.5, field_weakening_speed_mps=12.5)
     fit = fit_envelope(env, 25.0, n_pieces=3)

@@ -195,13 +195,14 @@ class ConvexFormulation(_Rows):
 
     def _first_template_node(self, s0: float, v0: float) -> int | None:
         """The first template node ahead of ``s0`` (the sub-problem's second node); None
-        if nothing is left to plan."""
+        if nothing is left to plan: at the stop, or at rest in the interval into it (an
+        interval with both ends at rest has no plan; the creep takes the train on)."""
         nodes = self.nodes
         min_gap = 0.02 * self.ds_ref
         k0 = int(np.searchsorted(nodes, s0 + min_gap, side="right"))
         if k0 >= nodes.size and v0 > 1e-6 and nodes[-1] - s0 > 0.01:
             k0 = nodes.size - 1  # still rolling into the stop: plan the last short interval
-        if k0 >= nodes.size or (k0 == nodes.size - 1 and v0 <= 1e-6 and nodes[-1] - s0 < min_gap):
+        if k0 >= nodes.size or (k0 == nodes.size - 1 and v0 <= 1e-6):
             return None
         return k0
 
