@@ -154,7 +154,11 @@ def test_signed_force_split_has_the_complementarity_optimum() -> None:
 
 @pytest.mark.parametrize(
     "name",
-    ["thesis-tp2-min-energy-short", "thesis-tp2-min-time-short-equalize", "thesis-tp2-min-energy-long-equalize"],
+    [
+        pytest.param("thesis-tp2-min-energy-short", marks=pytest.mark.slow),  # 35-40 s
+        "thesis-tp2-min-time-short-equalize",
+        "thesis-tp2-min-energy-long-equalize",
+    ],
 )
 def test_unequal_delay_runs_meet_the_targets(name: str) -> None:
     """Issue #3 targets on the 1.4 / 2.8 s (3.5 / 7.0 s) plant with 0.2 N/s rate limits,
