@@ -194,6 +194,15 @@ def true_train_of(spec: ScenarioSpec, model: Train) -> Train:
     return true_train.perturbed(1.0 + mass_error)
 
 
+def delays_known(spec: ScenarioSpec, model: Train) -> Train:
+    """The model with the delays the controller knows: one braking delay when it assumes
+    constant delays (``controller.constant_delays``) or ignores them."""
+    ctl = spec.controller
+    if ctl.constant_delays or DelayMode(ctl.delay_mode) is DelayMode.IGNORE:
+        return replace(model, braking_delay_from_traction_s=None)
+    return model
+
+
 def build(spec: ScenarioSpec) -> Built:
     """Build plant and controller for ``spec``."""
     model = make_train(spec.train)
@@ -215,9 +224,7 @@ def build(spec: ScenarioSpec) -> Built:
         built = _build_nonconvex(spec, model, true_train, track, plant, timeout)
         built.guard = make_guard(spec, model, track)
         return built
-    ctl_model = model
-    if ctl.constant_delays or mode is DelayMode.IGNORE:  # it does not know that the delays depend on the mode
-        ctl_model = replace(model, braking_delay_from_traction_s=None)
+    ctl_model = delays_known(spec, model)
     delays = DelaySplit.of(ctl_model, sim.period_s)
     if mode is DelayMode.EQUALIZE:  # the controller sees both channels after the longer delay
         ctl_model = replace(ctl_model, traction_delay_s=delays.longer_s, braking_delay_s=delays.longer_s)
@@ -278,8 +285,7 @@ def _build_nonconvex(
     sch, ctl, sim = spec.schedule, spec.controller, spec.simulation
     mode = DelayMode(ctl.delay_mode)
     blind = mode is DelayMode.IGNORE
-    if ctl.constant_delays or blind:  # the controller does not know that the delays depend on the mode
-        model = replace(model, braking_delay_from_traction_s=None)
+    model = delays_known(spec, model)
     delays = DelaySplit.of(model, sim.period_s)
     n_cc = 0 if blind else delays.difference_periods
     settings = NonconvexSettings(

@@ -140,11 +140,7 @@ def committed_window_rows(
         # the slow channel's side: closed where it is off (the other channel alone), and
         # where it is on the other channel is off (sigma g <= 0, whatever the band allows)
         on = c > OFF_SHARE * bmax
-        r = len(ineq[3])
-        ineq[0].append(r)
-        ineq[1].append(force_col)
-        ineq[2].append(sigma if on else -sigma)
-        ineq[3].append(0.0)
+        _side(ineq, [force_col], [1.0], sigma if on else -sigma)
         if not on:
             continue
         if nodes:  # g_k + sigma c' sum_{i<k} dt_i rho_i = -sigma (c - c' sum dt_i rho_hat_i), within band
@@ -178,14 +174,18 @@ def _window_end(
     c = float(np.interp(end, *knots))
     g = [int(x) for x in cols.node_forces.start + np.array([k - 1, k])]
     on = c > OFF_SHARE * bmax
-    side = window.sigma if on else -window.sigma  # as in the window (committed_window_rows)
-    r = len(ineq[3])
-    ineq[0].extend([r, r])
-    ineq[1].extend(g)
-    ineq[2].extend([side * (1.0 - w), side * w])
-    ineq[3].append(0.0)
+    _side(ineq, g, [1.0 - w, w], window.sigma if on else -window.sigma)  # as in the window
     if on:
         _within(ineq, g, [1.0 - w, w], -window.sigma * c, band, None)
+
+
+def _side(ineq: _Rows, cs: list[int], vs: list[float], sign: float) -> None:
+    """``sign * sum vs x[cs] <= 0``: the signed force kept on one side of zero."""
+    r = len(ineq[3])
+    ineq[0].extend([r] * len(cs))
+    ineq[1].extend(cs)
+    ineq[2].extend([sign * v for v in vs])
+    ineq[3].append(0.0)
 
 
 def _within(ineq: _Rows, cs: list[int], vs: list[float], rhs: float, band: float, scale_col: int | None) -> None:
