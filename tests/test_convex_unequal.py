@@ -12,12 +12,12 @@ import pytest
 
 from railmpc import load_scenario
 from railmpc.closed_loop import simulate
-from railmpc.controllers.readers import ChannelReader
+from railmpc.controllers.readers import ChannelReader, PlanReader
 from railmpc.delays import ChannelName
-from railmpc.dynamics import Actuators, Channel, ModeChannel
-from railmpc.formulations.base import Plan, PlanRequest
+from railmpc.dynamics import Actuators, Channel, KinematicState, ModeChannel, fast_model, integrate
+from railmpc.formulations.base import Plan, PlanRequest, TimePlan
 from railmpc.formulations.convex import formulation as convex_formulation
-from railmpc.formulations.convex.window import CommittedWindow, committed_output, time_plan
+from railmpc.formulations.convex.window import CommittedWindow, committed_output, time_plan, window_of
 from railmpc.scenario import build
 
 T = 0.07
@@ -124,7 +124,8 @@ def test_the_window_stretches_to_the_braking_delay_of_the_mode() -> None:
     f = b.controller.formulation
     assert isinstance(f, convex_formulation.ConvexFormulation)
     for delay, periods in ((1.5, 8), (3.5, 28)):
-        w = f._window_for(PlanRequest(0.0, 0.0, 10.0, braking_delay_s=delay))
+        assert f.settings.window is not None
+        w = window_of(f.settings.window, PlanRequest(0.0, 0.0, 10.0, braking_delay_s=delay), f.model)
         assert w is not None and w.periods == periods and w.slow is ChannelName.BRAKING
 
 
@@ -139,3 +140,70 @@ def test_mode_dependent_delays_kept_apart_stop_on_the_mark() -> None:
     assert log.final_t_s <= spec.schedule.arrival_max_s + 0.5
     assert log.max_overspeed_mps <= 0.0
     assert log.both_applied_s == 0.0
+
+
+def _braking_into_the_stop(
+    b_c: float, v_a: float, gap_a: float
+) -> tuple[convex_formulation.ConvexFormulation, PlanReader, KinematicState, Actuators, PlanRequest]:
+    """thesis-tp2-min-time-short-convex's train braking steadily at ``b_c`` [N/kg] for 5.6 s
+    from ``v_a`` [m/s], ``gap_a`` [m] before the stop: its formulation and reader, the state
+    and actuators now, and the re-plan from where a command issued now first acts (1.4 s
+    on), the braking committed until then still ``b_c``."""
+    controller = build(load_scenario("thesis-tp2-min-time-short-convex")).controller
+    f = controller.formulation
+    assert isinstance(f, convex_formulation.ConvexFormulation)
+    model = fast_model(f.model, f.track)
+    acts = Actuators.for_train(f.model)
+    acts.braking.applied = acts.braking.target = b_c
+    now = KinematicState(0.0, float(f.nodes[-1]) - gap_a, v_a, moving=True, departed=True)
+    for _ in range(80):
+        acts.issue(now.t, 0.0, b_c)
+        integrate(model, now, acts, T, T / 4)
+    at0, start = acts.copy(), now.copy()
+    integrate(model, start, at0, 1.4, T / 4)  # the predictor's roll over the traction delay
+    request = PlanRequest(
+        start.t,
+        start.s,
+        start.v,
+        0.0,
+        at0.braking.applied,
+        committed=acts.copy(),
+        braking_delay_s=2.8,
+        actuators_at_start=at0,
+    )
+    return f, controller.reader, now, acts, request
+
+
+def test_into_the_stop_the_plan_starts_where_the_committed_braking_ends() -> None:
+    """16 m before the stop at 5.1 m/s, with 0.6 N/kg of braking committed over the window
+    (1.4 s) and more needed to stop: the re-plan rolls the committed braking out and plans
+    from the window's end. Played open loop through the train's own actuators (the model
+    as plant), the plan is where it says it is over the window, to rounding, and stops
+    0.06 m past the mark. That is the ramp from 0.6 to the plan's 0.67 N/kg at 0.2 N/(kg s),
+    which the one constant force into the stop does not model: 0.07 N/kg lost over the
+    ramp's 1.7 m takes the train about 0.06 m further at 1 m/s^2. The same request without
+    the rollout (one force from the plan's start, the committed braking ignored) stops
+    0.37 m past."""
+    f, reader, now, acts, request = _braking_into_the_stop(0.6, 11.0, 72.0)
+    model = fast_model(f.model, f.track)
+    past: list[float] = []
+    for req in (request, dataclasses.replace(request, actuators_at_start=None)):
+        res = f.solve(req)
+        assert res.ok and isinstance(res.plan, TimePlan)
+        train, a = now.copy(), acts.copy()
+        played = []
+        while train.moving:
+            cmd = reader.command(res.plan, train.t, 1.4, 2.8)
+            a.issue(train.t, cmd.traction_n, cmd.braking_n)
+            integrate(model, train, a, T, T / 4)
+            played.append((train.t, train.s, train.v))
+        past.append(train.s - float(f.nodes[-1]))
+        if req.actuators_at_start is not None:  # over the window: the plan's states are the train's
+            t, s, v = np.array(played).T
+            inside = (t >= request.t_s - 1e-9) & (t <= request.t_s + 1.4 + 1e-9)
+            assert np.count_nonzero(inside) == 21
+            plan_t, plan_s, plan_v = res.plan.nodes
+            np.testing.assert_allclose(np.interp(t[inside], plan_t, plan_s), s[inside], atol=1e-9)
+            np.testing.assert_allclose(np.interp(t[inside], plan_t, plan_v), v[inside], atol=1e-9)
+    assert 0.0 < past[0] <= 0.1
+    assert past[1] > 0.3

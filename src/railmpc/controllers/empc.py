@@ -350,6 +350,7 @@ class EmpcController:
             intervals_ahead,
             self.braking_delay_s,
             deadline_s,
+            None if self.blind else self.predictor.predicted_actuators,
         )
 
     def _injected_fault(self, y: Measurement, pred: KinematicState) -> bool:

@@ -175,6 +175,8 @@ class PlanRequest:
     problem). ``deadline_s``: the wall time the re-solve may take [s], counted from the
     call (the real-time mode's deadline); past it the solver stops and the re-solve is a
     time-out. None: no wall clock limits it, only its iteration limits.
+    ``actuators_at_start``: the actuators as predicted at ``t_s`` (outputs and delay lines;
+    None: not known), from which a formulation may roll the model on.
     """
 
     t_s: float
@@ -187,6 +189,7 @@ class PlanRequest:
     intervals_ahead: int = 0
     braking_delay_s: float = 0.0
     deadline_s: float | None = None
+    actuators_at_start: Actuators | None = None
 
 
 @dataclass(frozen=True)

@@ -235,7 +235,7 @@ def build(spec: ScenarioSpec) -> Built:
     by_channel = compensate and (not delays.equal or delays.mode_dependent)
     slow = ChannelName.BRAKING if delays.shorter is ChannelName.TRACTION else ChannelName.TRACTION
     # (with mode-dependent delays it stretches to the braking delay of the mode the train is in)
-    window = CommittedWindow(delays.difference_periods, sim.period_s, slow) if by_channel else None
+    window = CommittedWindow(delays.difference_periods, sim.period_s, slow, sim.substeps) if by_channel else None
     nodes = grid_through(
         np.linspace(sch.origin_m, sch.destination_m - ctl.aim_short_m, ctl.nodes), [p.position_m for p in passing]
     )

@@ -33,7 +33,6 @@ import numpy as np
 import scipy.sparse as sp
 from numpy.typing import NDArray
 
-from railmpc.delays import ChannelName
 from railmpc.formulations.base import (
     PASSING_SPEED_WEIGHT,
     PASSING_TIME_WEIGHT,
@@ -41,7 +40,9 @@ from railmpc.formulations.base import (
     PlanRequest,
     SolveResult,
     SolveStatus,
+    TimePlan,
 )
+from railmpc.formulations.convex.approach import WindowRollout, into_stop, lead_with
 from railmpc.formulations.convex.clarabel_solve import Deadline, clarabel_solve
 from railmpc.formulations.convex.layout import Columns
 from railmpc.formulations.convex.power import (
@@ -60,10 +61,10 @@ from railmpc.formulations.convex.settings import (
 from railmpc.formulations.convex.template import FloatArray
 from railmpc.formulations.convex.window import (
     CommittedOutput,
-    CommittedWindow,
     committed_output,
     committed_window_rows,
     time_plan,
+    window_of,
 )
 
 _Hats = tuple[FloatArray, FloatArray, FloatArray, FloatArray]  # rho, v_bar, f_bar per interval; v per node
@@ -110,25 +111,25 @@ class ConvexFormulation(_Rows):
         signed force the actuators apply then (the traction output capped at the envelope
         at that speed: the train exerts no more, whatever its channel is at)."""
         r = request
+        wall0 = time.perf_counter()
+        until = math.inf if r.deadline_s is None else wall0 + r.deadline_s
+        deadline = Deadline(until, self.settings.time_limit_s)
+        window = None if self.settings.window is None else window_of(self.settings.window, r, self.model)
+        roll = None if window is None else into_stop(r, window, self.model, self.track, float(self.nodes[-2]))
+        if roll is not None:  # the plan starts where the committed braking ends (approach.py)
+            return self._solve_after(roll, deadline, wall0)
         trk = min(r.traction_applied_n, float(self.model.traction.max_force(np.array([r.v_mps]))[0]))
-        until = math.inf if r.deadline_s is None else time.perf_counter() + r.deadline_s
-        window = self._window_for(r)
         knots = None if window is None else committed_output(r, window, self.settings.rate_limit_n_per_s is not None)
-        return self._solve(
-            r.t_s, r.s_m, r.v_mps, trk - r.braking_applied_n, Deadline(until, self.settings.time_limit_s), knots
-        )
+        return self._solve(r.t_s, r.s_m, r.v_mps, trk - r.braking_applied_n, deadline, knots)
 
-    def _window_for(self, request: PlanRequest) -> CommittedWindow | None:
-        """The committed window of the request: the slow braking channel's stretches to the
-        request's braking delay where that is longer than the model's (mode-dependent
-        delays: braking from traction); None if it is empty."""
-        w = self.settings.window
-        if w is None:
-            return None
-        if w.slow is ChannelName.BRAKING:
-            lead = request.braking_delay_s - self.model.traction_delay_s
-            w = replace(w, periods=max(w.periods, round(lead / w.period_s)))
-        return w if w.periods > 0 else None
+    def _solve_after(self, roll: WindowRollout, deadline: Deadline, wall0: float) -> SolveResult:
+        """The plan from the rollout's end, led by the rollout; nothing to plan where the
+        committed braking brings the train to rest (the creep takes it on from there)."""
+        if not roll.moving:
+            return SolveResult(SolveStatus.NOTHING_TO_PLAN, None, time.perf_counter() - wall0, 0.0, 0, np.nan)
+        res = self._solve(*roll.end, roll.end_force_n, deadline)
+        plan = lead_with(roll, res.plan) if isinstance(res.plan, TimePlan) else None
+        return replace(res, plan=plan, solve_time_s=time.perf_counter() - wall0)
 
     @property
     def _both_settings(self) -> tuple[clarabel.DefaultSettings, clarabel.DefaultSettings]:

@@ -27,7 +27,7 @@ point, which the formulation's sequential re-solves move to the plan itself.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import scipy.sparse as sp
@@ -36,6 +36,7 @@ from numpy.typing import NDArray
 from railmpc.delays import ChannelName
 from railmpc.formulations.base import Plan, PlanRequest, TimePlan
 from railmpc.formulations.convex.layout import Columns
+from railmpc.train import Train
 
 FloatArray = NDArray[np.float64]
 
@@ -50,11 +51,13 @@ WINDOW_BAND_SHARE = 0.5
 @dataclass(frozen=True)
 class CommittedWindow:
     """The longer delay's lead: ``periods`` control periods of ``period_s`` over which the
-    ``slow`` channel's commands are already issued."""
+    ``slow`` channel's commands are already issued; ``substeps``: the RK4 sub-steps per
+    period of a rollout over it (as the plant's, ``approach.py``)."""
 
     periods: int
     period_s: float
     slow: ChannelName
+    substeps: int = 4
 
     @property
     def length_s(self) -> float:
@@ -74,6 +77,16 @@ class CommittedOutput:
     window: CommittedWindow
     times_s: FloatArray
     forces_n: FloatArray
+
+
+def window_of(window: CommittedWindow, request: PlanRequest, model: Train) -> CommittedWindow | None:
+    """The committed window of ``request``: a slow braking channel's stretches to the
+    request's braking delay where that is longer than the ``model``'s (mode-dependent
+    delays: braking from traction); None if it is empty."""
+    if window.slow is ChannelName.BRAKING:
+        lead = request.braking_delay_s - model.traction_delay_s
+        window = replace(window, periods=max(window.periods, round(lead / window.period_s)))
+    return window if window.periods > 0 else None
 
 
 def committed_output(request: PlanRequest, window: CommittedWindow, ramps: bool) -> CommittedOutput:
