@@ -16,6 +16,7 @@ from railmpc.controllers.readers import ChannelReader, PlanReader
 from railmpc.delays import ChannelName
 from railmpc.dynamics import Actuators, Channel, KinematicState, ModeChannel, fast_model, integrate
 from railmpc.formulations.base import Plan, PlanRequest, TimePlan
+from railmpc.formulations.convex.approach import into_stop, roll_window
 from railmpc.formulations.convex import formulation as convex_formulation
 from railmpc.formulations.convex.window import CommittedWindow, committed_output, time_plan, window_of
 from railmpc.scenario import build
@@ -207,3 +208,19 @@ def test_into_the_stop_the_plan_starts_where_the_committed_braking_ends() -> Non
             np.testing.assert_allclose(np.interp(t[inside], plan_t, plan_v), v[inside], atol=1e-9)
     assert 0.0 < past[0] <= 0.1
     assert past[1] > 0.3
+
+
+def test_coasting_into_the_stop_leaves_the_interval_into_it_free() -> None:
+    """A minimum-energy approach coasts into the stop with no braking committed: the
+    traction over the window is the plan's to choose, so the rollout (which issues none)
+    is not used and the interval into the stop keeps its free force. Rolled out, the train
+    would coast over the window into that interval; only the missing braking decides."""
+    f, _, _, _, request = _braking_into_the_stop(0.0, 6.0, 40.0)
+    window = f.settings.window
+    assert window is not None
+    roll = roll_window(request, window, fast_model(f.model, f.track), 1.4)
+    assert roll is not None and roll.moving and roll.end[1] >= float(f.nodes[-2])
+    assert not np.any(roll.braking_n > 0.0)
+    assert into_stop(request, window, f.model, f.track, float(f.nodes[-2])) is None
+    braking = _braking_into_the_stop(0.6, 11.0, 72.0)
+    assert into_stop(braking[4], window, f.model, f.track, float(f.nodes[-2])) is not None

@@ -7,8 +7,8 @@ issued a delay ago for the window's length whatever the plan says, and a plan th
 its force from the window's start expects to stop where the train does not: on a train
 1.4 s / 2.8 s, committed braking 0.3 m/s^2 short of the plan's took it 2.4 m past the stop.
 
-So once the window's end lies in the interval into the stop, the re-plan starts there
-instead. The model is rolled over the window under the actuators as predicted at the
+So once the window's end lies in the interval into the stop and braking is committed in
+it, the re-plan starts there instead. The model is rolled over the window under the actuators as predicted at the
 plan's start, their committed braking and no traction (a train braking into the stop
 does not pull: the traction command issued now, which acts at the plan's start, is
 zero), :func:`roll_window`; the plan from the state at the window's end is the one
@@ -85,14 +85,16 @@ def roll_window(
 def into_stop(
     request: PlanRequest, window: CommittedWindow, model: Train, track: Track, last_entry_m: float
 ) -> WindowRollout | None:
-    """The ``model`` rolled over the committed ``window`` where its end lies in the
-    interval into the stop (from ``last_entry_m``) or the train comes to rest in it; else
-    None."""
+    """The ``model`` rolled over the committed ``window`` where braking is committed in it
+    and its end lies in the interval into the stop (from ``last_entry_m``) or the train
+    comes to rest in it; else None. With no braking committed the train is coasting or
+    pulling into the stop (a minimum-energy approach), the traction over the window is the
+    plan's to choose, and the interval into the stop keeps its free force."""
     left, v, lead = last_entry_m - request.s_m, max(request.v_mps, 0.0), window.length_s
     if left > lead * (v + lead):  # out of reach over the window (below 2 m/s^2 of pull)
         return None
     roll = roll_window(request, window, fast_model(model, track), model.traction_delay_s)
-    if roll is None or (roll.moving and roll.end[1] < last_entry_m):
+    if roll is None or not np.any(roll.braking_n > 0.0) or (roll.moving and roll.end[1] < last_entry_m):
         return None
     return roll
 
