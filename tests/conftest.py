@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+from pathlib import Path
 
 import pytest
 
@@ -11,6 +12,25 @@ os.environ.setdefault("MPLBACKEND", "Agg")
 from railmpc import load_scenario
 from railmpc.track import Track, flat_track
 from railmpc.train import EnvelopeKind, TractionEnvelope, Train
+
+
+def short_tp1_scenario(tmp_path: Path, **changes: str) -> Path:
+    """``short.toml`` in ``tmp_path``: the thesis TP1 scenario over 2 km (81 nodes), so a run
+    takes seconds, with the text replacements ``changes`` (each must apply)."""
+    from typer.testing import CliRunner
+
+    from railmpc.cli import app
+
+    res = CliRunner().invoke(app, ["scenarios", "--show", "thesis-tp1-min-time-2.8"])
+    assert res.exit_code == 0
+    text = res.stdout.replace("length_m = 10000.0", "length_m = 2000.0")
+    text = text.replace("destination_m = 10000.0", "destination_m = 2000.0").replace("nodes = 401", "nodes = 81")
+    for old, new in changes.items():
+        assert old in text
+        text = text.replace(old, new)
+    path = tmp_path / "short.toml"
+    path.write_text(text)
+    return path
 
 
 def tp1_train(delay_s: float = 2.8) -> Train:

@@ -8,23 +8,13 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
+from conftest import short_tp1_scenario
 from railmpc.cli import app
 
 runner = CliRunner()
 
 
-def _short_scenario(tmp_path: Path, **changes: str) -> Path:
-    """A 2 km version of the thesis scenario, so the CLI tests stay quick."""
-    res = runner.invoke(app, ["scenarios", "--show", "thesis-tp1-min-time-2.8"])
-    assert res.exit_code == 0
-    text = res.stdout.replace("length_m = 10000.0", "length_m = 2000.0")
-    text = text.replace("destination_m = 10000.0", "destination_m = 2000.0").replace("nodes = 401", "nodes = 81")
-    for old, new in changes.items():
-        assert old in text
-        text = text.replace(old, new)
-    path = tmp_path / "short.toml"
-    path.write_text(text)
-    return path
+_short_scenario = short_tp1_scenario
 
 
 def test_run_writes_metrics_trajectory_and_figures(tmp_path: Path) -> None:
@@ -168,7 +158,6 @@ def test_montecarlo_writes_one_row_per_seed_a_summary_and_a_histogram(tmp_path: 
     assert summary["runs"] == 2 and summary["by_status"] == {"arrived": 2}
     assert 0.0 <= summary["metrics"]["stop_error_m"]["within_0.3_m"] <= 1.0
     assert (out / "stop_errors.png").stat().st_size > 0
-    assert not (out / "runs.partial.csv").exists()
     stops = {r.split(",")[4] for r in rows[1:]}
     assert len(stops) == 2  # different seeds, different runs
 

@@ -48,7 +48,7 @@ def test_a_small_lines_campaign_writes_every_line_field(tmp_path: Path) -> None:
     (tmp_path / "lines.toml").write_text(head + cases.replace("nodes = 401", "nodes = 101"))
     res = runner.invoke(app, ["sweep", str(tmp_path / "lines.toml"), "--out", str(tmp_path / "out")])
     assert res.exit_code == 0, res.output
-    rows = read_results(tmp_path / "out" / "results.parquet")
+    rows = read_results(tmp_path / "out")
     assert len(rows) == 2 and {r["controller_id"] for r in rows} == {"nonconvex-compensate", "convex-equalize"}
     for r in rows:
         assert set(LINE_FIELDS) <= set(r)
@@ -96,6 +96,7 @@ def test_a_plan_that_fails_is_reported_not_left_blank(monkeypatch: pytest.Monkey
     """Where the open-loop planner fails, the row says why (``plan_error``) and lines.md
     lists it under the table, instead of a bare dash in the energy columns."""
     import railmpc.planning.api as planning_api
+    from railmpc.campaigns.columns import Columns
     from railmpc.lines import plan_energies
     from railmpc.planning.planner import PlanError
     from railmpc.report.lines_summary import lines_markdown
@@ -108,5 +109,5 @@ def test_a_plan_that_fails_is_reported_not_left_blank(monkeypatch: pytest.Monkey
     assert math.isnan(out["plan_energy_kwh"]) and math.isnan(out["plan_energy_aimed_kwh"])
     assert "plan: the convex planner failed on 0-20000 m: Clarabel InsufficientProgress" in out["plan_error"]
     row = {"track_id": "T", "train_id": "R", "controller_id": "C", "seed": 0, "status": "arrived", **out}
-    text = lines_markdown([row], "test")
+    text = lines_markdown(Columns.of_rows([row]), "test")
     assert "- T, R, C, seed 0: plan: the convex planner failed" in text

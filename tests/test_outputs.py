@@ -165,8 +165,8 @@ def test_noisy_journey_writes_its_results(tmp_path: Path) -> None:
 def test_an_interrupted_campaign_may_be_run_again_into_its_folder(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    """A campaign stopped after its first run leaves runs.partial.csv; it is railmpc's, so
-    the same command may write into that folder again without --force."""
+    """A campaign stopped after its first run leaves that run in results/; it is railmpc's,
+    so the same command may write into that folder again without --force."""
     import railmpc.montecarlo as mc
     from railmpc.scenario import load_scenario
 
@@ -178,7 +178,7 @@ def test_an_interrupted_campaign_may_be_run_again_into_its_folder(
     out = tmp_path / "mc"
     with pytest.raises(KeyboardInterrupt):
         mc.run_campaign(load_scenario("thesis-tp1-min-time-2.8"), 2, out, jobs=1)
-    assert (out / "runs.partial.csv").is_file()
+    assert len(list((out / "results").glob("part-*.parquet"))) == 1
     check_output_place(out, mc.MONTECARLO_FILES)
 
 

@@ -196,7 +196,7 @@ def test_with_seeds_the_disturbed_rows_carry_their_campaign_and_are_judged_by_it
                 "energy_j": {"median": 6400.0},
             },
         }
-        return mc.Campaign([], summary, out_dir)
+        return mc.Campaign(summary, out_dir, range(seeds), seeds)
 
     monkeypatch.setattr(reproduction, "_execute", fake_execute)
     monkeypatch.setattr(reproduction, "run_campaign", fake_campaign)

@@ -1,5 +1,5 @@
-"""Sweeps: the grid expanded and validated before anything runs, one row per run in
-results.parquet, and an interrupted sweep completed by running it again."""
+"""Sweeps: the grid expanded and validated before anything runs, one row per run in the
+results dataset, and an interrupted sweep completed by running it again."""
 
 from __future__ import annotations
 
@@ -80,11 +80,11 @@ def test_interrupted_sweep_resumes_with_one_row_per_run(tmp_path: Path) -> None:
 
     with pytest.raises(Killed):
         run_sweep(runs, out, rows_of=two_then_die)
-    assert len(read_results(out / "results.parquet")) == 2
+    assert len(read_results(out)) == 2
     res = runner.invoke(app, ["sweep", str(path), "--out", str(out), "--jobs", "2"])
     assert res.exit_code == 0, res.output
     assert "2 run now, 2 already done" in res.stdout
-    rows = read_results(out / "results.parquet")
+    rows = read_results(out)
     assert sorted(r["run_id"] for r in rows) == sorted(r.run_id for r in runs)
     for r in rows:
         assert r["status"] == "arrived" and abs(r["stop_error_m"]) < 0.3
@@ -105,8 +105,8 @@ def test_dask_local_cluster_gives_the_same_rows_as_the_local_pool(tmp_path: Path
     assert local.exit_code == 0, local.output
     dask = runner.invoke(app, ["sweep", str(path), "--out", str(tmp_path / "dask"), "--scheduler", "local:2"])
     assert dask.exit_code == 0, dask.output
-    a = {r["run_id"]: r for r in read_results(tmp_path / "local" / "results.parquet")}
-    b = {r["run_id"]: r for r in read_results(tmp_path / "dask" / "results.parquet")}
+    a = {r["run_id"]: r for r in read_results(tmp_path / "local")}
+    b = {r["run_id"]: r for r in read_results(tmp_path / "dask")}
     assert a.keys() == b.keys() and len(a) == 4
     for k in a:
         for col in ("stop_error_m", "trip_time_s", "energy_j", "solves"):
@@ -142,7 +142,7 @@ def test_a_worker_killed_mid_sweep_loses_no_run(tmp_path: Path) -> None:
 
             result = run_sweep(runs, tmp_path / "out", rows_of=dask_rows(cluster.scheduler_address), on_done=kill_one)
     assert victims
-    rows = read_results(tmp_path / "out" / "results.parquet")
+    rows = read_results(tmp_path / "out")
     assert sorted(r["run_id"] for r in rows) == sorted(r.run_id for r in runs) and result.ran == 6
     assert all(r["status"] == "arrived" for r in rows), [(r["status"], r["error"]) for r in rows]
 

@@ -1,28 +1,31 @@
 """Monte Carlo campaigns: one scenario over many noise seeds, in parallel, nothing lost.
 
 Each run is the scenario with ``simulation.seed`` set to ``seed0 + i``. Runs go to a
-local process pool; each finished run is appended to ``runs.csv`` at once (a crash or a
-run that raises is a row with its error, never a lost campaign), and the summary
-(``summary.json``) and the histogram of stop errors (``stop_errors.png``) are written
-when the campaign ends.
+local process pool in chunks (:mod:`railmpc.campaigns.engines`); finished runs are
+committed in parts to the results dataset ``results/`` (:mod:`railmpc.campaigns.dataset`;
+a crash or a run that raises is a row with its error, never a lost campaign), and the
+campaign run again into the same folder makes only the seeds not yet there. When it
+ends, ``runs.csv`` (every seed asked for, by seed), the summary (``summary.json``) and the
+histogram of stop errors (``stop_errors.png``) are written from the dataset's columns.
 """
 
 from __future__ import annotations
 
-import csv
 import functools
 import math
 import os
 import time
 import traceback
-from collections.abc import Callable, Iterable, Iterator
-from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
-from dataclasses import dataclass
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from railmpc.campaigns.columns import Columns
+from railmpc.campaigns.dataset import RESULTS_DIR, ResultsWriter, claim, done_ids, identity_of, read_table, schema_of
+from railmpc.campaigns.engines import local_rows
 from railmpc.metrics import SAFETY_COUNTS
 from railmpc.outputs import record_outputs, write_atomic
 from railmpc.plain import json_text
@@ -104,16 +107,42 @@ def _one_run(data: dict[str, Any], seed: int) -> dict[str, Any]:
     return row
 
 
-MONTECARLO_FILES = ("runs.csv", "summary.json", "stop_errors.png", "runs.partial.csv")
+MONTECARLO_FILES = (RESULTS_DIR, "runs.csv", "summary.json", "stop_errors.png")
 
 
 @dataclass(frozen=True)
 class Campaign:
-    """What a campaign produced: the rows (sorted by seed) and its summary."""
+    """What a campaign produced: its summary, and its rows in the dataset of ``out_dir``
+    (:meth:`table`, by seed; :attr:`rows` as dicts, for a few)."""
 
-    rows: list[dict[str, Any]]
     summary: dict[str, Any]
     out_dir: Path
+    seeds: range = field(repr=False)
+    ran: int = 0  # runs made by this call (the rest were in the dataset already)
+
+    def table(self, columns: list[str] | None = None) -> Any:
+        import pyarrow.compute as pc
+
+        table = read_table(
+            self.out_dir, columns if columns is None or "seed" in columns else [*columns, "seed"], "seed"
+        )
+        if table is None:
+            return None
+        seed = table.column("seed")
+        table = table.filter(pc.and_(pc.greater_equal(seed, self.seeds.start), pc.less(seed, self.seeds.stop)))
+        return table.take(pc.sort_indices(table.column("seed")))
+
+    @property
+    def rows(self) -> list[dict[str, Any]]:
+        table = self.table()
+        return [] if table is None else table.to_pylist()
+
+
+def campaign_identity(spec: ScenarioSpec) -> str:
+    """What the runs of a campaign share: the scenario but its seed."""
+    data = spec.model_dump(mode="json", exclude_none=True)
+    data.get("simulation", {}).pop("seed", None)
+    return identity_of(data)
 
 
 def run_campaign(
@@ -123,79 +152,74 @@ def run_campaign(
     jobs: int | None = None,
     seed0: int = 0,
     on_done: Callable[[dict[str, Any]], None] | None = None,
+    on_start: Callable[[int], None] | None = None,
+    replace: bool = False,
 ) -> Campaign:
-    """Run ``seeds`` seeds of ``spec`` on ``jobs`` processes (default: the cores)."""
+    """Run the seeds ``seed0 .. seed0 + seeds - 1`` of ``spec`` not yet in ``out_dir``'s
+    dataset on ``jobs`` processes (default: the cores); ``on_start`` is told how many were
+    there already. A dataset of another scenario is refused
+    (:class:`~railmpc.campaigns.dataset.CampaignMismatch`), or replaced with ``replace``."""
     out_dir.mkdir(parents=True, exist_ok=True)
-    record_outputs(out_dir, "montecarlo", MONTECARLO_FILES)  # ours from the first row on
+    record_outputs(out_dir, "montecarlo", MONTECARLO_FILES)  # ours from the first part on
+    claim(out_dir, "montecarlo", campaign_identity(spec), replace)
     data = spec.model_dump(mode="json", exclude_none=True)
-    jobs = max(1, min(jobs or os.cpu_count() or 1, seeds))
-    rows: list[dict[str, Any]] = []
-    partial = out_dir / "runs.partial.csv"
-    with partial.open("w", newline="", encoding="utf-8") as fh:
-        w = csv.DictWriter(fh, fieldnames=FIELDS, extrasaction="ignore")
-        w.writeheader()
-        for row in _execute(data, range(seed0, seed0 + seeds), jobs):
-            rows.append(row)
-            w.writerow(row)
-            fh.flush()  # each finished run is on disk at once
+    wanted = range(seed0, seed0 + seeds)
+    done = done_ids(out_dir, "seed")
+    todo = [s for s in wanted if s not in done]
+    if on_start is not None:
+        on_start(seeds - len(todo))
+    jobs = max(1, min(jobs or os.cpu_count() or 1, max(len(todo), 1)))
+    writer = ResultsWriter(out_dir, schema_of(FIELDS))
+    try:
+        for row in _execute(data, todo, jobs):
+            writer.add(row)
             if on_done is not None:
                 on_done(row)
-    rows.sort(key=lambda r: r["seed"])
-    write_atomic(out_dir / "runs.csv", _csv_text(rows))
-    partial.unlink(missing_ok=True)
-    summary = summarize(rows, spec)
+    finally:
+        writer.close()
+    table = Campaign({}, out_dir, wanted).table()
+    write_runs_csv(table, out_dir / "runs.csv")
+    cols = Columns.of(table)
+    summary = summarize(cols, spec)
     write_atomic(out_dir / "summary.json", json_text(summary))
-    histogram(rows, spec.name, out_dir / "stop_errors.png")
-    return Campaign(rows, summary, out_dir)
+    histogram(cols, spec.name, out_dir / "stop_errors.png")
+    return Campaign(summary, out_dir, wanted, len(todo))
 
 
-def pool_rows(
-    work: Callable[[Any], dict[str, Any]], items: Iterable[Any], jobs: int, key: str
-) -> Iterator[dict[str, Any]]:
-    """``work(item)`` for every item on ``jobs`` processes, each row as soon as it is done
-    (in order with one job). A worker process that dies gives a row ``{key: item,
-    "status": "error", ...}`` instead of ending the campaign."""
-    if jobs == 1:
-        for item in items:
-            yield work(item)
-        return
-    with ProcessPoolExecutor(max_workers=jobs) as pool:
-        pending: dict[Future[dict[str, Any]], Any] = {pool.submit(work, item): item for item in items}
-        while pending:
-            done, _ = wait(pending, return_when=FIRST_COMPLETED)
-            for fut in done:
-                item = pending.pop(fut)
-                try:
-                    yield fut.result()
-                except Exception as exc:  # the worker process itself died
-                    yield {key: item, "status": "error", "error": f"worker died: {exc}", "wall_s": math.nan}
+def _lost(seed: int, why: str) -> dict[str, Any]:
+    return {"seed": seed, "status": "error", "error": why, "wall_s": math.nan}
 
 
-def _execute(data: dict[str, Any], seeds: range, jobs: int) -> Iterator[dict[str, Any]]:
-    return pool_rows(functools.partial(_one_run, data), seeds, jobs, "seed")
+def _execute(data: dict[str, Any], seeds: list[int], jobs: int) -> Iterator[dict[str, Any]]:
+    return local_rows(functools.partial(_one_run, data), seeds, jobs, _lost)
 
 
-def _runs_that_crept(rows: list[dict[str, Any]]) -> int:
-    return sum(1 for r in rows if isinstance(r.get("creeps"), int) and r["creeps"] > 0)
+def _runs_that_crept(cols: Columns) -> int:
+    return int(np.count_nonzero(cols.num("creeps") > 0))
 
 
-def summarize(rows: list[dict[str, Any]], spec: ScenarioSpec) -> dict[str, Any]:
+def summarize(cols: Columns, spec: ScenarioSpec) -> dict[str, Any]:
     """Per metric: mean, median, p95, max (over runs that finished); the fraction of stops
     within +-0.3 m and +-0.5 m; counts by status."""
-    ok = [r for r in rows if r.get("status") not in ("error", None)]
-    statuses = [str(r.get("status")) for r in rows]
+    status = cols.text("status")
+    ok = cols.where(status != "error")
+    kinds, counts = np.unique(status.astype(str), return_counts=True)
+    errors = cols.where(status == "error")
     out: dict[str, Any] = {
         "scenario": spec.name,
-        "runs": len(rows),
-        "by_status": {s: statuses.count(s) for s in sorted(set(statuses))},
-        "errors": [{"seed": r["seed"], "error": r["error"]} for r in rows if r.get("status") == "error"],
+        "runs": len(cols),
+        "by_status": {str(k): int(c) for k, c in zip(kinds, counts, strict=True)},
+        "errors": [
+            {"seed": int(s), "error": str(e)} for s, e in zip(errors.num("seed"), errors.text("error"), strict=True)
+        ],
         "runs_that_crept": _runs_that_crept(ok),
-        "runs_left_short": [r["seed"] for r in ok if r.get("creep_failed") is True],
+        "runs_left_short": [int(s) for s in ok.num("seed")[ok.num("creep_failed") == 1.0]],
         "metrics": {},
     }
     for name in SUMMARY_METRICS:
-        vals = np.array([r[name] for r in ok if isinstance(r.get(name), (int, float)) and r[name] is not None], float)
-        vals = vals[np.isfinite(vals)]
+        vals = ok.num(name)
+        finite = np.isfinite(vals)
+        vals = vals[finite]
         if vals.size == 0:
             continue
         stats = {
@@ -205,8 +229,8 @@ def summarize(rows: list[dict[str, Any]], spec: ScenarioSpec) -> dict[str, Any]:
             "max": float(np.max(vals)),
         }
         if name == "mass_estimate_at_braking_kg":
-            truth = np.array([r["true_mass_kg"] for r in ok if isinstance(r.get(name), float)], float)
-            if truth.size == vals.size and truth.size:
+            truth = ok.num("true_mass_kg")[finite]
+            if np.all(np.isfinite(truth)):
                 stats["within_1pct_of_true"] = float(np.mean(np.abs(vals / truth - 1.0) <= 0.01))
         if name in ("stop_error_m", "first_stop_error_m"):
             a = np.abs(vals)
@@ -223,7 +247,7 @@ def summarize(rows: list[dict[str, Any]], spec: ScenarioSpec) -> dict[str, Any]:
     return out
 
 
-def histogram(rows: list[dict[str, Any]], title: str, path: Path) -> None:
+def histogram(cols: Columns, title: str, path: Path) -> None:
     """A histogram of the stop errors, with the +-0.3 m tolerance marked."""
     import matplotlib
 
@@ -231,11 +255,11 @@ def histogram(rows: list[dict[str, Any]], title: str, path: Path) -> None:
     import matplotlib.pyplot as plt
 
     def values(name: str) -> np.ndarray:
-        v = np.array([r[name] for r in rows if isinstance(r.get(name), (int, float))], float)
+        v = cols.num(name)
         return v[np.isfinite(v)]
 
     errs, first = values("stop_error_m"), values("first_stop_error_m")
-    crept = _runs_that_crept(rows)
+    crept = _runs_that_crept(cols)
     fig, ax = plt.subplots(figsize=(7, 4), constrained_layout=True)
     if errs.size:
         lo, hi = min(errs.min(), first.min() if crept else 0.0, -0.35), max(errs.max(), 0.35)
@@ -259,12 +283,23 @@ def histogram(rows: list[dict[str, Any]], title: str, path: Path) -> None:
     tmp.replace(path)
 
 
-def _csv_text(rows: list[dict[str, Any]]) -> str:
-    import io
+def write_runs_csv(table: Any, path: Path) -> None:
+    """``runs.csv``: the table's :data:`FIELDS` (every one, empty where missing), a row per
+    run, written a batch of rows at a time under a temporary name renamed when complete."""
+    import csv
 
-    buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=FIELDS, extrasaction="ignore", lineterminator="\n")
-    w.writeheader()
-    for r in rows:
-        w.writerow(r)
-    return buf.getvalue()
+    import pyarrow as pa
+
+    schema = schema_of(FIELDS)
+    if table is None:
+        table = schema.empty_table()
+    cols = [
+        table.column(f) if f in table.column_names else pa.nulls(table.num_rows, schema.field(f).type) for f in FIELDS
+    ]
+    tmp = path.with_name(f".{path.name}.tmp")
+    with tmp.open("w", newline="", encoding="utf-8") as fh:
+        w = csv.writer(fh, lineterminator="\n")
+        w.writerow(FIELDS)
+        for batch in pa.table(cols, names=list(FIELDS)).to_batches(max_chunksize=20000):
+            w.writerows(zip(*(c.to_pylist() for c in batch.columns), strict=True))
+    tmp.replace(path)

@@ -20,7 +20,8 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
-from railmpc.montecarlo import pool_rows, run_campaign
+from railmpc.campaigns.engines import local_rows
+from railmpc.montecarlo import run_campaign
 from railmpc.outputs import check_output_place, current_umask, record_outputs
 from railmpc.report.page import write_report
 from railmpc.report.reproduce import (
@@ -70,7 +71,11 @@ def _expected_cost(name: str) -> float:
 
 def _execute(names: list[str], fig_dir: Path, jobs: int) -> Iterator[dict[str, Any]]:
     order = sorted(names, key=_expected_cost, reverse=True)
-    return pool_rows(functools.partial(_run_case, fig_dir=str(fig_dir)), order, jobs, "name")
+
+    def lost(name: str, why: str) -> dict[str, Any]:
+        return {"name": name, "status": "error", "error": why, "wall_s": float("nan")}
+
+    return local_rows(functools.partial(_run_case, fig_dir=str(fig_dir)), order, jobs, lost)
 
 
 def reproduce(

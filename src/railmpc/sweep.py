@@ -1,5 +1,6 @@
 """Parameter sweeps: a base scenario, a grid of overrides by dotted path, seeds; every run a
-row of ``results.parquet``, written as runs complete and resumed where it stopped.
+row of the results dataset (``results/``, :mod:`railmpc.campaigns.dataset`), written in
+parts as runs complete and resumed where it stopped.
 
 A sweep file (TOML)::
 
@@ -16,7 +17,8 @@ A sweep file (TOML)::
 
 Every combination is validated before anything runs: one bad value stops the sweep with a
 message naming it. A run is identified by its overrides and seed (``run_id``); running the
-same sweep into the same folder again skips the runs already in ``results.parquet``.
+same sweep into the same folder again skips the runs already in ``results/`` (or in the
+``results.parquet`` of a sweep made before the dataset).
 """
 
 from __future__ import annotations
@@ -31,14 +33,17 @@ import socket
 import time
 import traceback
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
+from railmpc.campaigns.dataset import RESULTS_DIR, ResultsWriter, claim, done_ids, identity_of, read_table, schema_of
+from railmpc.campaigns.engines import Work, local_rows
+from railmpc.campaigns.engines import dask_rows as dask_engine
 from railmpc.lines import LINE_FIELDS
-from railmpc.montecarlo import FIELDS, pool_rows
+from railmpc.montecarlo import FIELDS
 from railmpc.scenario.builtins import BUILTINS
 from railmpc.scenario.errors import ScenarioError, validation_message
 from railmpc.scenario.loader import load_scenario, read_toml, scenario_from_dict
@@ -63,14 +68,30 @@ class SweepFile(BaseModel):
 
 @dataclass(frozen=True)
 class SweepRun:
-    """One run: its overrides (dotted path -> value), its seed and the validated scenario
-    (``plan_energy``: plan its timetable open loop as well)."""
+    """One run: its overrides (dotted path -> value) and its seed over the sweep's base
+    scenario (``plan_energy``: plan its timetable open loop as well). ``base`` is the one
+    dict all the runs of a sweep share (never changed); :attr:`data` makes the run's."""
 
     run_id: str
     overrides: dict[str, Any]
     seed: int
-    data: dict[str, Any]
+    base: dict[str, Any] = field(repr=False, compare=False)
     plan_energy: bool = False
+
+    @property
+    def data(self) -> dict[str, Any]:
+        """The run's scenario data: the base with the overrides and the seed."""
+        d = with_overrides(self.base, self.overrides)
+        d.setdefault("simulation", {})["seed"] = self.seed
+        return d
+
+
+def with_overrides(base: dict[str, Any], overrides: dict[str, Any]) -> dict[str, Any]:
+    """A copy of ``base`` with ``overrides`` set (KeyError naming a path it lacks)."""
+    data = copy.deepcopy(base)
+    for k, v in overrides.items():
+        _set(data, k, copy.deepcopy(v))
+    return data
 
 
 def _set(data: dict[str, Any], path: str, value: Any) -> None:
@@ -137,21 +158,14 @@ def expand(sweep: SweepFile, base: dict[str, Any], source: str) -> list[SweepRun
         overrides: dict[str, Any] = dict(case)
         for (paths, _), values in zip(axes, combo, strict=True):
             overrides.update(dict(zip(paths, values, strict=True)))
-        data = copy.deepcopy(base)
         label = ", ".join(f"{k} = {v!r}" for k, v in overrides.items()) or "the base scenario"
         try:
-            for k, v in overrides.items():
-                _set(data, k, v)
+            data = with_overrides(base, overrides)
         except KeyError as e:
             raise ScenarioError(f"{source}: grid: {e.args[0]}") from None
-        try:
-            scenario_from_dict(data, f"{source} ({label})")
-        except ScenarioError as e:
-            raise ScenarioError(str(e)) from None
+        scenario_from_dict(data, f"{source} ({label})")
         for seed in range(sweep.seed0, sweep.seed0 + sweep.seeds):
-            d = copy.deepcopy(data)
-            d.setdefault("simulation", {})["seed"] = seed
-            runs.append(SweepRun(run_id(overrides, seed), overrides, seed, d, sweep.plan_energy))
+            runs.append(SweepRun(run_id(overrides, seed), overrides, seed, base, sweep.plan_energy))
     return runs
 
 
@@ -176,7 +190,8 @@ def _measured(run: SweepRun) -> dict[str, Any]:
     from railmpc.journey import run_journey
     from railmpc.lines import line_row, plan_energies
 
-    spec = scenario_from_dict(run.data, f"run {run.run_id}")
+    data = run.data
+    spec = scenario_from_dict(data, f"run {run.run_id}")
     out: dict[str, Any] = {}
     if spec.schedule.is_journey:
         journey = run_journey(spec)
@@ -192,7 +207,7 @@ def _measured(run: SweepRun) -> dict[str, Any]:
     out["status"] = m.get("status")
     out["controller_id"] = f"{spec.controller.formulation}-{spec.controller.delay_mode}"
     for key, kind in (("track_id", "track"), ("train_id", "train")):
-        table = run.data.get(kind)
+        table = data.get(kind)
         out[key] = table.get("ttobench", "") if isinstance(table, dict) else ""
     if run.plan_energy:
         out.update(plan_energies(spec))
@@ -202,59 +217,66 @@ def _measured(run: SweepRun) -> dict[str, Any]:
 
 
 def _columns(runs: list[SweepRun]) -> list[str]:
-    keys: list[str] = []
-    for r in runs:
-        for k in r.overrides:
-            if k not in keys:
-                keys.append(k)
+    keys = list(dict.fromkeys(k for r in {id(r.overrides): r for r in runs}.values() for k in r.overrides))
     metrics = [*METRIC_FIELDS, *(f for f in LINE_FIELDS if f not in METRIC_FIELDS)]
     return ["run_id", *keys, "seed", "status", "error", *metrics, "worker", "wall_s"]
 
 
-def read_results(path: Path) -> list[dict[str, Any]]:
-    """The rows of a results.parquet (none if it does not exist)."""
-    if not path.exists():
-        return []
-    import pyarrow.parquet as pq
+def _schema(runs: list[SweepRun]) -> Any:
+    combos = {id(r.overrides): r.overrides for r in runs}.values()  # one overrides dict per combination
+    values: dict[str, list[Any]] = {}
+    for o in combos:
+        for k, v in o.items():
+            values.setdefault(k, []).append(str(v) if isinstance(v, dict | list) else v)
+    return schema_of(_columns(runs), values)
 
-    rows: list[dict[str, Any]] = pq.read_table(path).to_pylist()
-    return rows
 
-
-def write_results(path: Path, rows: list[dict[str, Any]], columns: list[str]) -> None:
-    """All ``rows`` to ``path`` as Parquet, under a temporary name renamed when complete."""
-    import pyarrow as pa
-    import pyarrow.parquet as pq
-
-    cols: dict[str, list[Any]] = {c: [] for c in columns}
-    for r in rows:
-        for c in columns:
-            v = r.get(c)
-            cols[c].append(None if isinstance(v, float) and not math.isfinite(v) else v)
-    arrays = {}
-    for c, vals in cols.items():
-        present = [v for v in vals if v is not None]
-        if present and all(isinstance(v, bool) for v in present):
-            arrays[c] = pa.array(vals, type=pa.bool_())
-        elif present and all(isinstance(v, int | float) and not isinstance(v, bool) for v in present):
-            arrays[c] = pa.array([None if v is None else float(v) for v in vals], type=pa.float64())
-        else:
-            arrays[c] = pa.array([None if v is None else str(v) for v in vals], type=pa.string())
-    tmp = path.with_name(f".{path.name}.tmp")
-    pq.write_table(pa.table(arrays), tmp)
-    tmp.replace(path)
+def read_results(out_dir: Path) -> list[dict[str, Any]]:
+    """The rows of a sweep's results (none if it has none): ``out_dir`` is the sweep's
+    folder. For a few rows (tests, a look at a small sweep); a summary reads columns."""
+    table = read_table(out_dir)
+    return [] if table is None else table.to_pylist()
 
 
 @dataclass(frozen=True)
 class SweepResult:
-    rows: list[dict[str, Any]]
-    ran: int  # runs made by this call (the rest were in results.parquet already)
+    ran: int  # runs made by this call (the rest were in the results already)
     skipped: int
     out_dir: Path
+    run_ids: tuple[str, ...] = field(repr=False)
+
+    def table(self, columns: list[str] | None = None) -> Any:
+        """This sweep's rows of the dataset (a ``pyarrow.Table``), in the sweep's order;
+        rows of other runs in the same folder are left out."""
+        import pyarrow as pa
+        import pyarrow.compute as pc
+
+        table = read_table(self.out_dir, None if columns is None else ["run_id", *columns])
+        if table is None:
+            return None
+        at = pc.index_in(table.column("run_id"), value_set=pa.array(self.run_ids))
+        keep = pc.is_valid(at)
+        return table.filter(keep).take(pc.sort_indices(at.filter(keep)))
+
+    @property
+    def rows(self) -> list[dict[str, Any]]:
+        table = self.table()
+        return [] if table is None else table.to_pylist()
 
 
-# every file a sweep may put in its folder but the heatmaps (checked before the runs)
-SWEEP_FILES = ("results.parquet", "summary.md", "sweep.png", "stop_errors.png", "lines.md", "lines.png")
+# every file and folder a sweep may put in its folder but the heatmaps (checked before the runs)
+SWEEP_FILES = (RESULTS_DIR, "summary.md", "sweep.png", "stop_errors.png", "lines.md", "lines.png")
+
+
+def _lost(run: SweepRun, why: str) -> dict[str, Any]:
+    return {
+        "run_id": run.run_id,
+        "seed": run.seed,
+        **run.overrides,
+        "status": "error",
+        "error": why,
+        "wall_s": math.nan,
+    }
 
 
 def run_sweep(
@@ -264,20 +286,21 @@ def run_sweep(
     on_done: Callable[[dict[str, Any]], None] | None = None,
     rows_of: Callable[[list[SweepRun]], Iterator[dict[str, Any]]] | None = None,
     on_start: Callable[[int], None] | None = None,
+    work: Work = execute_run,
+    replace: bool = False,
 ) -> SweepResult:
-    """Run every run not yet in ``out_dir/results.parquet``; the file is rewritten (whole,
-    atomically) after each completed run, so an interrupted sweep keeps what finished.
-    ``rows_of`` runs a list of runs and yields their rows (default: the local process pool);
-    ``on_start`` is told how many runs were already done."""
+    """Run every run not yet in ``out_dir``'s results; each batch of finished runs is a part
+    of the dataset at once (:class:`~railmpc.campaigns.dataset.ResultsWriter`), so an
+    interrupted sweep keeps what it committed. ``rows_of`` runs a list of runs and yields
+    their rows (default: ``work`` on the local process pool); ``on_start`` is told how
+    many runs were already done. A dataset of a sweep over another base is refused
+    (:class:`~railmpc.campaigns.dataset.CampaignMismatch`), or replaced with ``replace``."""
     from railmpc.outputs import record_outputs
 
     out_dir.mkdir(parents=True, exist_ok=True)
-    path = out_dir / "results.parquet"
-    record_outputs(out_dir, "sweep", [path.name])  # ours from its first row on (a resumed sweep reads it)
-    columns = _columns(runs)
-    wanted = {r.run_id for r in runs}
-    rows = [r for r in read_results(path) if r.get("run_id") in wanted]
-    done = {r["run_id"] for r in rows}
+    record_outputs(out_dir, "sweep", [RESULTS_DIR])  # ours from its first part on (a resumed sweep reads it)
+    claim(out_dir, "sweep", identity_of(runs[0].base if runs else {}), replace)
+    done = done_ids(out_dir)
     todo = [r for r in runs if r.run_id not in done]
     if on_start is not None:
         on_start(len(runs) - len(todo))
@@ -285,73 +308,28 @@ def run_sweep(
         n_jobs = max(1, min(jobs or os.cpu_count() or 1, max(len(todo), 1)))
 
         def local(items: list[SweepRun]) -> Iterator[dict[str, Any]]:
-            for row in pool_rows(execute_run, items, n_jobs, "run_id"):
-                lost = row.get("run_id")
-                if isinstance(lost, SweepRun):  # its worker process died: name the run
-                    rest = {k: v for k, v in row.items() if k != "run_id"}
-                    row = {"run_id": lost.run_id, "seed": lost.seed, **lost.overrides, **rest}
-                yield row
+            return local_rows(work, items, n_jobs, _lost)
 
         rows_of = local
-    for row in rows_of(todo):
-        rows.append(row)
-        write_results(path, rows, columns)
-        if on_done is not None:
-            on_done(row)
-    order = {r.run_id: i for i, r in enumerate(runs)}
-    rows.sort(key=lambda r: order.get(r.get("run_id", ""), 0))
-    write_results(path, rows, columns)
-    return SweepResult(rows, len(todo), len(runs) - len(todo), out_dir)
+    writer = ResultsWriter(out_dir, _schema(runs))
+    try:
+        for row in rows_of(todo):
+            writer.add(row)
+            if on_done is not None:
+                on_done(row)
+    finally:
+        writer.close()
+    return SweepResult(len(todo), len(runs) - len(todo), out_dir, tuple(r.run_id for r in runs))
 
 
-DASK_RETRIES = 3  # resubmissions of a run whose result the cluster lost
-
-
-def dask_rows(scheduler: str) -> Callable[[list[SweepRun]], Iterator[dict[str, Any]]]:
-    """Runs on a Dask distributed cluster: ``scheduler`` is a scheduler address
-    (``tcp://host:8786``) or ``local:N`` for a LocalCluster of N single-threaded worker
-    processes started here. A worker that dies mid-run has its task run again elsewhere by
-    the scheduler (Dask's ``distributed.scheduler.allowed-failures``); a result the client
-    cannot collect is submitted again (``DASK_RETRIES`` times); a run that still cannot
-    complete is a row with its error."""
+def dask_rows(scheduler: str, work: Work = execute_run) -> Callable[[list[SweepRun]], Iterator[dict[str, Any]]]:
+    """Runs on a Dask distributed cluster (:func:`railmpc.campaigns.engines.dask_rows`):
+    ``scheduler`` is a scheduler address (``tcp://host:8786``) or ``local:N`` for a
+    LocalCluster of N single-threaded worker processes started here."""
 
     def rows(items: list[SweepRun]) -> Iterator[dict[str, Any]]:
-        if not items:
-            return
-        from dask.distributed import Client, LocalCluster, as_completed
-
-        cluster = None
-        if scheduler.startswith("local:"):
-            n = int(scheduler.removeprefix("local:"))
-            cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None)
-            client = Client(cluster)
-        else:
-            client = Client(scheduler, timeout=30)
-        try:
-            futures = client.map(execute_run, items, key=[f"railmpc-run-{r.run_id}" for r in items], pure=False)
-            by_key = {f.key: (r, 0) for f, r in zip(futures, items, strict=True)}
-            pending = as_completed(futures)
-            for fut in pending:
-                try:
-                    yield fut.result()
-                except Exception as exc:
-                    # execute_run never raises, so this is the cluster's failure (a lost worker,
-                    # a result that could not be gathered): submit the run again, a few times.
-                    r, tries = by_key.pop(fut.key)
-                    if tries < DASK_RETRIES:
-                        key = f"railmpc-run-{r.run_id}-retry{tries + 1}"
-                        again = client.submit(execute_run, r, key=key, pure=False)
-                        by_key[again.key] = (r, tries + 1)
-                        pending.add(again)
-                        continue
-                    yield {
-                        "run_id": r.run_id, "seed": r.seed, **r.overrides, "status": "error",
-                        "error": f"{type(exc).__name__}: {exc}"[:500], "wall_s": math.nan,
-                    }  # fmt: skip
-        finally:
-            client.close()
-            if cluster is not None:
-                cluster.close()
+        if items:
+            yield from dask_engine(scheduler, work, items, _lost)
 
     return rows
 

@@ -2,62 +2,36 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 import typer
 from rich.markup import escape
+from rich.progress import Progress, TaskID
 from rich.table import Table
 
 from railmpc.cli.app import ForceOption, app, check_out, counting_progress, err, fail, out
 from railmpc.scenario import ScenarioError, load_scenario
 
+if TYPE_CHECKING:
+    from railmpc.montecarlo import Campaign
 
-@app.command("montecarlo")
-def montecarlo_cmd(
-    scenario: Annotated[str, typer.Argument(help="A scenario TOML file or a built-in name.")],
-    seeds: Annotated[int, typer.Option("--seeds", min=1, max=100000, help="Number of seeds (runs).")] = 20,
-    out_dir: Annotated[
-        Path | None, typer.Option("--out", help="Output folder [default: railmpc-out/montecarlo/NAME].")
-    ] = None,
-    jobs: Annotated[int | None, typer.Option("--jobs", min=1, help="Worker processes [default: the cores].")] = None,
-    seed0: Annotated[int, typer.Option("--seed0", min=0, help="The first seed.")] = 0,
-    force: ForceOption = False,
-) -> None:
-    """Run one scenario over many noise seeds in parallel; write runs.csv (a row per run,
-    errors included), summary.json (mean, median, p95, max of each metric; the share of
-    stops within +-0.3 / 0.5 / 1 m) and stop_errors.png.
 
-    Exit codes: 0 every run finished, 1 some run raised (its row has the error), 2 bad input.
-    """
-    from railmpc.montecarlo import run_campaign
+def _only_new(bar: Progress, task: TaskID, total: int) -> Callable[[int], None]:
+    """The bar's ``on_start``: it counts this call's runs only, since runs already done would
+    make the rate, and so the time remaining, look far better than they are."""
 
-    if out_dir is not None:
-        check_out(out_dir)
-    try:
-        spec = load_scenario(scenario)
-    except ScenarioError as e:
-        raise fail(str(e)) from None
-    if spec.schedule.is_journey:
-        raise fail(f"{scenario}: montecarlo runs single trips; this schedule is a journey of several sections")
-    target = out_dir if out_dir is not None else Path("railmpc-out") / "montecarlo" / spec.name
-    from railmpc.montecarlo import MONTECARLO_FILES
+    def start(skipped: int) -> None:
+        bar.update(task, total=total - skipped, info=f"{skipped} already done" if skipped else "")
 
-    check_out(target, MONTECARLO_FILES, force)
-    with counting_progress() as bar:
-        task = bar.add_task(spec.name, total=seeds, info="")
-        within = [0, 0]
+    return start
 
-        def done(row: dict[str, object]) -> None:
-            e = row.get("stop_error_m")
-            if isinstance(e, float):
-                within[0] += abs(e) <= 0.3
-                within[1] += 1
-            bar.update(task, advance=1, info=f"{within[0]}/{within[1]} within ±0.3 m")
 
-        campaign = run_campaign(spec, seeds, target, jobs=jobs, seed0=seed0, on_done=done)
+def _report_campaign(campaign: Campaign, name: str, seeds: int, target: Path) -> None:
+    """The summary table and lines of a finished campaign; exit 1 if some run raised."""
     stats = campaign.summary["metrics"].get("stop_error_m", {})
-    table = Table(title=escape(f"{spec.name}: {seeds} seeds"), title_justify="left")
+    table = Table(title=escape(f"{name}: {seeds} seeds"), title_justify="left")
     for col in ("metric", "mean", "median", "p95", "max"):
         table.add_column(col, justify="left" if col == "metric" else "right")
     for name, st in campaign.summary["metrics"].items():
@@ -77,7 +51,11 @@ def montecarlo_cmd(
             f"{first['within_0.3_m']:.0%})",
             highlight=False,
         )
-    out.print(f"wrote {target / 'runs.csv'}, {target / 'summary.json'}, {target / 'stop_errors.png'}", highlight=False)
+    out.print(
+        f"wrote {target / 'runs.csv'}, {target / 'summary.json'}, {target / 'stop_errors.png'} "
+        f"({campaign.summary['runs']} runs, {campaign.ran} run now)",
+        highlight=False,
+    )
     gave_up = campaign.summary["runs_left_short"]
     if gave_up:
         seeds_short = ", ".join(str(s) for s in gave_up)
@@ -90,6 +68,61 @@ def montecarlo_cmd(
     if errors:
         err.print(f"[bold yellow]warning:[/] {len(errors)} run(s) raised; see the error column of runs.csv")
         raise typer.Exit(code=1)
+
+
+@app.command("montecarlo")
+def montecarlo_cmd(
+    scenario: Annotated[str, typer.Argument(help="A scenario TOML file or a built-in name.")],
+    seeds: Annotated[int, typer.Option("--seeds", min=1, max=100000, help="Number of seeds (runs).")] = 20,
+    out_dir: Annotated[
+        Path | None, typer.Option("--out", help="Output folder [default: railmpc-out/montecarlo/NAME].")
+    ] = None,
+    jobs: Annotated[int | None, typer.Option("--jobs", min=1, help="Worker processes [default: the cores].")] = None,
+    seed0: Annotated[int, typer.Option("--seed0", min=0, help="The first seed.")] = 0,
+    force: ForceOption = False,
+) -> None:
+    """Run one scenario over many noise seeds in parallel; write runs.csv (a row per run,
+    errors included), summary.json (mean, median, p95, max of each metric; the share of
+    stops within +-0.3 / 0.5 / 1 m) and stop_errors.png. Finished runs are kept in
+    results/ as they finish: the same command again (after a kill, or with more seeds)
+    makes only the seeds not yet there.
+
+    Exit codes: 0 every run finished, 1 some run raised (its row has the error), 2 bad input.
+    """
+    from railmpc.montecarlo import run_campaign
+
+    if out_dir is not None:
+        check_out(out_dir)
+    try:
+        spec = load_scenario(scenario)
+    except ScenarioError as e:
+        raise fail(str(e)) from None
+    if spec.schedule.is_journey:
+        raise fail(f"{scenario}: montecarlo runs single trips; this schedule is a journey of several sections")
+    target = out_dir if out_dir is not None else Path("railmpc-out") / "montecarlo" / spec.name
+    from railmpc.campaigns.dataset import CampaignMismatch
+    from railmpc.montecarlo import MONTECARLO_FILES
+
+    check_out(target, MONTECARLO_FILES, force)
+    with counting_progress() as bar:
+        task = bar.add_task(spec.name, total=seeds, info="")
+        within = [0, 0]
+
+        def done(row: dict[str, object]) -> None:
+            e = row.get("stop_error_m")
+            if isinstance(e, float):
+                within[0] += abs(e) <= 0.3
+                within[1] += 1
+            bar.update(task, advance=1, info=f"{within[0]}/{within[1]} within ±0.3 m")
+
+        try:
+            campaign = run_campaign(
+                spec, seeds, target, jobs=jobs, seed0=seed0, on_done=done, on_start=_only_new(bar, task, seeds),
+                replace=force,
+            )  # fmt: skip
+        except CampaignMismatch as e:
+            raise fail(f"--out {e}") from None
+    _report_campaign(campaign, spec.name, seeds, target)
 
 
 @app.command("sweep")
@@ -112,6 +145,7 @@ def sweep_cmd(
     results.parquet, written as runs finish. Running it again skips the runs already done
     (more seeds into the same folder add runs). By default on a local process pool; with
     --scheduler on a Dask distributed cluster."""
+    from railmpc.campaigns.dataset import CampaignMismatch
     from railmpc.sweep import SWEEP_FILES, check_scheduler, dask_rows, expand, load_sweep, run_sweep
 
     if not sweep_file.is_file():
@@ -146,22 +180,25 @@ def sweep_cmd(
             rate = 60.0 * finished / max(time.perf_counter() - t_start, 1e-9)
             bar.update(task, advance=1, info=f"{rate:.1f} runs/min" + (f", {errors} errors" if errors else ""))
 
-        def start(skipped: int) -> None:
-            # the bar counts this call's runs only: runs already done would make the rate, and
-            # so the time remaining, look far better than it is
-            bar.update(task, total=len(runs) - skipped, info=f"{skipped} already done" if skipped else "")
-
-        result = run_sweep(runs, target, jobs, on_done=done, rows_of=engine, on_start=start)
+        try:
+            result = run_sweep(
+                runs, target, jobs, on_done=done, rows_of=engine, on_start=_only_new(bar, task, len(runs)),
+                replace=force,
+            )  # fmt: skip
+        except CampaignMismatch as e:
+            raise fail(f"--out {e}") from None
         bar.update(task, completed=result.ran)
+    from railmpc.campaigns.columns import Columns
     from railmpc.report.sweep import write_summary
 
-    paths = [target / "results.parquet", *write_summary(result.rows, sweep.grid, sweep_file.stem, target)]
+    cols = Columns.of(result.table())
+    paths = [target / "results", *write_summary(cols, sweep.grid, sweep_file.stem, target)]
     out.print(
         f"{len(runs)} runs ({result.ran} run now, {result.skipped} already done); "
         f"wrote {', '.join(str(p) for p in paths)}",
         highlight=False,
     )
-    failed = [r for r in result.rows if r.get("status") == "error"]
+    failed = int((cols.text("status") == "error").sum())
     if failed:
-        err.print(f"[bold yellow]warning:[/] {len(failed)} runs raised; their errors are in results.parquet")
+        err.print(f"[bold yellow]warning:[/] {failed} runs raised; their errors are in {target / 'results'}")
         raise typer.Exit(code=1)

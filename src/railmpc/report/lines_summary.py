@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Any
 
 import matplotlib
 
@@ -14,6 +13,7 @@ matplotlib.use("Agg")  # headless: figures are files
 import matplotlib.pyplot as plt
 import numpy as np
 
+from railmpc.campaigns.columns import Columns
 from railmpc.outputs import write_atomic
 from railmpc.report.line import save_line_figure
 
@@ -25,51 +25,46 @@ HEAD = (
 )  # fmt: skip
 
 
-def is_lines(rows: list[dict[str, Any]]) -> bool:
+def is_lines(cols: Columns) -> bool:
     """True if the rows are a lines campaign's (they name their track)."""
-    return any(r.get("track_id") for r in rows)
+    return bool(np.any(cols.text("track_id") != ""))
 
 
-def _num(r: dict[str, Any], key: str) -> float:
-    v = r.get(key)
-    return float(v) if isinstance(v, int | float) and not isinstance(v, bool) else math.nan
+def _sum(grp: Columns, key: str) -> float:
+    return float(np.nansum(grp.num(key)))
 
 
-def _sum(grp: list[dict[str, Any]], key: str) -> float:
-    return float(np.nansum([_num(r, key) for r in grp]))
+def _max(grp: Columns, key: str) -> float:
+    v = grp.num(key)
+    v = v[np.isfinite(v)]
+    return float(v.max()) if v.size else math.nan
 
 
-def _max(grp: list[dict[str, Any]], key: str) -> float:
-    vals = [_num(r, key) for r in grp if math.isfinite(_num(r, key))]
-    return max(vals) if vals else math.nan
-
-
-def groups(rows: list[dict[str, Any]]) -> dict[tuple[str, str, str], list[dict[str, Any]]]:
+def groups(cols: Columns) -> list[tuple[tuple[str, str, str], Columns]]:
     """The rows by (track, train, controller), in the order they first appear."""
-    out: dict[tuple[str, str, str], list[dict[str, Any]]] = {}
-    for r in rows:
-        key = (str(r.get("track_id", "")), str(r.get("train_id", "")), str(r.get("controller_id", "")))
-        out.setdefault(key, []).append(r)
-    return out
+    return [
+        ((str(k[0]), str(k[1]), str(k[2])), cols.take(idx))
+        for k, idx in cols.groups(["track_id", "train_id", "controller_id"])
+    ]
 
 
-def _vs(rows: list[dict[str, Any]], key: str) -> float:
+def _vs(grp: Columns, key: str) -> float:
     """The closed-loop energy over the plan ``key``'s, less 1, over the rows that have it."""
-    have = [r for r in rows if math.isfinite(_num(r, key))]
+    have = grp.where(np.isfinite(grp.num(key)))
     ref = _sum(have, key)
-    return _sum(have, "energy_kwh") / ref - 1.0 if have and ref > 0 else math.nan
+    return _sum(have, "energy_kwh") / ref - 1.0 if len(have) and ref > 0 else math.nan
 
 
-def _median(values: list[float]) -> float:
-    finite = [v for v in values if math.isfinite(v)]
-    return float(np.median(finite)) if finite else math.nan
+def _median(values: np.ndarray) -> float:
+    finite = values[np.isfinite(values)]
+    return float(np.median(finite)) if finite.size else math.nan
 
 
-def summary_row(grp: list[dict[str, Any]]) -> dict[str, float]:
+def summary_row(grp: Columns) -> dict[str, float]:
     """The figures of one line x train x controller over its runs (seeds)."""
-    ok = [r for r in grp if r.get("status") != "error"]
+    ok = grp.finished()
     energy, plan = _sum(ok, "energy_kwh"), _sum(ok, "plan_energy_kwh")
-    planned = [r for r in ok if math.isfinite(_num(r, "plan_energy_kwh"))]
+    planned = int(np.count_nonzero(np.isfinite(ok.num("plan_energy_kwh"))))
     return {
         "runs": len(grp),
         "errors": len(grp) - len(ok),
@@ -88,10 +83,10 @@ def summary_row(grp: list[dict[str, Any]]) -> dict[str, float]:
         "departure": _sum(ok, "departure_fallback_s"),
         "guard": _sum(ok, "guard_interventions"),
         "energy": energy / max(len(ok), 1),
-        "plan": plan / max(len(planned), 1) if planned else math.nan,
+        "plan": plan / planned if planned else math.nan,
         "vs_plan": _vs(ok, "plan_energy_kwh"),
         "vs_aimed": _vs(ok, "plan_energy_aimed_kwh"),
-        "p50": _median([_num(r, "solve_time_median_s") for r in ok]),
+        "p50": _median(ok.num("solve_time_median_s")),
         "p99": _max(ok, "solve_time_p99_s"),
         "wall": _sum(grp, "wall_s"),
     }
@@ -101,11 +96,10 @@ def _f(x: float, spec: str) -> str:
     return format(x, spec) if math.isfinite(x) else "–"
 
 
-def lines_markdown(rows: list[dict[str, Any]], title: str) -> str:
+def lines_markdown(cols: Columns, title: str) -> str:
     """lines.md: the campaign's totals, then one row per line x train x controller."""
-    table = groups(rows)
     rows_out = []
-    for (track, train, ctl), grp in table.items():
+    for (track, train, ctl), grp in groups(cols):
         s = summary_row(grp)
         rows_out.append(
             [
@@ -118,11 +112,11 @@ def lines_markdown(rows: list[dict[str, Any]], title: str) -> str:
                 f"{_f(1e3 * s['p50'], '.0f')} / {_f(1e3 * s['p99'], '.0f')}", _f(s["wall"], ".0f"),
             ]
         )  # fmt: skip
-    every = summary_row(rows)
+    every = summary_row(cols)
     lines = [
         f"# Lines campaign {title}",
         "",
-        f"{len(rows)} runs, {every['errors']} errors; stops within ±0.3 m: {every['within']:.0f} of "
+        f"{len(cols)} runs, {every['errors']} errors; stops within ±0.3 m: {every['within']:.0f} of "
         f"{every['stops']:.0f} (worst {_f(every['worst'], '.3f')} m); timing points kept: {every['kept']:.0f} of "
         f"{every['points']:.0f}; max overspeed {_f(every['overspeed'], '+.3f')} m/s; traction and braking "
         f"together {_f(every['both'], '.1f')} s; failed re-solves {every['failed']:.0f} of {every['solves']:.0f}; "
@@ -133,26 +127,27 @@ def lines_markdown(rows: list[dict[str, Any]], title: str) -> str:
         "|" + "---|" * len(HEAD),
     ]
     lines += ["| " + " | ".join(r) + " |" for r in rows_out]
-    failed = [r for r in rows if r.get("plan_error")]
-    if failed:
+    failed = cols.where(cols.text("plan_error") != "")
+    if len(failed):
         lines += ["", "Open-loop plans that failed (no energy against the plan for these runs):", ""]
         lines += [
-            f"- {r.get('track_id', '')}, {r.get('train_id', '')}, {r.get('controller_id', '')}, seed "
-            f"{r.get('seed', '')}: {r['plan_error']}"
-            for r in failed
+            f"- {track}, {train}, {ctl}, seed {seed}: {why}"
+            for track, train, ctl, seed, why in zip(
+                *(failed.text(c) for c in ("track_id", "train_id", "controller_id", "seed", "plan_error")), strict=True
+            )
         ]
     return "\n".join(lines) + "\n"
 
 
-def lines_figure(rows: list[dict[str, Any]], path: Path) -> Path:
+def lines_figure(runs: Columns, path: Path) -> Path:
     """Per line (rows) and train x controller (columns): the worst stop error and the energy
     against the open-loop plan, as two heat maps."""
-    table = groups(rows)
-    tracks = list(dict.fromkeys(k[0] for k in table))
-    cols = list(dict.fromkeys((k[1], k[2]) for k in table))
+    table = groups(runs)
+    tracks = list(dict.fromkeys(k[0] for k, _ in table))
+    cols = list(dict.fromkeys((k[1], k[2]) for k, _ in table))
     worst = np.full((len(tracks), len(cols)), np.nan)
     vs = np.full_like(worst, np.nan)
-    for (track, train, ctl), grp in table.items():
+    for (track, train, ctl), grp in table:
         s = summary_row(grp)
         i, j = tracks.index(track), cols.index((train, ctl))
         worst[i, j], vs[i, j] = s["worst"], 100 * s["vs_plan"]
@@ -176,8 +171,8 @@ def lines_figure(rows: list[dict[str, Any]], path: Path) -> Path:
     return path
 
 
-def write_lines_summary(rows: list[dict[str, Any]], title: str, out_dir: Path) -> list[Path]:
+def write_lines_summary(cols: Columns, title: str, out_dir: Path) -> list[Path]:
     """lines.md and lines.png in ``out_dir``."""
     md = out_dir / "lines.md"
-    write_atomic(md, lines_markdown(rows, title))
-    return [md, lines_figure(rows, out_dir / "lines.png")]
+    write_atomic(md, lines_markdown(cols, title))
+    return [md, lines_figure(cols, out_dir / "lines.png")]

@@ -14,14 +14,15 @@ matplotlib.use("Agg")  # headless: figures are files
 import matplotlib.pyplot as plt
 import numpy as np
 
+from railmpc.campaigns.columns import Columns
 from railmpc.outputs import write_atomic
 from railmpc.report.line import save_line_figure
 
 # (column, label, transform) of the figures
 FIGURE_METRICS = (
-    ("stop_error_m", "|stop error| [m]", abs),
-    ("lateness_s", "lateness [s]", lambda x: x),
-    ("energy_j", "energy at the wheel [J]", lambda x: x),
+    ("stop_error_m", "|stop error| [m]", np.abs),
+    ("lateness_s", "lateness [s]", np.asarray),
+    ("energy_j", "energy at the wheel [J]", np.asarray),
 )
 
 
@@ -30,49 +31,51 @@ def axes_of(grid: dict[str, list[Any]]) -> list[tuple[str, str]]:
     return [(key, key.split(",")[0].strip()) for key in grid]
 
 
-def _values(rows: list[dict[str, Any]], col: str, f: Any) -> np.ndarray:
-    vals = [r.get(col) for r in rows if r.get("status") != "error"]
-    return np.array([f(float(v)) for v in vals if isinstance(v, int | float) and math.isfinite(float(v))])
+def _values(cols: Columns, col: str, f: Any) -> np.ndarray:
+    """The finite values of ``col`` over the runs that finished, through ``f`` (abs or identity)."""
+    v = cols.finished().num(col)
+    return np.asarray(f(v[np.isfinite(v)]), dtype=float)
 
 
-def _coords(rows: list[dict[str, Any]], col: str) -> list[float]:
+def _coords(cols: Columns, col: str) -> list[float]:
     """The sorted distinct numeric values of ``col``."""
-    return sorted({float(v) for r in rows if isinstance(v := r.get(col), int | float)})
-
-
-def _key(value: Any) -> Any:
-    """A swept value as a group key: a table (a whole ``track = {...}``) by its text."""
-    return str(value) if isinstance(value, dict | list) else value
+    if not cols.is_number(col):
+        return []
+    v = cols.num(col)
+    return [float(x) for x in np.unique(v[np.isfinite(v)])]
 
 
 def _pct(x: np.ndarray, q: float) -> float:
     return float(np.percentile(x, q)) if x.size else math.nan
 
 
-def summary_markdown(rows: list[dict[str, Any]], grid: dict[str, list[Any]], title: str) -> str:
+def _label(k: Any) -> str:
+    return f"{k:g}" if isinstance(k, float) else str(k)
+
+
+def summary_markdown(cols: Columns, grid: dict[str, list[Any]], title: str) -> str:
     axes = axes_of(grid)
-    groups: dict[tuple[Any, ...], list[dict[str, Any]]] = {}
-    for r in rows:
-        groups.setdefault(tuple(_key(r.get(c)) for _, c in axes), []).append(r)
     head = [lab for lab, _ in axes] + [
         "runs", "errors", "not at rest", "speed breaches", "within ±0.3 m", "stop error p50 (abs) [m]",
         "stop error p95 (abs) [m]", "stop error max (abs) [m]", "late p95 [s]", "energy mean [J]",
         "faults injected", "safe stops", "guard interventions",
     ]  # fmt: skip
-    lines = [f"# Sweep {title}", "", f"{len(rows)} runs.", "", "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-    for key, grp in groups.items():
-        stop = _values(grp, "stop_error_m", abs)
-        late = _values(grp, "lateness_s", lambda x: x)
-        energy = _values(grp, "energy_j", lambda x: x)
-        errors = sum(r.get("status") == "error" for r in grp)
-        resting = sum(r.get("status") not in ("arrived", "error") for r in grp)
-        breaches = int(np.count_nonzero(_values(grp, "max_overspeed_mps", lambda x: x) > 0.0))
+    lines = [f"# Sweep {title}", "", f"{len(cols)} runs.", "", "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for key, idx in cols.groups([c for _, c in axes]):
+        grp = cols.take(idx)
+        status = grp.text("status")
+        stop = _values(grp, "stop_error_m", np.abs)
+        late = _values(grp, "lateness_s", np.asarray)
+        energy = _values(grp, "energy_j", np.asarray)
+        errors = int(np.count_nonzero(status == "error"))
+        resting = int(np.count_nonzero((status != "arrived") & (status != "error")))
+        breaches = int(np.count_nonzero(_values(grp, "max_overspeed_mps", np.asarray) > 0.0))
         within = f"{100 * float(np.mean(stop <= 0.3)):.1f} %" if stop.size else "-"
 
-        def total(col: str, grp: list[dict[str, Any]] = grp) -> str:
-            return f"{float(np.sum(_values(grp, col, lambda x: x))):g}"
+        def total(col: str, grp: Columns = grp) -> str:
+            return f"{float(np.sum(_values(grp, col, np.asarray))):g}"
 
-        cells = [f"{k:g}" if isinstance(k, float) else str(k) for k in key] + [
+        cells = [_label(k) for k in key] + [
             str(len(grp)), str(errors), str(resting), str(breaches), within, f"{_pct(stop, 50):.3f}",
             f"{_pct(stop, 95):.3f}", f"{float(np.max(stop)) if stop.size else math.nan:.3f}", f"{_pct(late, 95):.2f}",
             f"{float(np.mean(energy)) if energy.size else math.nan:.4g}", total("injected_faults"),
@@ -82,24 +85,20 @@ def summary_markdown(rows: list[dict[str, Any]], grid: dict[str, list[Any]], tit
     return "\n".join(lines) + "\n"
 
 
-def _stop_histograms(rows: list[dict[str, Any]], axes: list[tuple[str, str]], out_dir: Path) -> list[Path]:
-    groups: dict[tuple[Any, ...], list[dict[str, Any]]] = {}
-    for r in rows:
-        groups.setdefault(tuple(_key(r.get(c)) for _, c in axes), []).append(r)
+def _stop_histograms(cols: Columns, axes: list[tuple[str, str]], out_dir: Path) -> list[Path]:
+    groups = list(cols.groups([c for _, c in axes], order="sorted")) if axes else []
     if not axes or len(groups) > 6:
         return []
     fig, ax = plt.subplots(figsize=(8, 4), constrained_layout=True)
-    every = _values(rows, "stop_error_m", lambda x: x)
+    every = _values(cols, "stop_error_m", np.asarray)
     if every.size == 0:
         plt.close(fig)
         return []
     lo, hi = min(float(every.min()), -0.35), max(float(every.max()), 0.35)
     bins = np.linspace(lo, hi, 61).tolist()
-    for i, (key, grp) in enumerate(sorted(groups.items(), key=lambda kv: str(kv[0]))):
-        err = _values(grp, "stop_error_m", lambda x: x)
-        label = ", ".join(
-            f"{lab} = {k:g}" if isinstance(k, float) else f"{lab} = {k}" for (lab, _), k in zip(axes, key, strict=True)
-        )
+    for i, (key, idx) in enumerate(groups):
+        err = _values(cols.take(idx), "stop_error_m", np.asarray)
+        label = ", ".join(f"{lab} = {_label(k)}" for (lab, _), k in zip(axes, key, strict=True))
         ax.hist(err, bins=bins, histtype="step", lw=1.5, color=f"C{i}", label=f"{label} ({err.size} runs)")
     for x in (-0.3, 0.3):
         ax.axvline(x, color="k", ls="--", lw=0.8)
@@ -112,18 +111,19 @@ def _stop_histograms(rows: list[dict[str, Any]], axes: list[tuple[str, str]], ou
     return [path]
 
 
-def sweep_figures(rows: list[dict[str, Any]], grid: dict[str, list[Any]], out_dir: Path) -> list[Path]:
+def sweep_figures(cols: Columns, grid: dict[str, list[Any]], out_dir: Path) -> list[Path]:
     """Heat maps of the p95 per pair of axes, or lines with the p5-p95 band for one axis (an
     axis of one value is a constant, left out); with at most six combinations, the
     histogram of the stop errors of each (``stop_errors.png``)."""
-    axes = [a for a in axes_of(grid) if len(_coords(rows, a[1])) > 1]
-    paths: list[Path] = _stop_histograms(rows, axes, out_dir)
+    axes = [a for a in axes_of(grid) if len(_coords(cols, a[1])) > 1]
+    paths: list[Path] = _stop_histograms(cols, axes, out_dir)
     if len(axes) == 1:
         lab, col = axes[0]
-        xs = _coords(rows, col)
+        xs = _coords(cols, col)
+        at = cols.num(col)
         fig, ax = plt.subplots(1, len(FIGURE_METRICS), figsize=(5 * len(FIGURE_METRICS), 3.6), constrained_layout=True)
         for a, (m, mlab, f) in zip(np.atleast_1d(ax), FIGURE_METRICS, strict=True):
-            stats = [_values([r for r in rows if r.get(col) == x], m, f) for x in xs]
+            stats = [_values(cols.where(at == x), m, f) for x in xs]
             a.plot(xs, [_pct(s, 50) for s in stats], "o-", color="C0", label="median")
             a.fill_between(xs, [_pct(s, 5) for s in stats], [_pct(s, 95) for s in stats], alpha=0.25, label="p5-p95")
             a.set_xlabel(lab)
@@ -135,13 +135,14 @@ def sweep_figures(rows: list[dict[str, Any]], grid: dict[str, list[Any]], out_di
         paths.append(path)
         return paths
     for (la, ca), (lb, cb) in itertools.combinations(axes, 2):
-        xa, xb = _coords(rows, ca), _coords(rows, cb)
+        xa, xb = _coords(cols, ca), _coords(cols, cb)
+        at_a, at_b = cols.num(ca), cols.num(cb)
         fig, ax = plt.subplots(1, len(FIGURE_METRICS), figsize=(5 * len(FIGURE_METRICS), 4), constrained_layout=True)
         for a, (m, mlab, f) in zip(np.atleast_1d(ax), FIGURE_METRICS, strict=True):
             grid_v = np.full((len(xb), len(xa)), np.nan)
             for i, b in enumerate(xb):
                 for j, v in enumerate(xa):
-                    grid_v[i, j] = _pct(_values([r for r in rows if r.get(ca) == v and r.get(cb) == b], m, f), 95)
+                    grid_v[i, j] = _pct(_values(cols.where((at_a == v) & (at_b == b)), m, f), 95)
             im = a.imshow(grid_v, origin="lower", aspect="auto", cmap="viridis")
             a.set_xticks(range(len(xa)), [f"{v:g}" for v in xa])
             a.set_yticks(range(len(xb)), [f"{v:g}" for v in xb])
@@ -160,16 +161,16 @@ def sweep_figures(rows: list[dict[str, Any]], grid: dict[str, list[Any]], out_di
     return paths
 
 
-def write_summary(rows: list[dict[str, Any]], grid: dict[str, list[Any]], title: str, out_dir: Path) -> list[Path]:
+def write_summary(cols: Columns, grid: dict[str, list[Any]], title: str, out_dir: Path) -> list[Path]:
     """summary.md and the figures."""
     from railmpc.outputs import record_outputs
 
     path = out_dir / "summary.md"
-    write_atomic(path, summary_markdown(rows, grid, title))
-    paths = [path, *sweep_figures(rows, grid, out_dir)] if grid else [path]
+    write_atomic(path, summary_markdown(cols, grid, title))
+    paths = [path, *sweep_figures(cols, grid, out_dir)] if grid else [path]
     from railmpc.report.lines_summary import is_lines, write_lines_summary
 
-    if is_lines(rows):
-        paths += write_lines_summary(rows, title, out_dir)
+    if is_lines(cols):
+        paths += write_lines_summary(cols, title, out_dir)
     record_outputs(out_dir, "sweep", [p.name for p in paths])
     return paths

@@ -1,0 +1,225 @@
+"""The bookkeeping of campaigns: the append-only results dataset, bounded and chunked
+submission on the local pool and on Dask, resuming a killed campaign with every run once,
+and the Monte Carlo campaign resumed into its folder. The runs here do no simulation
+(:func:`railmpc.campaigns.probe.no_simulation_run`) unless a test says otherwise."""
+
+from __future__ import annotations
+
+import functools
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pyarrow.parquet as pq
+import pytest
+from typer.testing import CliRunner
+
+from conftest import short_tp1_scenario
+from railmpc.campaigns.columns import Columns
+from railmpc.campaigns.dataset import CampaignMismatch, ResultsWriter, claim, read_table, schema_of, table_of
+from railmpc.campaigns.engines import MAX_CHUNK, Chunker, local_rows
+from railmpc.campaigns.probe import no_simulation_run
+from railmpc.cli import app
+from railmpc.sweep import SweepFile, expand, load_sweep, run_sweep
+
+runner = CliRunner()
+
+
+def _runs(tmp_path: Path, n: int) -> list[Any]:
+    spec = tmp_path / "sweep.toml"
+    spec.write_text('base = "thesis-tp1-min-time-2.8"\n[grid]\n"simulation.mass_error" = [0.0, 0.01]\n')
+    sweep, base = load_sweep(spec)
+    return expand(SweepFile.model_validate({**sweep.model_dump(), "seeds": n // 2}), base, str(spec))
+
+
+def _raw_ids(out: Path) -> list[str]:
+    """Every run id in every committed part, duplicates kept (no deduplication on read)."""
+    ids: list[str] = []
+    for part in sorted((out / "results").glob("part-*.parquet")):
+        ids += pq.read_table(part, columns=["run_id"]).column("run_id").to_pylist()
+    return ids
+
+
+def test_a_value_that_does_not_fit_its_column_is_kept_as_text(tmp_path: Path) -> None:
+    schema = schema_of(["run_id", "seed", "stop_error_m", "creep_failed"])
+    table = table_of([{"run_id": "a", "seed": 1, "stop_error_m": 0.1}, {"run_id": "b", "stop_error_m": "n/a"}], schema)
+    assert table.column("stop_error_m").to_pylist() == [0.1, None]
+    assert table.column("stop_error_m__text").to_pylist() == [None, "n/a"]
+    assert table.column("seed").to_pylist() == [1, None] and table.column("creep_failed").null_count == 2
+
+
+def test_a_run_committed_twice_reads_once_and_parts_of_several_sessions_read_as_one(tmp_path: Path) -> None:
+    schema = schema_of(["run_id", "seed", "stop_error_m"])
+    for rows in ([{"run_id": "a", "seed": 0, "stop_error_m": 0.1}], [{"run_id": "a", "seed": 0, "stop_error_m": 0.2}]):
+        w = ResultsWriter(tmp_path, schema)
+        for r in rows:
+            w.add(r)
+        w.close()
+    w = ResultsWriter(tmp_path, schema_of(["run_id", "seed", "stop_error_m", "solves"]))
+    w.add({"run_id": "b", "seed": 1, "stop_error_m": 0.3, "solves": 7})
+    w.close()
+    table = read_table(tmp_path)
+    assert table is not None
+    assert table.column("run_id").to_pylist() == ["a", "b"] and table.column("stop_error_m").to_pylist() == [0.1, 0.3]
+    assert table.column("solves").to_pylist() == [None, 7]
+
+
+def test_chunks_last_about_the_target() -> None:
+    c = Chunker(target_s=0.5)
+    assert c.size() == 1
+    c.timed(10, 20.0)  # 2 s a run: one at a time
+    assert c.size() == 1
+    c = Chunker(target_s=0.5)
+    c.timed(100, 0.01)  # 0.1 ms a run: capped
+    assert c.size() == MAX_CHUNK
+    c = Chunker(target_s=0.5)
+    c.timed(4, 0.2)  # 50 ms a run
+    assert c.size() == 10
+
+
+def test_the_local_pool_takes_runs_as_it_goes_not_all_at_once(tmp_path: Path) -> None:
+    taken = [0]
+    runs = _runs(tmp_path, 4000)
+
+    def items() -> Iterator[Any]:
+        for r in runs:
+            taken[0] += 1
+            yield r
+
+    ahead = []
+    for i, row in enumerate(local_rows(no_simulation_run, items(), 2, lambda r, why: {})):
+        ahead.append(taken[0] - (i + 1))
+        assert row["status"] == "arrived"
+    assert len(ahead) == len(runs)
+    assert max(ahead) <= 2 * 2 * MAX_CHUNK and ahead[0] < len(runs) - MAX_CHUNK
+
+
+def test_dask_keeps_a_bounded_window_of_tasks(tmp_path: Path) -> None:
+    """4000 runs on a 2-worker LocalCluster: at every 100th row the scheduler holds at most
+    two chunks per worker thread (and a few it is releasing), never the campaign."""
+    from dask.distributed import Client, LocalCluster
+
+    from railmpc.sweep import dask_rows
+
+    runs = _runs(tmp_path, 4000)
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+        with Client(cluster) as watcher:
+            seen: list[int] = []
+            count = [0]
+
+            def look(row: dict[str, Any]) -> None:
+                count[0] += 1
+                if count[0] % 100 == 0:
+                    seen.append(watcher.run_on_scheduler(lambda dask_scheduler: len(dask_scheduler.tasks)))
+
+            result = run_sweep(
+                runs, tmp_path / "out", rows_of=dask_rows(cluster.scheduler_address, work=no_simulation_run),
+                on_done=look,
+            )  # fmt: skip
+    assert result.ran == 4000 and sorted(_raw_ids(tmp_path / "out")) == sorted(r.run_id for r in runs)
+    assert seen and max(seen) <= 2 * 2 + 4, seen
+
+
+def test_a_killed_campaign_of_ten_thousand_runs_resumes_with_every_run_once(tmp_path: Path) -> None:
+    """10^4 runs (1 ms each) in a child process, killed (SIGKILL) once two parts of the
+    dataset are committed; the same campaign run again makes only the runs not committed,
+    and the parts then hold every run exactly once."""
+    script = tmp_path / "campaign.py"
+    script.write_text(
+        textwrap.dedent(
+            f"""
+            import functools, sys
+            from pathlib import Path
+            sys.path[:0] = {sys.path!r}
+            from railmpc.campaigns.probe import no_simulation_run
+            from railmpc.sweep import SweepFile, expand, load_sweep, run_sweep
+            spec = Path({str(tmp_path / "sweep.toml")!r})
+            sweep, base = load_sweep(spec)
+            runs = expand(SweepFile.model_validate({{**sweep.model_dump(), "seeds": 5000}}), base, str(spec))
+            run_sweep(runs, Path(sys.argv[1]), jobs=2, work=functools.partial(no_simulation_run, sleep_s=0.001))
+            """
+        )
+    )
+    runs = _runs(tmp_path, 10000)
+    out = tmp_path / "out"
+    child = subprocess.Popen([sys.executable, str(script), str(out)])
+    try:
+        for _ in range(6000):
+            if len(list((out / "results").glob("part-*.parquet"))) >= 2 or child.poll() is not None:
+                break
+            time.sleep(0.01)
+        assert child.poll() is None, "the campaign ended before it could be killed"
+        child.send_signal(signal.SIGKILL)
+        child.wait()
+    finally:
+        if child.poll() is None:
+            child.kill()
+    before = _raw_ids(out)
+    assert 0 < len(before) < len(runs) and len(set(before)) == len(before)
+    result = run_sweep(runs, out, jobs=2, work=functools.partial(no_simulation_run, sleep_s=0.0))
+    assert result.skipped == len(before) and result.ran == len(runs) - len(before)
+    after = _raw_ids(out)
+    assert len(after) == len(runs) and set(after) == {r.run_id for r in runs}
+
+
+def test_a_sweep_over_another_base_is_refused_in_the_same_folder(tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    claim(out, "sweep", "aaaa")
+    with pytest.raises(CampaignMismatch, match="another sweep campaign"):
+        claim(out, "sweep", "bbbb")
+    claim(out, "sweep", "bbbb", replace=True)
+    claim(out, "sweep", "bbbb")
+
+
+def _noisy_short(tmp_path: Path) -> Path:
+    """Thesis TP1 over 2 km with sensor noise and the Kalman filter (as in test_cli)."""
+    return short_tp1_scenario(
+        tmp_path,
+        **{
+            "sensor_position_var_m2 = 0.0": "sensor_position_var_m2 = 0.1",
+            "sensor_speed_var_m2ps2 = 0.0": "sensor_speed_var_m2ps2 = 0.1",
+            'estimator = "none"': 'estimator = "kalman"',
+        },
+    )
+
+
+def test_montecarlo_resumes_into_its_folder_and_refuses_another_scenario(tmp_path: Path) -> None:
+    """Two seeds, then three into the same folder: one more run; runs.csv and the summary
+    hold all three. Another scenario into that folder is one line, exit 2, unless --force."""
+    import json
+
+    scen = _noisy_short(tmp_path)
+    out = tmp_path / "mc"
+    first = runner.invoke(app, ["montecarlo", str(scen), "--seeds", "2", "--jobs", "1", "--out", str(out)])
+    assert first.exit_code == 0, first.output
+    more = runner.invoke(app, ["montecarlo", str(scen), "--seeds", "3", "--jobs", "1", "--out", str(out)])
+    assert more.exit_code == 0, more.output
+    assert "(3 runs, 1 run now)" in more.stdout
+    lines = (out / "runs.csv").read_text().splitlines()
+    assert [r.split(",")[0] for r in lines[1:]] == ["0", "1", "2"]
+    assert json.loads((out / "summary.json").read_text())["runs"] == 3
+    scen.write_text(scen.read_text().replace("sensor_speed_var_m2ps2 = 0.1", "sensor_speed_var_m2ps2 = 0.2"))
+    other = runner.invoke(app, ["montecarlo", str(scen), "--seeds", "1", "--jobs", "1", "--out", str(out)])
+    assert other.exit_code == 2 and "another montecarlo campaign" in other.stderr
+    assert len(other.stderr.strip().splitlines()) == 1 and "Traceback" not in other.output
+    forced = runner.invoke(app, ["montecarlo", str(scen), "--seeds", "1", "--jobs", "1", "--out", str(out), "--force"])
+    assert forced.exit_code == 0, forced.output
+    assert len((out / "runs.csv").read_text().splitlines()) == 2
+
+
+def test_summaries_read_columns_the_same_as_rows() -> None:
+    rows = [
+        {"run_id": "a", "status": "arrived", "stop_error_m": 0.1, "x": 1.0},
+        {"run_id": "b", "status": "error", "stop_error_m": None, "x": 2.0},
+        {"run_id": "c", "status": "arrived", "stop_error_m": -0.4, "x": 1.0},
+    ]
+    cols = Columns.of_rows(rows)
+    groups = {k: list(idx) for k, idx in cols.groups(["x"])}
+    assert groups == {(1.0,): [0, 2], (2.0,): [1]}
+    assert list(cols.finished().num("stop_error_m")) == [0.1, -0.4]
+    assert functools.reduce(lambda a, b: a + b, cols.text("status")) == "arrivederrorarrived"
