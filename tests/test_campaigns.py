@@ -189,14 +189,23 @@ def _noisy_short(tmp_path: Path) -> Path:
 
 
 def test_montecarlo_resumes_into_its_folder_and_refuses_another_scenario(tmp_path: Path) -> None:
-    """Two seeds, then three into the same folder: one more run; runs.csv and the summary
-    hold all three. Another scenario into that folder is one line, exit 2, unless --force."""
+    """Two seeds on a Dask LocalCluster, then three into the same folder on the local
+    process: one more run; runs.csv and the summary hold all three, and the seeds run on
+    Dask are bit for bit those of a local run. Another scenario into that folder is one
+    line, exit 2, unless --force."""
     import json
 
     scen = _noisy_short(tmp_path)
     out = tmp_path / "mc"
-    first = runner.invoke(app, ["montecarlo", str(scen), "--seeds", "2", "--jobs", "1", "--out", str(out)])
+    first = runner.invoke(app, ["montecarlo", str(scen), "--seeds", "2", "--scheduler", "local:2", "--out", str(out)])
     assert first.exit_code == 0, first.output
+    local = tmp_path / "local"
+    alone = runner.invoke(app, ["montecarlo", str(scen), "--seeds", "2", "--jobs", "1", "--out", str(local)])
+    assert alone.exit_code == 0, alone.output
+    cut = [",".join(r.split(",")[:2] + r.split(",")[4:12]) for r in (out / "runs.csv").read_text().splitlines()]
+    assert cut == [
+        ",".join(r.split(",")[:2] + r.split(",")[4:12]) for r in (local / "runs.csv").read_text().splitlines()
+    ]
     more = runner.invoke(app, ["montecarlo", str(scen), "--seeds", "3", "--jobs", "1", "--out", str(out)])
     assert more.exit_code == 0, more.output
     assert "(3 runs, 1 run now)" in more.stdout
@@ -210,6 +219,15 @@ def test_montecarlo_resumes_into_its_folder_and_refuses_another_scenario(tmp_pat
     forced = runner.invoke(app, ["montecarlo", str(scen), "--seeds", "1", "--jobs", "1", "--out", str(out), "--force"])
     assert forced.exit_code == 0, forced.output
     assert len((out / "runs.csv").read_text().splitlines()) == 2
+
+
+def test_the_share_within_has_the_exact_binomial_interval() -> None:
+    from railmpc.montecarlo import share_interval
+
+    lo, hi = share_interval(10, 10)  # Clopper-Pearson with k = n: (alpha / 2) ** (1 / n), 1
+    assert lo == pytest.approx(0.025**0.1, rel=1e-9) and hi == 1.0
+    lo, hi = share_interval(0, 10)
+    assert lo == 0.0 and hi == pytest.approx(1.0 - 0.025**0.1, rel=1e-9)
 
 
 def test_summaries_read_columns_the_same_as_rows() -> None:

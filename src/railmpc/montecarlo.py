@@ -25,7 +25,7 @@ import numpy as np
 
 from railmpc.campaigns.columns import Columns
 from railmpc.campaigns.dataset import RESULTS_DIR, ResultsWriter, claim, done_ids, identity_of, read_table, schema_of
-from railmpc.campaigns.engines import local_rows
+from railmpc.campaigns.engines import dask_rows, local_rows
 from railmpc.metrics import SAFETY_COUNTS
 from railmpc.outputs import record_outputs, write_atomic
 from railmpc.plain import json_text
@@ -154,10 +154,12 @@ def run_campaign(
     on_done: Callable[[dict[str, Any]], None] | None = None,
     on_start: Callable[[int], None] | None = None,
     replace: bool = False,
+    scheduler: str | None = None,
 ) -> Campaign:
     """Run the seeds ``seed0 .. seed0 + seeds - 1`` of ``spec`` not yet in ``out_dir``'s
     dataset on ``jobs`` processes (default: the cores); ``on_start`` is told how many were
-    there already. A dataset of another scenario is refused
+    there already; with ``scheduler`` (a Dask scheduler address, or ``local:N``) on a Dask
+    cluster instead. A dataset of another scenario is refused
     (:class:`~railmpc.campaigns.dataset.CampaignMismatch`), or replaced with ``replace``."""
     out_dir.mkdir(parents=True, exist_ok=True)
     record_outputs(out_dir, "montecarlo", MONTECARLO_FILES)  # ours from the first part on
@@ -171,7 +173,8 @@ def run_campaign(
     jobs = max(1, min(jobs or os.cpu_count() or 1, max(len(todo), 1)))
     writer = ResultsWriter(out_dir, schema_of(FIELDS))
     try:
-        for row in _execute(data, todo, jobs):
+        rows = _execute(data, todo, jobs) if scheduler is None else _on_dask(scheduler, data, todo)
+        for row in rows:
             writer.add(row)
             if on_done is not None:
                 on_done(row)
@@ -192,6 +195,12 @@ def _lost(seed: int, why: str) -> dict[str, Any]:
 
 def _execute(data: dict[str, Any], seeds: list[int], jobs: int) -> Iterator[dict[str, Any]]:
     return local_rows(functools.partial(_one_run, data), seeds, jobs, _lost)
+
+
+def _on_dask(scheduler: str, data: dict[str, Any], seeds: list[int]) -> Iterator[dict[str, Any]]:
+    if not seeds:
+        return iter(())
+    return dask_rows(scheduler, functools.partial(_one_run, data), seeds, _lost)
 
 
 def _runs_that_crept(cols: Columns) -> int:
@@ -222,7 +231,7 @@ def summarize(cols: Columns, spec: ScenarioSpec) -> dict[str, Any]:
         vals = vals[finite]
         if vals.size == 0:
             continue
-        stats = {
+        stats: dict[str, Any] = {
             "mean": float(np.mean(vals)),
             "median": float(np.median(vals)),
             "p95": float(np.percentile(vals, 95)),
@@ -237,14 +246,26 @@ def summarize(cols: Columns, spec: ScenarioSpec) -> dict[str, Any]:
             stats.update(
                 {
                     "abs_p95": float(np.percentile(a, 95)),
+                    "abs_p99": float(np.percentile(a, 99)),
+                    "abs_p999": float(np.percentile(a, 99.9)),
                     "abs_max": float(np.max(a)),
                     "within_0.3_m": float(np.mean(a <= 0.3)),
+                    "within_0.3_m_ci95": share_interval(int(np.count_nonzero(a <= 0.3)), int(a.size)),
                     "within_0.5_m": float(np.mean(a <= 0.5)),
                     "within_1.0_m": float(np.mean(a <= 1.0)),
                 }
             )
         out["metrics"][name] = stats
     return out
+
+
+def share_interval(k: int, n: int, level: float = 0.95) -> list[float]:
+    """The exact (Clopper-Pearson) ``level`` confidence interval of a share of ``k`` in
+    ``n`` (``scipy.stats.binomtest``)."""
+    from scipy.stats import binomtest
+
+    ci = binomtest(k, n).proportion_ci(confidence_level=level, method="exact")
+    return [float(ci.low), float(ci.high)]
 
 
 def histogram(cols: Columns, title: str, path: Path) -> None:

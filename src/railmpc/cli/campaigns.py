@@ -38,8 +38,10 @@ def _report_campaign(campaign: Campaign, name: str, seeds: int, target: Path) ->
         table.add_row(escape(name), *(f"{st[k]:.4g}" for k in ("mean", "median", "p95", "max")))
     out.print(table)
     if stats:
+        lo, hi = stats["within_0.3_m_ci95"]
         out.print(
-            f"stops within ±0.3 m: {stats['within_0.3_m']:.0%}, ±0.5 m: {stats['within_0.5_m']:.0%}, "
+            f"stops within ±0.3 m: {stats['within_0.3_m']:.2%} (95 % confidence {lo:.2%} to {hi:.2%}), "
+            f"±0.5 m: {stats['within_0.5_m']:.0%}, "
             f"±1 m: {stats['within_1.0_m']:.0%}; |stop error| p95 {stats['abs_p95']:.3f} m, "
             f"max {stats['abs_max']:.3f} m",
             highlight=False,
@@ -79,20 +81,31 @@ def montecarlo_cmd(
     ] = None,
     jobs: Annotated[int | None, typer.Option("--jobs", min=1, help="Worker processes [default: the cores].")] = None,
     seed0: Annotated[int, typer.Option("--seed0", min=0, help="The first seed.")] = 0,
+    scheduler: Annotated[
+        str | None,
+        typer.Option("--scheduler", help="A Dask scheduler address (tcp://host:8786), or local:N for a LocalCluster."),
+    ] = None,
     force: ForceOption = False,
 ) -> None:
-    """Run one scenario over many noise seeds in parallel; write runs.csv (a row per run,
-    errors included), summary.json (mean, median, p95, max of each metric; the share of
-    stops within +-0.3 / 0.5 / 1 m) and stop_errors.png. Finished runs are kept in
+    """Run one scenario over many noise seeds in parallel (on the local cores, or on a Dask
+    cluster); write runs.csv (a row per run, errors included), summary.json (mean, median,
+    p95, max of each metric; the share of stops within +-0.3 / 0.5 / 1 m, the first with
+    its 95 % confidence interval) and stop_errors.png. Finished runs are kept in
     results/ as they finish: the same command again (after a kill, or with more seeds)
     makes only the seeds not yet there.
 
     Exit codes: 0 every run finished, 1 some run raised (its row has the error), 2 bad input.
     """
     from railmpc.montecarlo import run_campaign
+    from railmpc.sweep import check_scheduler
 
     if out_dir is not None:
         check_out(out_dir)
+    try:
+        if scheduler is not None:
+            check_scheduler(scheduler)
+    except ScenarioError as e:
+        raise fail(str(e)) from None
     try:
         spec = load_scenario(scenario)
     except ScenarioError as e:
@@ -118,7 +131,7 @@ def montecarlo_cmd(
         try:
             campaign = run_campaign(
                 spec, seeds, target, jobs=jobs, seed0=seed0, on_done=done, on_start=_only_new(bar, task, seeds),
-                replace=force,
+                replace=force, scheduler=scheduler,
             )  # fmt: skip
         except CampaignMismatch as e:
             raise fail(f"--out {e}") from None
