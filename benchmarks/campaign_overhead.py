@@ -13,7 +13,9 @@ finds every run done (resuming). ``overhead_ms_per_run`` is the expansion, the c
 and the resume over the runs; ``growth_exponent`` is the slope of log(total seconds)
 against log(runs) from the smallest size to the largest; ``peak_rss_mib`` is the
 submitting process's peak resident memory (the Dask scheduler runs in it too). The
-summary (the table read back, ``summary.md``) is timed apart (``summary_s``).
+summary (the table read back, ``summary.md``) is timed apart (``summary_s``), and the
+progress bar's time remaining at 10 % and 50 % of the runs is compared with the time the
+rest took (``eta_error_at_10_pct``, ``..._50_pct``: the share it was off).
 """
 
 from __future__ import annotations
@@ -30,6 +32,35 @@ from pathlib import Path
 from typing import Any
 
 BASE = "thesis-tp1-min-time-2.8"
+
+
+class _Eta:
+    """The progress bar ``railmpc sweep`` shows (rich), fed every row: its time remaining
+    when 10 % and 50 % of the runs are done, against the time the rest then took."""
+
+    def __init__(self, runs: int) -> None:
+        from railmpc.cli.app import counting_progress
+
+        self.bar = counting_progress()
+        self.task = self.bar.add_task("overhead", total=runs, info="")
+        self.runs, self.count = runs, 0
+        self.marks = [max(1, runs // 10), max(1, runs // 2)]
+        self.said: list[tuple[float, float]] = []  # (when, time remaining it said)
+
+    def done(self, row: dict[str, Any]) -> None:
+        self.bar.update(self.task, advance=1)
+        self.count += 1
+        if self.count in self.marks:
+            left = self.bar.tasks[0].time_remaining
+            self.said.append((time.perf_counter(), math.nan if left is None else left))
+        if self.count == self.runs:
+            self.end = time.perf_counter()
+
+    def error(self, i: int) -> float:
+        """The share by which the bar's time remaining was off at mark ``i``."""
+        when, said = self.said[i]
+        true = self.end - when
+        return (said - true) / true if true > 0 else math.nan
 
 
 def one(engine: str, runs: int, out: Path) -> dict[str, Any]:
@@ -52,11 +83,12 @@ def one(engine: str, runs: int, out: Path) -> dict[str, Any]:
     t0 = time.perf_counter()
     todo = expand(SweepFile.model_validate({**sweep.model_dump(), "seeds": runs}), base, str(spec_file))
     t_expand = time.perf_counter() - t0
+    eta = _Eta(runs)
     t0 = time.perf_counter()
     if engine == "dask":
-        result = run_sweep(todo, out, rows_of=rows_of)
+        result = run_sweep(todo, out, rows_of=rows_of, on_done=eta.done)
     else:
-        result = run_sweep(todo, out, jobs=2, work=no_simulation_run)
+        result = run_sweep(todo, out, jobs=2, work=no_simulation_run, on_done=eta.done)
     t_run = time.perf_counter() - t0
     t0 = time.perf_counter()
     again = run_sweep(todo, out, jobs=2, work=no_simulation_run)
@@ -74,6 +106,7 @@ def one(engine: str, runs: int, out: Path) -> dict[str, Any]:
         "engine": engine, "runs": runs, "expand_s": t_expand, "campaign_s": t_run, "resume_s": t_resume,
         "summary_s": t_summary, "total_s": total, "overhead_ms_per_run": 1e3 * total / runs, "parts": parts,
         "peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+        "eta_error_at_10_pct": eta.error(0), "eta_error_at_50_pct": eta.error(1),
     }  # fmt: skip
 
 
@@ -118,7 +151,8 @@ def main() -> None:
                 print(
                     f"{engine:5s} {n:>7d} runs: {m['overhead_ms_per_run']:.3f} ms/run (expand {m['expand_s']:.2f} s, "
                     f"campaign {m['campaign_s']:.2f} s, resume {m['resume_s']:.2f} s; summary {m['summary_s']:.2f} s), "
-                    f"{m['parts']} parts, peak {m['peak_rss_mib']:.0f} MiB",
+                    f"{m['parts']} parts, peak {m['peak_rss_mib']:.0f} MiB; time remaining off by "
+                    f"{100 * m['eta_error_at_10_pct']:+.0f} % at 10 %, {100 * m['eta_error_at_50_pct']:+.0f} % at 50 %",
                     flush=True,
                 )
         report[engine] = {

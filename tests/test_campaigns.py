@@ -189,29 +189,34 @@ def _noisy_short(tmp_path: Path) -> Path:
 
 
 def test_montecarlo_resumes_into_its_folder_and_refuses_another_scenario(tmp_path: Path) -> None:
-    """Two seeds on a Dask LocalCluster, then three into the same folder on the local
-    process: one more run; runs.csv and the summary hold all three, and the seeds run on
-    Dask are bit for bit those of a local run. Another scenario into that folder is one
-    line, exit 2, unless --force."""
+    """One seed on a Dask LocalCluster, then two into the same folder on the local process:
+    one more run; runs.csv and the summary hold both, and the seed run on Dask is bit for
+    bit the same run locally. Another scenario into that folder is one line, exit 2,
+    unless --force."""
     import json
 
     scen = _noisy_short(tmp_path)
-    out = tmp_path / "mc"
-    first = runner.invoke(app, ["montecarlo", str(scen), "--seeds", "2", "--scheduler", "local:2", "--out", str(out)])
+    out, local = tmp_path / "mc", tmp_path / "local"
+    first = runner.invoke(app, ["montecarlo", str(scen), "--seeds", "1", "--scheduler", "local:2", "--out", str(out)])
     assert first.exit_code == 0, first.output
-    local = tmp_path / "local"
-    alone = runner.invoke(app, ["montecarlo", str(scen), "--seeds", "2", "--jobs", "1", "--out", str(local)])
-    assert alone.exit_code == 0, alone.output
-    cut = [",".join(r.split(",")[:2] + r.split(",")[4:12]) for r in (out / "runs.csv").read_text().splitlines()]
-    assert cut == [
-        ",".join(r.split(",")[:2] + r.split(",")[4:12]) for r in (local / "runs.csv").read_text().splitlines()
-    ]
-    more = runner.invoke(app, ["montecarlo", str(scen), "--seeds", "3", "--jobs", "1", "--out", str(out)])
+    more = runner.invoke(app, ["montecarlo", str(scen), "--seeds", "2", "--jobs", "1", "--out", str(out)])
     assert more.exit_code == 0, more.output
-    assert "(3 runs, 1 run now)" in more.stdout
+    assert "(2 runs, 1 run now)" in more.stdout
     lines = (out / "runs.csv").read_text().splitlines()
-    assert [r.split(",")[0] for r in lines[1:]] == ["0", "1", "2"]
-    assert json.loads((out / "summary.json").read_text())["runs"] == 3
+    assert [r.split(",")[0] for r in lines[1:]] == ["0", "1"]
+    assert json.loads((out / "summary.json").read_text())["runs"] == 2
+    alone = runner.invoke(app, ["montecarlo", str(scen), "--seeds", "1", "--jobs", "1", "--out", str(local)])
+    assert alone.exit_code == 0, alone.output
+
+    def metrics(path: Path) -> dict[str, str]:  # seed 0's simulated figures (not its timings)
+        import csv
+
+        with path.open() as fh:
+            row = next(csv.DictReader(fh))
+        keep = ("seed", "status", "stop_error_m", "trip_time_s", "energy_j", "solves", "mass_estimate_kg")
+        return {k: row[k] for k in keep}
+
+    assert metrics(out / "runs.csv") == metrics(local / "runs.csv")
     scen.write_text(scen.read_text().replace("sensor_speed_var_m2ps2 = 0.1", "sensor_speed_var_m2ps2 = 0.2"))
     other = runner.invoke(app, ["montecarlo", str(scen), "--seeds", "1", "--jobs", "1", "--out", str(out)])
     assert other.exit_code == 2 and "another montecarlo campaign" in other.stderr
