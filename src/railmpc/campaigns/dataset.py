@@ -173,8 +173,8 @@ def claim(out_dir: Path, command: str, identity: str, replace: bool = False) -> 
             return
         if not replace:
             raise CampaignMismatch(
-                f"{folder} holds the runs of another {command} campaign (a different scenario); "
-                "choose another folder or pass --force to replace them"
+                f"{folder} holds the runs of another {command} campaign (a different scenario, or one "
+                "this railmpc reads differently); choose another folder or pass --force to replace them"
             )
         for part in folder.glob("part-*.parquet"):
             part.unlink()
