@@ -16,8 +16,8 @@ from railmpc.controllers.readers import ChannelReader, PlanReader
 from railmpc.delays import ChannelName
 from railmpc.dynamics import Actuators, Channel, KinematicState, ModeChannel, fast_model, integrate
 from railmpc.formulations.base import Plan, PlanRequest, TimePlan
-from railmpc.formulations.convex.approach import into_stop, roll_window
 from railmpc.formulations.convex import formulation as convex_formulation
+from railmpc.formulations.convex.approach import into_stop, roll_window
 from railmpc.formulations.convex.window import CommittedWindow, committed_output, time_plan, window_of
 from railmpc.scenario import build
 
