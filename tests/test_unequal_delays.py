@@ -180,9 +180,10 @@ def test_ignoring_unequal_delays_overshoots() -> None:
     """The delay-blind NLP believes its braking acts at once: it runs past the stop by
     metres where Algorithm 2 stops on the mark (thesis Fig. 8.9 vs 8.11). A 2.8 s braking
     delay at 16.8 m/s is 47 m at speed before braking starts; 10 m is a floor well short
-    of that, so the check does not hinge on how much the re-plans recover."""
-    blind = run(load_scenario("thesis-tp2-min-time-short-ignore")).metrics
-    aware = run(load_scenario("thesis-tp2-min-time-short")).metrics
+    of that, so the check does not hinge on how much the re-plans recover. On 2 km: the
+    train reaches 16.8 m/s there too (the full 10 km rows are in the reproduction)."""
+    blind = run(_short_tp2("thesis-tp2-min-time-short-ignore", 2000.0, 400.0, 41)).metrics
+    aware = run(_short_tp2("thesis-tp2-min-time-short", 2000.0, 400.0, 41)).metrics
     assert abs(aware.stop_error_m) <= 0.3
     assert blind.stop_error_m >= 10.0, f"ignore stopped at {blind.stop_error_m:+.2f} m"
 
