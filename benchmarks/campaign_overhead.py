@@ -35,11 +35,14 @@ BASE = "thesis-tp1-min-time-2.8"
 
 
 class _Eta:
-    """The progress bar ``railmpc sweep`` shows (rich), fed every row: its time remaining
-    when 10 % and 50 % of the runs are done, against the time the rest then took."""
+    """The progress bar ``railmpc sweep`` shows, fed every row: its time remaining
+    (:func:`railmpc.cli.app.remaining_s`) when 10 % and 50 % of the runs are done, against
+    the time the rest then took."""
 
     def __init__(self, runs: int) -> None:
-        from railmpc.cli.app import counting_progress
+        from railmpc.cli.app import counting_progress, remaining_s
+
+        self.remaining = remaining_s
 
         self.bar = counting_progress()
         self.task = self.bar.add_task("overhead", total=runs, info="")
@@ -51,7 +54,7 @@ class _Eta:
         self.bar.update(self.task, advance=1)
         self.count += 1
         if self.count in self.marks:
-            left = self.bar.tasks[0].time_remaining
+            left = self.remaining(self.bar.tasks[0])
             self.said.append((time.perf_counter(), math.nan if left is None else left))
         if self.count == self.runs:
             self.end = time.perf_counter()

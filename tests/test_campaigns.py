@@ -15,13 +15,14 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+import pyarrow.dataset as ds
 import pyarrow.parquet as pq
 import pytest
 from typer.testing import CliRunner
 
 from conftest import short_tp1_scenario
 from railmpc.campaigns.columns import Columns
-from railmpc.campaigns.dataset import CampaignMismatch, ResultsWriter, claim, read_table, schema_of, table_of
+from railmpc.campaigns.dataset import CampaignMismatch, ResultsWriter, claim, compact, read_table, schema_of, table_of
 from railmpc.campaigns.engines import MAX_CHUNK, Chunker, local_rows
 from railmpc.campaigns.probe import no_simulation_run
 from railmpc.cli import app
@@ -67,6 +68,12 @@ def test_a_run_committed_twice_reads_once_and_parts_of_several_sessions_read_as_
     assert table is not None
     assert table.column("run_id").to_pylist() == ["a", "b"] and table.column("stop_error_m").to_pylist() == [0.1, 0.3]
     assert table.column("solves").to_pylist() == [None, 7]
+    claim(tmp_path, "sweep", "aaaa")  # the folder with its marker still reads as a dataset (docs/sweeps.md)
+    assert ds.dataset(tmp_path / "results", format="parquet").count_rows() == 3
+    compact(tmp_path)  # three parts as one, the run committed twice once
+    assert len(list((tmp_path / "results").glob("part-*.parquet"))) == 1
+    again = read_table(tmp_path)
+    assert again is not None and again.to_pylist() == table.to_pylist()
 
 
 def test_chunks_last_about_the_target() -> None:
@@ -165,6 +172,7 @@ def test_a_killed_campaign_of_ten_thousand_runs_resumes_with_every_run_once(tmp_
     assert result.skipped == len(before) and result.ran == len(runs) - len(before)
     after = _raw_ids(out)
     assert len(after) == len(runs) and set(after) == {r.run_id for r in runs}
+    assert len(list((out / "results").glob("part-*.parquet"))) == 1  # compacted
 
 
 def test_a_sweep_over_another_base_is_refused_in_the_same_folder(tmp_path: Path) -> None:

@@ -24,7 +24,16 @@ from typing import Any
 import numpy as np
 
 from railmpc.campaigns.columns import Columns
-from railmpc.campaigns.dataset import RESULTS_DIR, ResultsWriter, claim, done_ids, identity_of, read_table, schema_of
+from railmpc.campaigns.dataset import (
+    RESULTS_DIR,
+    ResultsWriter,
+    claim,
+    compact,
+    done_ids,
+    identity_of,
+    read_table,
+    schema_of,
+)
 from railmpc.campaigns.engines import dask_rows, local_rows
 from railmpc.metrics import SAFETY_COUNTS
 from railmpc.outputs import record_outputs, write_atomic
@@ -164,6 +173,7 @@ def run_campaign(
     out_dir.mkdir(parents=True, exist_ok=True)
     record_outputs(out_dir, "montecarlo", MONTECARLO_FILES)  # ours from the first part on
     claim(out_dir, "montecarlo", campaign_identity(spec), replace)
+    compact(out_dir)  # the parts an earlier session left
     data = spec.model_dump(mode="json", exclude_none=True)
     wanted = range(seed0, seed0 + seeds)
     done = done_ids(out_dir, "seed")
@@ -180,6 +190,7 @@ def run_campaign(
                 on_done(row)
     finally:
         writer.close()
+    compact(out_dir)
     table = Campaign({}, out_dir, wanted).table()
     write_runs_csv(table, out_dir / "runs.csv")
     cols = Columns.of(table)

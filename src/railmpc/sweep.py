@@ -39,7 +39,16 @@ from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
-from railmpc.campaigns.dataset import RESULTS_DIR, ResultsWriter, claim, done_ids, identity_of, read_table, schema_of
+from railmpc.campaigns.dataset import (
+    RESULTS_DIR,
+    ResultsWriter,
+    claim,
+    compact,
+    done_ids,
+    identity_of,
+    read_table,
+    schema_of,
+)
 from railmpc.campaigns.engines import Work, local_rows
 from railmpc.campaigns.engines import dask_rows as dask_engine
 from railmpc.lines import LINE_FIELDS
@@ -300,6 +309,7 @@ def run_sweep(
     out_dir.mkdir(parents=True, exist_ok=True)
     record_outputs(out_dir, "sweep", [RESULTS_DIR])  # ours from its first part on (a resumed sweep reads it)
     claim(out_dir, "sweep", identity_of(runs[0].base if runs else {}), replace)
+    compact(out_dir)  # the parts an earlier session left
     done = done_ids(out_dir)
     todo = [r for r in runs if r.run_id not in done]
     if on_start is not None:
@@ -319,6 +329,7 @@ def run_sweep(
                 on_done(row)
     finally:
         writer.close()
+    compact(out_dir)
     return SweepResult(len(todo), len(runs) - len(todo), out_dir, tuple(r.run_id for r in runs))
 
 

@@ -151,7 +151,7 @@ def done_ids(out_dir: Path, key: str = "run_id") -> set[Any]:
     return set(dataset.to_table(columns=[key]).column(key).to_pylist())
 
 
-IDENTITY_FILE = "campaign.json"
+IDENTITY_FILE = "_campaign.json"  # "_": pyarrow.dataset leaves it out of the table
 
 
 class CampaignMismatch(Exception):
@@ -192,12 +192,36 @@ def identity_of(data: Any) -> str:
     return hashlib.sha1(json.dumps(data, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
+def compact(out_dir: Path) -> None:
+    """The dataset's parts as one part: written (under a temporary name, renamed) before the
+    parts it replaces are removed, so a kill in between leaves every row, some twice, which
+    :func:`read_table` reads once. A campaign compacts when it starts and when it ends, so
+    a folder holds a few parts however many batches its sessions committed."""
+    folder = out_dir / RESULTS_DIR
+    parts = sorted(folder.glob("part-*.parquet")) if folder.is_dir() else []
+    if len(parts) < 2:
+        return
+    schema = pa.unify_schemas([pq.read_schema(f) for f in parts], promote_options="permissive")
+    table = ds.dataset([str(f) for f in parts], schema=schema, format="parquet").to_table()
+    key = "run_id" if "run_id" in table.column_names else "seed"
+    if key in table.column_names:
+        _, first = np.unique(table.column(key).to_numpy(zero_copy_only=False).astype(str), return_index=True)
+        table = table.take(np.sort(first))
+    name = f"part-{time.time_ns():020d}-{uuid.uuid4().hex[:8]}-compacted.parquet"
+    tmp = folder / f".{name}.tmp"
+    pq.write_table(table, tmp)
+    os.replace(tmp, folder / name)
+    for part in parts:
+        part.unlink()
+
+
 class ResultsWriter:
     """Rows to ``out_dir/results/`` in parts: a part when ``batch_rows`` rows wait, or the
     oldest waiting row is ``batch_s`` old, and at :meth:`close` (a kill loses at most the
-    rows not yet in a part; they run again on resume)."""
+    rows not yet in a part, the last ``batch_s`` of finished runs; they run again on
+    resume)."""
 
-    def __init__(self, out_dir: Path, schema: pa.Schema, batch_rows: int = 2000, batch_s: float = 10.0) -> None:
+    def __init__(self, out_dir: Path, schema: pa.Schema, batch_rows: int = 2000, batch_s: float = 30.0) -> None:
         self.folder = out_dir / RESULTS_DIR
         self.folder.mkdir(parents=True, exist_ok=True)
         self.schema = schema

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from datetime import timedelta
 from pathlib import Path
 from typing import Annotated
 
@@ -12,10 +13,12 @@ from rich.progress import (
     BarColumn,
     MofNCompleteColumn,
     Progress,
+    ProgressColumn,
+    Task,
     TextColumn,
     TimeElapsedColumn,
-    TimeRemainingColumn,
 )
+from rich.text import Text
 
 from railmpc.scenario import ScenarioError, load_scenario
 from railmpc.scenario.schema import ScenarioSpec
@@ -50,6 +53,26 @@ def check_out(target: Path, writes: tuple[str, ...] = (), force: bool = False, w
         raise fail(str(e)) from None
 
 
+def remaining_s(task: Task) -> float | None:
+    """The time ``task`` still needs at its average rate since it started (None before its
+    first step). Rich's own estimate, over its last thousand samples, swings when runs
+    finish in bursts (a chunk of runs at once)."""
+    if task.total is None or not task.completed or task.elapsed is None:
+        return None
+    return max(task.total - task.completed, 0.0) * task.elapsed / task.completed
+
+
+class AverageRemainingColumn(ProgressColumn):
+    """The time remaining by :func:`remaining_s`."""
+
+    max_refresh = 0.5
+
+    def render(self, task: Task) -> Text:
+        left = remaining_s(task)
+        text = "-:--:--" if left is None else str(timedelta(seconds=int(left)))
+        return Text(text, style="progress.remaining")
+
+
 def counting_progress() -> Progress:
     """A progress bar of counted work (runs, cases) with its rate of completion: done/total,
     a free info field, elapsed and remaining time; on stderr, off when it is no terminal."""
@@ -59,7 +82,7 @@ def counting_progress() -> Progress:
         MofNCompleteColumn(),
         TextColumn("{task.fields[info]}"),
         TimeElapsedColumn(),
-        TimeRemainingColumn(),
+        AverageRemainingColumn(),
         console=err,
         disable=not err.is_terminal,
     )
