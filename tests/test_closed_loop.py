@@ -7,8 +7,11 @@ traction and braking together; the ignore baselines overshoot visibly more.
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 
+from conftest import short_tp1_scenario
 from railmpc import builtin_names, load_scenario, run
 from railmpc.api import RunResult
 
@@ -21,7 +24,13 @@ def _run(name: str) -> RunResult:
     return _CACHE[name]
 
 
-COMPENSATE = [n for n in builtin_names() if n.startswith("thesis-tp1") and not n.endswith("-ignore")]
+# Each row's tests share one worker (pytest's --dist loadgroup), so the cache above runs the
+# compensated row once for both of its tests.
+COMPENSATE = [
+    pytest.param(n, marks=pytest.mark.xdist_group(n))
+    for n in builtin_names()
+    if n.startswith("thesis-tp1") and not n.endswith("-ignore")
+]
 
 
 @pytest.mark.parametrize("name", COMPENSATE)
@@ -56,22 +65,23 @@ def test_every_builtin_is_valid_and_round_trips_through_toml(tmp_path: object) -
         assert load_scenario(path) == spec
 
 
-def test_failed_solves_keep_the_last_plan_and_are_counted() -> None:
+def test_failed_solves_keep_the_last_plan_and_are_counted(tmp_path: Path) -> None:
     """Every third re-solve fails (injected): the controller keeps the last good plan, the
-    failures are counted, and the compensated train still stops on the mark."""
+    failures are counted, and the compensated train still stops on the mark (TP1 over
+    2 km, 81 nodes)."""
     from railmpc.closed_loop import simulate
     from railmpc.formulations.base import PlanRequest, SolveResult, SolveStatus
     from railmpc.metrics import compute_metrics
     from railmpc.scenario import build
 
-    built = build(load_scenario("thesis-tp1-min-time-2.8"))
+    built = build(load_scenario(short_tp1_scenario(tmp_path)))
     real = built.controller.formulation
     calls = {"n": 0}
 
     class Flaky:
         def solve(self, request: PlanRequest) -> SolveResult:
             calls["n"] += 1
-            if calls["n"] % 3 == 0 and request.s_m < 9900.0:
+            if calls["n"] % 3 == 0 and request.s_m < 1900.0:
                 return SolveResult(SolveStatus.FAILED, None, 0.0, 0.0, 0, float("nan"), float("nan"))
             return real.solve(request)
 
@@ -80,7 +90,7 @@ def test_failed_solves_keep_the_last_plan_and_are_counted() -> None:
 
     built.controller.formulation = Flaky()
     log = simulate(built.plant, built.controller, built.timeout_s)
-    m = compute_metrics(log, 10000.0, (0.0, 1000.0))
-    assert m.failed_solves == sum(1 for r in log.solves if r.status is SolveStatus.FAILED) > 100
+    m = compute_metrics(log, 2000.0, (0.0, 1000.0))
+    assert m.failed_solves == sum(1 for r in log.solves if r.status is SolveStatus.FAILED) > 20
     assert abs(m.stop_error_m) <= 0.3
     assert m.max_overspeed_mps <= 0.05

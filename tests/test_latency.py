@@ -195,13 +195,13 @@ def _kpis(m: Metrics) -> tuple[float, ...]:
 def test_a_run_charged_no_wall_clock_gives_the_same_kpis_under_load() -> None:
     """Algorithm 2 with a 10 ms wall-clock budget, which its re-solves would pass if the
     wall clock limited them: in the deterministic mode only the iteration limit does (none
-    is stopped by the clock), and the same run with two CPU-bound processes beside it gives
-    the same KPIs to 1e-9."""
+    is stopped by the clock), and the same run with a CPU-bound process beside it (and the
+    suite's other workers) gives the same KPIs to 1e-9."""
     spec = _with("short-2km-nonconvex", {"solve_budget_s": 0.01})
     first = run(spec).metrics
     assert first.budget_exceeded == 0  # no re-solve was stopped by the wall clock
     alone = _kpis(first)
-    hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(2)]
+    hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"])]
     try:
         loaded = _kpis(run(spec).metrics)
     finally:

@@ -10,24 +10,45 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
+import railmpc.sweep as sweep_module
 from railmpc.cli import app
 from railmpc.lines import LINE_FIELDS
 from railmpc.scenario import load_scenario, ttobench
-from railmpc.sweep import expand, load_sweep, read_results
+from railmpc.sweep import SweepRun, expand, load_sweep, read_results
 
 runner = CliRunner()
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 
 
-def test_the_campaign_covers_every_track_train_and_controller() -> None:
+def _lines_campaign_runs() -> list[SweepRun]:
     sweep, base = load_sweep(EXAMPLES / "sweep-ttobench-lines.toml")
     runs = expand(sweep, base, "sweep-ttobench-lines.toml")
+    assert sweep.plan_energy
+    return runs
+
+
+def _assert_every_track_train_and_controller(runs: list[SweepRun]) -> None:
     combos = {
         (r.data["track"]["ttobench"], r.data["train"]["ttobench"], r.data["controller"]["formulation"]) for r in runs
     }
     tracks, trains = ttobench.shipped("tracks"), ttobench.shipped("trains")
     assert combos == {(t, tr, c) for t in tracks for tr in trains for c in ("convex", "nonconvex")}
-    assert len(runs) == len(combos) == 90 and sweep.plan_energy
+    assert len(runs) == len(combos) == 90
+
+
+def test_the_campaign_covers_every_track_train_and_controller(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The grid's combinations, without validating each run (each validation makes the
+    run's timetable from a minimum-time integration: about 100 s for the 90 runs; the slow
+    test below does it)."""
+    monkeypatch.setattr(sweep_module, "scenario_from_dict", lambda data, source: None)
+    _assert_every_track_train_and_controller(_lines_campaign_runs())
+
+
+@pytest.mark.slow
+def test_every_run_of_the_campaign_is_a_valid_scenario() -> None:
+    """Each of the 90 combinations validates (its timetable made), as ``railmpc sweep``
+    checks before any run starts."""
+    _assert_every_track_train_and_controller(_lines_campaign_runs())
 
 
 def test_a_small_lines_campaign_writes_every_line_field(tmp_path: Path) -> None:
