@@ -243,6 +243,14 @@ def test_the_share_within_has_the_exact_binomial_interval() -> None:
     assert lo == 0.0 and hi == pytest.approx(1.0 - 0.025**0.1, rel=1e-9)
 
 
+def test_a_share_short_of_all_never_reads_100_percent() -> None:
+    from railmpc.montecarlo import share_text
+
+    assert share_text(1510 / 1513) == "99.80%"
+    assert share_text(0.99996) == "99.99%" and share_text(1.0) == "100.00%"
+    assert share_text(0.998) == "99.80%" and share_text(0.0) == "0.00%"
+
+
 def test_summaries_read_columns_the_same_as_rows() -> None:
     rows = [
         {"run_id": "a", "status": "arrived", "stop_error_m": 0.1, "x": 1.0},

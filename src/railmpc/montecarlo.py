@@ -270,6 +270,12 @@ def summarize(cols: Columns, spec: ScenarioSpec) -> dict[str, Any]:
     return out
 
 
+def share_text(share: float) -> str:
+    """A share as a percentage to two decimals, rounded down: 99.996 % of the stops reads
+    99.99 %, and only all of them read 100.00 %."""
+    return f"{math.floor(share * 1e4 + 1e-9) / 100:.2f}%"
+
+
 def share_interval(k: int, n: int, level: float = 0.95) -> list[float]:
     """The exact (Clopper-Pearson) ``level`` confidence interval of a share of ``k`` in
     ``n`` (``scipy.stats.binomtest``)."""
@@ -300,8 +306,8 @@ def histogram(cols: Columns, title: str, path: Path) -> None:
             ax.hist(first, bins=bins, color="0.6", alpha=0.6, label="first stop (before creeping)")
         ax.hist(errs, bins=bins, color="C0", alpha=0.8, label="final stop")
         within = float(np.mean(np.abs(errs) <= 0.3))
-        note = f", {crept} crept on" if crept else ""
-        ax.set_title(f"{title}: stop error over {errs.size} seeds\n({within:.0%} within ±0.3 m{note})", fontsize=10)
+        note = f"{share_text(within)} within ±0.3 m" + (f", {crept} crept on" if crept else "")
+        ax.set_title(f"{title}: stop error over {errs.size} seeds\n({note})", fontsize=10)
         if crept:
             ax.legend(fontsize=8)
     for x in (-0.3, 0.3):

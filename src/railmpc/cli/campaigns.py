@@ -30,6 +30,8 @@ def _only_new(bar: Progress, task: TaskID, total: int) -> Callable[[int], None]:
 
 def _report_campaign(campaign: Campaign, name: str, seeds: int, target: Path) -> None:
     """The summary table and lines of a finished campaign; exit 1 if some run raised."""
+    from railmpc.montecarlo import share_text
+
     stats = campaign.summary["metrics"].get("stop_error_m", {})
     table = Table(title=escape(f"{name}: {seeds} seeds"), title_justify="left")
     for col in ("metric", "mean", "median", "p95", "max"):
@@ -40,9 +42,9 @@ def _report_campaign(campaign: Campaign, name: str, seeds: int, target: Path) ->
     if stats:
         lo, hi = stats["within_0.3_m_ci95"]
         out.print(
-            f"stops within ±0.3 m: {stats['within_0.3_m']:.2%} (95 % confidence {lo:.2%} to {hi:.2%}), "
-            f"±0.5 m: {stats['within_0.5_m']:.0%}, "
-            f"±1 m: {stats['within_1.0_m']:.0%}; |stop error| p95 {stats['abs_p95']:.3f} m, "
+            f"stops within ±0.3 m: {share_text(stats['within_0.3_m'])} (95 % confidence {lo:.2%} to {hi:.2%}), "
+            f"±0.5 m: {share_text(stats['within_0.5_m'])}, "
+            f"±1 m: {share_text(stats['within_1.0_m'])}; |stop error| p95 {stats['abs_p95']:.3f} m, "
             f"max {stats['abs_max']:.3f} m",
             highlight=False,
         )
@@ -50,7 +52,7 @@ def _report_campaign(campaign: Campaign, name: str, seeds: int, target: Path) ->
     if crept and first:
         out.print(
             f"{crept} of {seeds} runs crept on after stopping short (first stops within ±0.3 m: "
-            f"{first['within_0.3_m']:.0%})",
+            f"{share_text(first['within_0.3_m'])})",
             highlight=False,
         )
     out.print(
