@@ -26,12 +26,10 @@ import numpy as np
 from railmpc.campaigns.columns import Columns
 from railmpc.campaigns.dataset import (
     RESULTS_DIR,
-    ResultsWriter,
-    claim,
-    compact,
-    done_ids,
     identity_of,
     read_table,
+    record,
+    resume,
     schema_of,
 )
 from railmpc.campaigns.engines import dask_rows, local_rows
@@ -172,25 +170,15 @@ def run_campaign(
     (:class:`~railmpc.campaigns.dataset.CampaignMismatch`), or replaced with ``replace``."""
     out_dir.mkdir(parents=True, exist_ok=True)
     record_outputs(out_dir, "montecarlo", MONTECARLO_FILES)  # ours from the first part on
-    claim(out_dir, "montecarlo", campaign_identity(spec), replace)
-    compact(out_dir)  # the parts an earlier session left
+    done = resume(out_dir, "montecarlo", campaign_identity(spec), replace, "seed")
     data = spec.model_dump(mode="json", exclude_none=True)
     wanted = range(seed0, seed0 + seeds)
-    done = done_ids(out_dir, "seed")
     todo = [s for s in wanted if s not in done]
     if on_start is not None:
         on_start(seeds - len(todo))
     jobs = max(1, min(jobs or os.cpu_count() or 1, max(len(todo), 1)))
-    writer = ResultsWriter(out_dir, schema_of(FIELDS))
-    try:
-        rows = _execute(data, todo, jobs) if scheduler is None else _on_dask(scheduler, data, todo)
-        for row in rows:
-            writer.add(row)
-            if on_done is not None:
-                on_done(row)
-    finally:
-        writer.close()
-    compact(out_dir)
+    rows = _execute(data, todo, jobs) if scheduler is None else _on_dask(scheduler, data, todo)
+    record(out_dir, schema_of(FIELDS), rows, on_done)
     table = Campaign({}, out_dir, wanted).table()
     write_runs_csv(table, out_dir / "runs.csv")
     cols = Columns.of(table)

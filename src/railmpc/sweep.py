@@ -41,12 +41,10 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from railmpc.campaigns.dataset import (
     RESULTS_DIR,
-    ResultsWriter,
-    claim,
-    compact,
-    done_ids,
     identity_of,
     read_table,
+    record,
+    resume,
     schema_of,
 )
 from railmpc.campaigns.engines import Work, local_rows
@@ -308,9 +306,7 @@ def run_sweep(
 
     out_dir.mkdir(parents=True, exist_ok=True)
     record_outputs(out_dir, "sweep", [RESULTS_DIR])  # ours from its first part on (a resumed sweep reads it)
-    claim(out_dir, "sweep", identity_of(runs[0].base if runs else {}), replace)
-    compact(out_dir)  # the parts an earlier session left
-    done = done_ids(out_dir)
+    done = resume(out_dir, "sweep", identity_of(runs[0].base if runs else {}), replace)
     todo = [r for r in runs if r.run_id not in done]
     if on_start is not None:
         on_start(len(runs) - len(todo))
@@ -321,15 +317,7 @@ def run_sweep(
             return local_rows(work, items, n_jobs, _lost)
 
         rows_of = local
-    writer = ResultsWriter(out_dir, _schema(runs))
-    try:
-        for row in rows_of(todo):
-            writer.add(row)
-            if on_done is not None:
-                on_done(row)
-    finally:
-        writer.close()
-    compact(out_dir)
+    record(out_dir, _schema(runs), rows_of(todo), on_done)
     return SweepResult(len(todo), len(runs) - len(todo), out_dir, tuple(r.run_id for r in runs))
 
 

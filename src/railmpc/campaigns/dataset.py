@@ -17,7 +17,7 @@ import math
 import os
 import time
 import uuid
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -252,3 +252,31 @@ class ResultsWriter:
 
     def close(self) -> None:
         self.flush()
+
+
+def resume(out_dir: Path, command: str, identity: str, replace: bool = False, key: str = "run_id") -> set[Any]:
+    """Open ``out_dir/results/`` for the campaign ``identity`` (:func:`claim`), merge the
+    parts an earlier session left (:func:`compact`) and return the ids of the runs already
+    there (:func:`done_ids`): the ones not to run again."""
+    claim(out_dir, command, identity, replace)
+    compact(out_dir)
+    return done_ids(out_dir, key)
+
+
+def record(
+    out_dir: Path,
+    schema: pa.Schema,
+    rows: Iterable[dict[str, Any]],
+    on_done: Callable[[dict[str, Any]], None] | None = None,
+) -> None:
+    """Commit ``rows`` as they come (:class:`ResultsWriter`; an interruption keeps every
+    part committed), telling ``on_done`` of each, then merge the parts into one."""
+    writer = ResultsWriter(out_dir, schema)
+    try:
+        for row in rows:
+            writer.add(row)
+            if on_done is not None:
+                on_done(row)
+    finally:
+        writer.close()
+    compact(out_dir)
