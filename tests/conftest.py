@@ -49,14 +49,21 @@ def track() -> Track:
     return flat_track(10000.0, 100.0)
 
 
-def short_tp3_data() -> dict:  # type: ignore[type-arg]
-    """Thesis TP3 (equalised, Kalman) shortened to a 1.5 km trip, as a scenario dict."""
-    data = load_scenario("thesis-tp3-min-time-equalize-kalman").model_dump(mode="json", exclude_none=True)
-    data["track"]["length_m"] = data["schedule"]["destination_m"] = 1500.0
-    data["schedule"]["arrival_max_s"] = 300.0
-    data["controller"]["nodes"] = 61
+def shortened_data(name: str, length_m: float, arrival_max_s: float, **controller: object) -> dict:  # type: ignore[type-arg]
+    """The built-in ``name`` over its first ``length_m`` with the stop there, due within
+    ``arrival_max_s``, with the ``controller`` fields changed (fewer nodes or mileposts), as
+    a scenario dict without its thesis reference."""
+    data = load_scenario(name).model_dump(mode="json", exclude_none=True)
+    data["track"]["length_m"] = data["schedule"]["destination_m"] = length_m
+    data["schedule"]["arrival_max_s"] = arrival_max_s
+    data["controller"].update(controller)
     data.pop("reference", None)
     return data
+
+
+def short_tp3_data() -> dict:  # type: ignore[type-arg]
+    """Thesis TP3 (equalised, Kalman) shortened to a 1.5 km trip, as a scenario dict."""
+    return shortened_data("thesis-tp3-min-time-equalize-kalman", 1500.0, 300.0, nodes=61)
 
 
 def flirt_climb_data(formulation: str = "convex", comfort_limits: str = "total") -> dict:  # type: ignore[type-arg]

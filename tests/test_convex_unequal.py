@@ -6,20 +6,24 @@ delays are equal."""
 from __future__ import annotations
 
 import dataclasses
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
 
+from conftest import shortened_data
 from railmpc import load_scenario
 from railmpc.closed_loop import simulate
 from railmpc.controllers.readers import ChannelReader, PlanReader
 from railmpc.delays import ChannelName
 from railmpc.dynamics import Actuators, Channel, KinematicState, ModeChannel, fast_model, integrate
-from railmpc.formulations.base import Plan, PlanRequest, TimePlan
+from railmpc.formulations.base import Plan, PlanRequest, SolveResult, TimePlan
 from railmpc.formulations.convex import formulation as convex_formulation
 from railmpc.formulations.convex.approach import into_stop, roll_window
-from railmpc.formulations.convex.window import CommittedWindow, committed_output, time_plan, window_of
-from railmpc.scenario import build
+from railmpc.formulations.convex.window import OFF_SHARE, CommittedWindow, committed_output, time_plan, window_of
+from railmpc.plant import Command
+from railmpc.scenario import ScenarioSpec, build
+from railmpc.scenario.loader import scenario_from_dict
 
 T = 0.07
 
@@ -68,31 +72,74 @@ def test_a_plan_in_time_never_has_both_channels_on() -> None:
     assert tp.sample(3.9999, ChannelName.BRAKING) > 0.0 and tp.braking_n[-1] == 0.0
 
 
+def _tp2_equalized_2km() -> ScenarioSpec:
+    name = "thesis-tp2-min-energy-short-equalize"
+    return scenario_from_dict(shortened_data(name, 2000.0, 400.0, nodes=81), f"{name} over 2 km")
+
+
+def _without_tails(plan: Plan) -> Plan:
+    """``plan`` with its node forces at the solver's zero set to zero, as :func:`time_plan`
+    sets them (the interval reader reads them as they are)."""
+    f = plan.node_force_n
+    assert f is not None
+    return dataclasses.replace(plan, node_force_n=np.where(np.abs(f) <= OFF_SHARE * float(np.max(np.abs(f))), 0.0, f))
+
+
 def test_reading_by_channel_with_equal_delays_is_the_interval_reading(monkeypatch: pytest.MonkeyPatch) -> None:
-    """thesis-tp2-min-energy-short-equalize (rate-limited; equalised, so both channels act
-    after the longer delay): its plans, put in time and read channel by channel at that one
-    delay, drive the same run as the interval reader, to the last digits: the channel path
-    adds nothing of its own. (With the channel reader's default, which takes a force under
-    half a period's ramp for off, the same run arrives 0.76 s later: the minimum-energy
-    plan's last traction is a few thousandths of a newton.)"""
-    spec = load_scenario("thesis-tp2-min-energy-short-equalize")
+    """thesis-tp2-min-energy-short-equalize over 2 km (rate-limited; equalised, so both
+    channels act after the longer delay): its plans, put in time and read channel by
+    channel at that one delay, give the interval reader's command at every period, to the
+    last digit, and drive the same run: the channel path adds nothing of its own.
+
+    Both readers read the plans with the solver's zeros (about 1e-9 N on a 0.35 N traction
+    tail) set to zero, as :func:`time_plan` sets them: read as they are, the interval reader
+    takes such a tail for traction still on, so its final ramp-down does not start a period
+    early and this run arrives 2.9 ms sooner. (With the channel reader's default, which
+    takes a force under half a period's ramp for off, the 10 km run arrived 0.76 s later:
+    the minimum-energy plan's last traction is a few thousandths of a newton.)"""
+    spec = _tp2_equalized_2km()
+    solve = convex_formulation.ConvexFormulation._solve
+    source: dict[int, Plan] = {}  # each plan in time -> the position plan it was put from
+
+    def without_tails(self: convex_formulation.ConvexFormulation, *a: object, **kw: object) -> SolveResult:
+        res: SolveResult = solve(self, *a, **kw)  # type: ignore[arg-type]
+        return res if res.plan is None else dataclasses.replace(res, plan=_without_tails(res.plan))  # type: ignore[arg-type]
+
+    def in_time(self: convex_formulation.ConvexFormulation, *a: object, **kw: object) -> SolveResult:
+        res = without_tails(self, *a, **kw)
+        if res.plan is None:
+            return res
+        tp = time_plan(res.plan)  # type: ignore[arg-type]
+        source[id(tp)] = res.plan  # type: ignore[assignment]
+        return dataclasses.replace(res, plan=tp)
+
+    monkeypatch.setattr(convex_formulation.ConvexFormulation, "_solve", without_tails)
     plain = build(spec)
     ref = simulate(plain.plant, plain.controller, plain.timeout_s, None, plain.guard)
 
-    solve = convex_formulation.ConvexFormulation._solve
-
-    def in_time(self: convex_formulation.ConvexFormulation, *a: object, **kw: object) -> object:
-        res = solve(self, *a, **kw)  # type: ignore[arg-type]
-        return res if res.plan is None else dataclasses.replace(res, plan=time_plan(res.plan))  # type: ignore[arg-type]
-
     monkeypatch.setattr(convex_formulation.ConvexFormulation, "_solve", in_time)
     b = build(spec)
+    interval = b.controller.reader
     mu = b.model.command_rate_limit_n_per_s
-    b.controller.reader = ChannelReader(spec.simulation.period_s, b.model.max_braking_force_n, mu, True, 0.0)
+    channel = ChannelReader(spec.simulation.period_s, b.model.max_braking_force_n, mu, True, 0.0)
+    apart: list[float] = []
+
+    def read(plan: Plan | TimePlan, t: float, d_trk: float, d_brk: float) -> Command:
+        got = channel.command(plan, t, d_trk, d_brk)
+        want = interval.command(source[id(plan)], t, d_trk, d_brk)
+        apart.append(max(abs(got.traction_n - want.traction_n), abs(got.braking_n - want.braking_n)))
+        return got
+
+    monkeypatch.setattr(b.controller, "reader", SimpleNamespace(command=read))
     got = simulate(b.plant, b.controller, b.timeout_s, None, b.guard)
+    assert len(apart) > 3000 and max(apart) <= 1e-12  # every period's command, forces of order 1 N
+    # the runs agree to what the re-solves make of one-ulp differences in the commands
+    # (observed 5e-9 m, 8e-7 s, 3e-10 of the energy); a step of the controller that took a
+    # plan in time differently would move the arrival by a period's share, not 1e-4 s
     assert got.final_s_m == pytest.approx(ref.final_s_m, abs=1e-6)
-    assert got.final_t_s == pytest.approx(ref.final_t_s, abs=1e-6)
-    assert got.energy_j == pytest.approx(ref.energy_j, rel=1e-9)
+    assert got.final_t_s == pytest.approx(ref.final_t_s, abs=1e-4)
+    assert got.energy_j == pytest.approx(ref.energy_j, rel=1e-7)
+    assert abs(ref.final_s_m - 2000.0) < 0.01  # a whole run to its stop
 
 
 def test_a_braking_command_waits_behind_a_slower_episode_still_on_its_way() -> None:

@@ -11,6 +11,7 @@ import casadi as ca
 import numpy as np
 import pytest
 
+from conftest import shortened_data
 from railmpc import load_scenario, run
 from railmpc.closed_loop import simulate
 from railmpc.controllers.empc import EmpcController
@@ -26,13 +27,7 @@ from railmpc.train import EnvelopeKind, TractionEnvelope, Train
 
 def _short_tp2(name: str, length_m: float, t_max: float, mileposts: int) -> Any:
     """A TP2 built-in on a shorter track (keeps the closed loop inside CI's budget)."""
-    data = load_scenario(name).model_dump(mode="json", exclude_none=True)
-    data["track"]["length_m"] = length_m
-    data["schedule"]["destination_m"] = length_m
-    data["schedule"]["arrival_max_s"] = t_max
-    data["controller"]["mileposts"] = mileposts
-    data.pop("reference", None)
-    return scenario_from_dict(data, f"{name} (shortened)")
+    return scenario_from_dict(shortened_data(name, length_m, t_max, mileposts=mileposts), f"{name} (shortened)")
 
 
 def test_compensate_follows_its_own_plan() -> None:
