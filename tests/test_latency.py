@@ -15,6 +15,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from conftest import shortened_data
 from railmpc import load_scenario, run
 from railmpc.controllers.latency import ComputeLatency, LatencyMode
 from railmpc.formulations.base import PlanRequest, SolveResult, SolveStatus
@@ -23,6 +24,7 @@ from railmpc.metrics import Metrics
 from railmpc.plant import Command, Plant
 from railmpc.predictor import Predictor
 from railmpc.scenario import ScenarioSpec, build
+from railmpc.scenario.loader import scenario_from_dict
 from railmpc.track import Track, flat_track
 from railmpc.train import EnvelopeKind, TractionEnvelope, Train
 
@@ -89,20 +91,24 @@ def test_a_budget_latency_run_plans_from_the_state_it_will_reach(periods: int) -
 def test_a_re_solve_past_its_deadline_is_abandoned(monkeypatch: pytest.MonkeyPatch) -> None:
     """In the real-time mode a re-solve whose wall time passes its deadline is abandoned
     and counted (its overrun too); the plan in force goes on and the train still stops on
-    the mark. Every fifth re-solve is made to report 0.5 s against a 0.21 s deadline (a
-    wall time the test sets, so that no clock decides it)."""
-    spec = _with("thesis-tp1-min-time-2.8", {"compute_periods": 3}, {"compute_latency": "measured"})
+    the mark. TP1 over 2 km; every fifth re-solve is made to report 0.5 s against a 0.21 s
+    deadline and the others 0.01 s, and the solver is given no wall-clock limit of its own
+    (its deadline is tested below), so that no clock decides the run."""
+    data = shortened_data("thesis-tp1-min-time-2.8", 2000.0, 1000.0, nodes=81)
+    data["controller"]["compute_periods"] = 3
+    data["simulation"]["compute_latency"] = "measured"
+    spec = scenario_from_dict(data, "thesis-tp1-min-time-2.8 over 2 km, measured latency")
     built = build(spec)
     f = built.controller.formulation
     original = f.solve
     calls = {"n": 0}
 
-    def slow(request):  # type: ignore[no-untyped-def]
-        out = original(request)
+    def timed(request: PlanRequest) -> SolveResult:
+        out = original(dataclasses.replace(request, deadline_s=None))
         calls["n"] += 1
-        return dataclasses.replace(out, solve_time_s=0.5) if calls["n"] % 5 == 0 and calls["n"] > 1 else out
+        return dataclasses.replace(out, solve_time_s=0.5 if calls["n"] % 5 == 0 and calls["n"] > 1 else 0.01)
 
-    monkeypatch.setattr(f, "solve", slow)
+    monkeypatch.setattr(f, "solve", timed)
     from railmpc.closed_loop import simulate
     from railmpc.metrics import compute_metrics
 
@@ -113,7 +119,7 @@ def test_a_re_solve_past_its_deadline_is_abandoned(monkeypatch: pytest.MonkeyPat
     assert math.isnan(departure.deadline_s)  # made at rest before departure: no deadline
     assert all(r.deadline_s == pytest.approx(3 * spec.simulation.period_s) for r in rest)
     missed = [r for r in log.solves if r.overrun_s > 0]
-    assert m.deadline_misses == len(missed) == calls["n"] // 5 and m.deadline_misses > 0
+    assert m.deadline_misses == len(missed) == calls["n"] // 5 and m.deadline_misses >= 10
     assert m.max_overrun_s == pytest.approx(0.5 - 3 * spec.simulation.period_s)
     assert abs(m.stop_error_m) <= 0.3 and m.max_overspeed_mps < 0.0
 
