@@ -196,23 +196,39 @@ def _noisy_short(tmp_path: Path) -> Path:
     )
 
 
-def test_montecarlo_resumes_into_its_folder_and_refuses_another_scenario(tmp_path: Path) -> None:
+def test_montecarlo_resumes_into_its_folder_and_refuses_another_scenario(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     """One seed on a Dask LocalCluster, then two into the same folder on the local process:
     one more run; runs.csv and the summary hold both, and the seed run on Dask is bit for
-    bit the same run locally. Another scenario into that folder is one line, exit 2,
-    unless --force."""
+    bit the same run locally. The summary names the code each session's runs were made
+    by, and a resume by other code says so. Another scenario into that folder is one line,
+    exit 2, unless --force."""
     import json
+
+    import railmpc.campaigns.dataset as dataset
 
     scen = _noisy_short(tmp_path)
     out, local = tmp_path / "mc", tmp_path / "local"
     first = runner.invoke(app, ["montecarlo", str(scen), "--seeds", "1", "--scheduler", "local:2", "--out", str(out)])
     assert first.exit_code == 0, first.output
+    ours = dataset.code_digest()
+    assert json.loads((out / "summary.json").read_text())["code"] == [{"digest": ours, "runs_before": 0}]
+    assert "more than one railmpc" not in first.output
+    monkeypatch.setattr(dataset, "code_digest", lambda: "0123456789ab")  # the code changed between sessions
     more = runner.invoke(app, ["montecarlo", str(scen), "--seeds", "2", "--jobs", "1", "--out", str(out)])
     assert more.exit_code == 0, more.output
     assert "(2 runs, 1 run now)" in more.stdout
+    note = " ".join(more.stderr.split())  # as one line, however the console wrapped it
+    assert f"more than one railmpc (summary.json: code): {ours}, then 0123456789ab after 1 runs" in note
     lines = (out / "runs.csv").read_text().splitlines()
     assert [r.split(",")[0] for r in lines[1:]] == ["0", "1"]
-    assert json.loads((out / "summary.json").read_text())["runs"] == 2
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["runs"] == 2
+    assert summary["code"] == [{"digest": ours, "runs_before": 0}, {"digest": "0123456789ab", "runs_before": 1}]
+    again = runner.invoke(app, ["montecarlo", str(scen), "--seeds", "2", "--jobs", "1", "--out", str(out)])
+    assert again.exit_code == 0 and len(json.loads((out / "summary.json").read_text())["code"]) == 2  # nothing run
+    monkeypatch.undo()
     alone = runner.invoke(app, ["montecarlo", str(scen), "--seeds", "1", "--jobs", "1", "--out", str(local)])
     assert alone.exit_code == 0, alone.output
 

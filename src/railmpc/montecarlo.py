@@ -26,6 +26,7 @@ import numpy as np
 from railmpc.campaigns.columns import Columns
 from railmpc.campaigns.dataset import (
     RESULTS_DIR,
+    code_history,
     identity_of,
     read_table,
     record,
@@ -178,11 +179,11 @@ def run_campaign(
         on_start(seeds - len(todo))
     jobs = max(1, min(jobs or os.cpu_count() or 1, max(len(todo), 1)))
     rows = _execute(data, todo, jobs) if scheduler is None else _on_dask(scheduler, data, todo)
-    record(out_dir, schema_of(FIELDS), rows, on_done)
+    record(out_dir, schema_of(FIELDS), rows, on_done, runs_before=len(done))
     table = Campaign({}, out_dir, wanted).table()
     write_runs_csv(table, out_dir / "runs.csv")
     cols = Columns.of(table)
-    summary = summarize(cols, spec)
+    summary = {**summarize(cols, spec), "code": code_history(out_dir)}
     write_atomic(out_dir / "summary.json", json_text(summary))
     histogram(cols, spec.name, out_dir / "stop_errors.png")
     return Campaign(summary, out_dir, wanted, len(todo))

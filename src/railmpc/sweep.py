@@ -317,7 +317,7 @@ def run_sweep(
             return local_rows(work, items, n_jobs, _lost)
 
         rows_of = local
-    record(out_dir, _schema(runs), rows_of(todo), on_done)
+    record(out_dir, _schema(runs), rows_of(todo), on_done, runs_before=len(done))
     return SweepResult(len(todo), len(runs) - len(todo), out_dir, tuple(r.run_id for r in runs))
 
 

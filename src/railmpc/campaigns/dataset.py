@@ -184,6 +184,47 @@ def claim(out_dir: Path, command: str, identity: str, replace: bool = False) -> 
     os.replace(tmp, marker)
 
 
+def code_digest() -> str:
+    """A digest of railmpc's own files as they are installed (its modules and data): runs
+    made under the same digest were made by the same code."""
+    import hashlib
+
+    root = Path(__file__).resolve().parents[1]
+    h = hashlib.sha1()
+    for f in sorted(p for p in root.rglob("*") if p.is_file() and "__pycache__" not in p.parts):
+        h.update(f.relative_to(root).as_posix().encode() + b"\0" + f.read_bytes() + b"\0")
+    return h.hexdigest()[:12]
+
+
+def code_history(out_dir: Path) -> list[dict[str, Any]]:
+    """The code the campaign's runs were made by, in order: ``digest`` (:func:`code_digest`)
+    and ``runs_before``, the runs already in the folder when that code made its first (the
+    runs before the first entry were made by code that was not recorded)."""
+    import json
+
+    marker = out_dir / RESULTS_DIR / IDENTITY_FILE
+    if not marker.is_file():
+        return []
+    return list(json.loads(marker.read_text(encoding="utf-8")).get("code", []))
+
+
+def note_code(out_dir: Path, runs_before: int) -> None:
+    """Add this railmpc's code to the campaign's history (:func:`code_history`) unless it
+    made the last runs too; the marker is rewritten under a temporary name and renamed."""
+    import json
+
+    marker = out_dir / RESULTS_DIR / IDENTITY_FILE
+    data = json.loads(marker.read_text(encoding="utf-8"))
+    history = data.setdefault("code", [])
+    digest = code_digest()
+    if history and history[-1]["digest"] == digest:
+        return
+    history.append({"digest": digest, "runs_before": runs_before})
+    tmp = marker.with_name(f".{IDENTITY_FILE}.tmp")
+    tmp.write_text(json.dumps(data) + "\n", encoding="utf-8")
+    os.replace(tmp, marker)
+
+
 def identity_of(data: Any) -> str:
     """A digest of ``data`` (JSON text, keys sorted)."""
     import hashlib
@@ -268,12 +309,17 @@ def record(
     schema: pa.Schema,
     rows: Iterable[dict[str, Any]],
     on_done: Callable[[dict[str, Any]], None] | None = None,
+    runs_before: int = 0,
 ) -> None:
     """Commit ``rows`` as they come (:class:`ResultsWriter`; an interruption keeps every
-    part committed), telling ``on_done`` of each, then merge the parts into one."""
+    part committed), telling ``on_done`` of each, then merge the parts into one. The code
+    that makes them is noted in the campaign's history (:func:`note_code`; ``runs_before``:
+    the runs already there) with the first row."""
     writer = ResultsWriter(out_dir, schema)
     try:
-        for row in rows:
+        for i, row in enumerate(rows):
+            if i == 0:
+                note_code(out_dir, runs_before)
             writer.add(row)
             if on_done is not None:
                 on_done(row)

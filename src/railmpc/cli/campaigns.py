@@ -60,6 +60,16 @@ def _report_campaign(campaign: Campaign, name: str, seeds: int, target: Path) ->
         f"({campaign.summary['runs']} runs, {campaign.ran} run now)",
         highlight=False,
     )
+    code = campaign.summary.get("code", [])
+    if len(code) > 1 or (code and code[0]["runs_before"] > 0):
+        made = (["code not recorded"] if code[0]["runs_before"] > 0 else []) + [
+            f"{c['digest']} after {c['runs_before']} runs" if c["runs_before"] else c["digest"] for c in code
+        ]
+        err.print(
+            f"[bold yellow]note:[/] the runs in {target} were made by more than one railmpc "
+            f"(summary.json: code): {', then '.join(made)}",
+            highlight=False,
+        )
     gave_up = campaign.summary["runs_left_short"]
     if gave_up:
         seeds_short = ", ".join(str(s) for s in gave_up)
