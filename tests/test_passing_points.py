@@ -4,6 +4,7 @@ points, the nonconvex problem's phases)."""
 
 from __future__ import annotations
 
+import functools
 from typing import Any
 
 import numpy as np
@@ -39,24 +40,39 @@ def _passage(d: dict[str, Any]) -> tuple[float, float, float]:
     return t, v, res.metrics.stop_error_m
 
 
+@functools.cache
+def _unscheduled(formulation: str) -> tuple[float, float, float]:
+    """:func:`_passage` without a passing point (made once per worker: the tests of one
+    formulation share a worker)."""
+    return _passage(_short(formulation))
+
+
+NONCONVEX = pytest.mark.xdist_group("passing-points-nonconvex")
+
+
 @pytest.mark.parametrize(
     ("formulation", "window"),
-    [("convex", (74.0, 76.0)), ("nonconvex", (67.0, 69.0)), ("nonconvex", (74.0, 76.0))],
+    [
+        ("convex", (74.0, 76.0)),
+        pytest.param("nonconvex", (67.0, 69.0), marks=NONCONVEX),
+        pytest.param("nonconvex", (74.0, 76.0), marks=NONCONVEX),
+    ],
 )
 def test_a_passing_window_moves_the_passage_into_it(formulation: str, window: tuple[float, float]) -> None:
     """Unscheduled, the train passes 1000 m at 70.7 s (nonconvex) or 72.2 s (convex), out
     of the window; with the window it passes inside it and still stops within 0.3 m."""
-    t_free, _, _ = _passage(_short(formulation))
+    t_free, _, _ = _unscheduled(formulation)
     assert not window[0] <= t_free <= window[1]
     t, _, err = _passage(_short(formulation, earliest_s=window[0], latest_s=window[1]))
     assert window[0] <= t <= window[1], t
     assert abs(err) <= 0.3
 
 
+@NONCONVEX
 def test_a_maximum_speed_at_a_passing_point_is_kept() -> None:
     """The nonconvex controller's min-energy plan crosses 1000 m at 13.5 m/s; asked for at
     most 12 m/s (below the line's limit there) it passes at most that fast, still on the stop."""
-    _, v_free, _ = _passage(_short("nonconvex"))
+    _, v_free, _ = _unscheduled("nonconvex")
     assert v_free > 12.5
     _, v, err = _passage(_short("nonconvex", max_speed_mps=12.0))
     assert v <= 12.0 + 0.05 and abs(err) <= 0.3
