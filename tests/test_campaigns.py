@@ -278,3 +278,21 @@ def test_summaries_read_columns_the_same_as_rows() -> None:
     assert groups == {(1.0,): [0, 2], (2.0,): [1]}
     assert list(cols.finished().num("stop_error_m")) == [0.1, -0.4]
     assert functools.reduce(lambda a, b: a + b, cols.text("status")) == "arrivederrorarrived"
+
+
+def test_the_code_digest_follows_the_files_and_not_their_caches(tmp_path: Path) -> None:
+    from railmpc.campaigns.dataset import code_digest
+
+    pkg = tmp_path / "pkg"
+    (pkg / "sub" / "__pycache__").mkdir(parents=True)
+    (pkg / "a.py").write_text("x = 1\n")
+    (pkg / "sub" / "data.json").write_text("{}")
+    first = code_digest(pkg)
+    (pkg / "sub" / "__pycache__" / "a.cpython-311.pyc").write_bytes(b"\0")
+    assert code_digest(pkg) == first
+    (pkg / "sub" / "data.json").write_text("{ }")
+    changed = code_digest(pkg)
+    assert changed != first
+    (pkg / "sub" / "data.json").rename(pkg / "data.json")  # the same bytes elsewhere
+    assert code_digest(pkg) not in (first, changed)
+    assert len(code_digest()) == 12  # railmpc's own

@@ -184,12 +184,13 @@ def claim(out_dir: Path, command: str, identity: str, replace: bool = False) -> 
     os.replace(tmp, marker)
 
 
-def code_digest() -> str:
-    """A digest of railmpc's own files as they are installed (its modules and data): runs
-    made under the same digest were made by the same code."""
+def code_digest(root: Path | None = None) -> str:
+    """A digest of railmpc's own files as they are installed (its modules and data; or of
+    the files under ``root``), compiled caches left out: runs made under the same digest
+    were made by the same code."""
     import hashlib
 
-    root = Path(__file__).resolve().parents[1]
+    root = root or Path(__file__).resolve().parents[1]
     h = hashlib.sha1()
     for f in sorted(p for p in root.rglob("*") if p.is_file() and "__pycache__" not in p.parts):
         h.update(f.relative_to(root).as_posix().encode() + b"\0" + f.read_bytes() + b"\0")
