@@ -20,7 +20,13 @@ from railmpc.dynamics import Actuators, Channel, KinematicState, ModeChannel, fa
 from railmpc.formulations.base import Plan, PlanRequest, SolveResult, TimePlan
 from railmpc.formulations.convex import formulation as convex_formulation
 from railmpc.formulations.convex.approach import into_stop, roll_window
-from railmpc.formulations.convex.window import OFF_SHARE, CommittedWindow, committed_output, time_plan, window_of
+from railmpc.formulations.convex.window import (
+    CommittedWindow,
+    committed_output,
+    time_plan,
+    window_of,
+    without_solver_zeros,
+)
 from railmpc.plant import Command
 from railmpc.scenario import ScenarioSpec, build
 from railmpc.scenario.loader import scenario_from_dict
@@ -80,9 +86,8 @@ def _tp2_equalized_2km() -> ScenarioSpec:
 def _without_tails(plan: Plan) -> Plan:
     """``plan`` with its node forces at the solver's zero set to zero, as :func:`time_plan`
     sets them (the interval reader reads them as they are)."""
-    f = plan.node_force_n
-    assert f is not None
-    return dataclasses.replace(plan, node_force_n=np.where(np.abs(f) <= OFF_SHARE * float(np.max(np.abs(f))), 0.0, f))
+    assert plan.node_force_n is not None
+    return dataclasses.replace(plan, node_force_n=without_solver_zeros(plan.node_force_n))
 
 
 def test_reading_by_channel_with_equal_delays_is_the_interval_reading(monkeypatch: pytest.MonkeyPatch) -> None:
@@ -134,11 +139,10 @@ def test_reading_by_channel_with_equal_delays_is_the_interval_reading(monkeypatc
     got = simulate(b.plant, b.controller, b.timeout_s, None, b.guard)
     assert len(apart) > 3000 and max(apart) <= 1e-12  # every period's command, forces of order 1 N
     # the runs agree to what the re-solves make of one-ulp differences in the commands
-    # (observed 5e-9 m, 8e-7 s, 3e-10 of the energy); a step of the controller that took a
-    # plan in time differently would move the arrival by a period's share, not 1e-4 s
+    # (observed 5e-9 m, 8e-7 s, 3e-10 of the energy)
     assert got.final_s_m == pytest.approx(ref.final_s_m, abs=1e-6)
-    assert got.final_t_s == pytest.approx(ref.final_t_s, abs=1e-4)
-    assert got.energy_j == pytest.approx(ref.energy_j, rel=1e-7)
+    assert got.final_t_s == pytest.approx(ref.final_t_s, abs=1e-6)
+    assert got.energy_j == pytest.approx(ref.energy_j, rel=1e-9)
     assert abs(ref.final_s_m - 2000.0) < 0.01  # a whole run to its stop
 
 

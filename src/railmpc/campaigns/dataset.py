@@ -26,6 +26,8 @@ import pyarrow as pa
 import pyarrow.dataset as ds
 import pyarrow.parquet as pq
 
+from railmpc.outputs import write_atomic
+
 RESULTS_DIR = "results"
 LEGACY_FILE = "results.parquet"  # a sweep's results before the dataset: read, never written
 
@@ -179,9 +181,7 @@ def claim(out_dir: Path, command: str, identity: str, replace: bool = False) -> 
         for part in folder.glob("part-*.parquet"):
             part.unlink()
     folder.mkdir(parents=True, exist_ok=True)
-    tmp = folder / f".{IDENTITY_FILE}.tmp"
-    tmp.write_text(json.dumps({"command": command, "identity": identity}) + "\n", encoding="utf-8")
-    os.replace(tmp, marker)
+    write_atomic(marker, json.dumps({"command": command, "identity": identity}) + "\n")
 
 
 def code_digest(root: Path | None = None) -> str:
@@ -211,7 +211,7 @@ def code_history(out_dir: Path) -> list[dict[str, Any]]:
 
 def note_code(out_dir: Path, runs_before: int) -> None:
     """Add this railmpc's code to the campaign's history (:func:`code_history`) unless it
-    made the last runs too; the marker is rewritten under a temporary name and renamed."""
+    made the last runs too (the marker rewritten atomically)."""
     import json
 
     marker = out_dir / RESULTS_DIR / IDENTITY_FILE
@@ -221,9 +221,7 @@ def note_code(out_dir: Path, runs_before: int) -> None:
     if history and history[-1]["digest"] == digest:
         return
     history.append({"digest": digest, "runs_before": runs_before})
-    tmp = marker.with_name(f".{IDENTITY_FILE}.tmp")
-    tmp.write_text(json.dumps(data) + "\n", encoding="utf-8")
-    os.replace(tmp, marker)
+    write_atomic(marker, json.dumps(data) + "\n")
 
 
 def identity_of(data: Any) -> str:

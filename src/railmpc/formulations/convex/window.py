@@ -229,6 +229,13 @@ def _csr(rows: _Rows, nx: int) -> sp.csr_matrix:
     return sp.csr_matrix((v, (r, c)), shape=(len(b), nx))
 
 
+def without_solver_zeros(f: FloatArray) -> FloatArray:
+    """Forces ``f`` with those at the solver's zero set to zero: an interior-point
+    solution's channel that is off holds a force at the solver's tolerance (1e-12 of the
+    limit), which a reader would take for "on"."""
+    return np.where(np.abs(f) <= OFF_SHARE * float(np.max(np.abs(f), initial=0.0)), 0.0, f)
+
+
 def time_plan(plan: Plan) -> TimePlan:
     """A position-domain plan as a plan in time, read channel by channel: its node forces
     ramp between its node times (rate-limited), or its interval forces hold over each
@@ -238,9 +245,7 @@ def time_plan(plan: Plan) -> TimePlan:
         kt, f = t, plan.node_force_n
     else:
         kt, f = np.repeat(t, 2)[1:-1], np.repeat(plan.force_n, 2)
-    # an interior-point solution's channel that is off holds a force at the solver's
-    # tolerance (1e-12 of the limit), which a channel reader would take for "on"
-    f = np.where(np.abs(f) <= OFF_SHARE * float(np.max(np.abs(f), initial=0.0)), 0.0, f)
+    f = without_solver_zeros(f)
     if plan.node_force_n is not None:  # a ramp from traction to braking passes zero between nodes:
         # a knot there, or each channel's own ramp would overlap the other's
         cross = np.flatnonzero(f[:-1] * f[1:] < 0.0)
