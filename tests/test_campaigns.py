@@ -6,6 +6,7 @@ and the Monte Carlo campaign resumed into its folder. The runs here do no simula
 from __future__ import annotations
 
 import functools
+import os
 import signal
 import subprocess
 import sys
@@ -173,6 +174,84 @@ def test_a_killed_campaign_of_ten_thousand_runs_resumes_with_every_run_once(tmp_
     after = _raw_ids(out)
     assert len(after) == len(runs) and set(after) == {r.run_id for r in runs}
     assert len(list((out / "results").glob("part-*.parquet"))) == 1  # compacted
+
+
+def _alive(pid: int) -> bool:
+    """Whether process ``pid`` runs (a zombie, dead but not yet reaped, does not)."""
+    try:
+        return Path(f"/proc/{pid}/status").read_text().split("State:")[1].split()[0] != "Z"
+    except (FileNotFoundError, IndexError):
+        return False
+
+
+@pytest.mark.skipif(not Path("/proc/self/status").is_file(), reason="reads /proc")
+def test_a_montecarlo_stopped_by_sigterm_commits_what_it_was_given_and_ends_its_workers(tmp_path: Path) -> None:
+    """``railmpc montecarlo`` in a child process, its runs replaced by ones that take 20 ms
+    up to seed 200 and never end from there. Once both pool workers are held by a run that
+    never ends, the command gets a SIGTERM: it exits 143 with one line, every row it had
+    been given is in the dataset once (none was yet in a part: a part is written every
+    30 s), and no worker is left running."""
+    script = tmp_path / "campaign.py"
+    script.write_text(
+        textwrap.dedent(
+            f"""
+            import os, sys, time
+            from pathlib import Path
+            sys.path[:0] = {sys.path!r}
+            import railmpc.montecarlo as mc
+            from railmpc.cli import main
+
+            folder = Path(sys.argv[1])
+
+            def run(data, seed):
+                if seed >= 200:
+                    (folder / f"held-{{os.getpid()}}").write_text("")
+                    time.sleep(3600)
+                time.sleep(0.02)
+                return {{"seed": seed, "status": "arrived", "error": "", "stop_error_m": 0.0, "wall_s": 0.02}}
+
+            def record(out_dir, schema, rows, on_done=None, runs_before=0):
+                def given(row):
+                    with open(folder / "given.txt", "a") as f:
+                        f.write(f"{{row['seed']}}\\n")
+                    on_done(row)
+
+                recorded(out_dir, schema, rows, given, runs_before)
+
+            mc._one_run, recorded, mc.record = run, mc.record, record
+            sys.argv = ["railmpc", "montecarlo", "short-2km-convex", "--seeds", "400", "--jobs", "2",
+                        "--out", str(folder / "mc")]
+            main()
+            """
+        )
+    )
+    log = tmp_path / "stderr.txt"  # a file, not a pipe: a worker left running would hold a pipe open
+    with log.open("w") as stderr_file:
+        child = subprocess.Popen([sys.executable, str(script), str(tmp_path)], stderr=stderr_file)
+    held: list[int] = []
+    try:
+        for _ in range(12000):  # both workers held (a guard against a hang, not a time budget)
+            held = [int(p.name.removeprefix("held-")) for p in tmp_path.glob("held-*")]
+            if len(held) == 2 or child.poll() is not None:
+                break
+            time.sleep(0.01)
+        assert child.poll() is None and len(held) == 2, "the campaign ended before both workers were held"
+        child.send_signal(signal.SIGTERM)
+        child.wait(timeout=120)
+    finally:
+        child.kill()
+        for pid in held:
+            if _alive(pid):
+                os.kill(pid, signal.SIGKILL)
+    stderr = log.read_text()
+    given = [int(x) for x in (tmp_path / "given.txt").read_text().split()]
+    kept = [s for part in sorted((tmp_path / "mc" / "results").glob("part-*.parquet"))
+            for s in pq.read_table(part, columns=["seed"]).column("seed").to_pylist()]  # fmt: skip
+    assert child.returncode == 143, stderr
+    assert given and max(given) < 200 and sorted(kept) == sorted(given) and len(set(kept)) == len(kept)
+    assert f"stopped (SIGTERM): {len(kept)} runs kept in" in " ".join(stderr.split()), stderr
+    assert "Traceback" not in stderr
+    assert not [pid for pid in held if _alive(pid)]
 
 
 def test_a_sweep_over_another_base_is_refused_in_the_same_folder(tmp_path: Path) -> None:

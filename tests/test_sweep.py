@@ -10,7 +10,9 @@ from typing import Any
 import pytest
 from typer.testing import CliRunner
 
+from railmpc.campaigns.probe import no_simulation_run
 from railmpc.cli import app
+from railmpc.cli.app import Terminated
 from railmpc.scenario import ScenarioError
 from railmpc.sweep import SweepRun, execute_run, expand, load_sweep, read_results, run_sweep
 
@@ -95,6 +97,35 @@ def test_interrupted_sweep_resumes_with_one_row_per_run(tmp_path: Path) -> None:
     # the 1.4 s row: 2 runs, no errors, none left moving, no speed breach, both within 0.3 m
     assert "| 1.4 | 2 | 0 | 0 | 0 | 100.0 % |" in summary
     assert (out / "sweep.png").read_bytes()[:4] == b"\x89PNG"
+
+
+@pytest.mark.parametrize(
+    ("stop", "code", "name"), [(Terminated, 143, "SIGTERM"), (KeyboardInterrupt, 130, "interrupt")]
+)
+def test_a_stopped_sweep_says_what_it_kept_and_exits_with_the_shells_code(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, stop: type[KeyboardInterrupt], code: int, name: str
+) -> None:
+    """A SIGTERM (raised as :class:`Terminated` by ``railmpc``'s handler) or an interrupt
+    after two of four runs: one line with the runs kept, exit 128 + the signal's number."""
+    import railmpc.sweep as sweep_module
+
+    path = _sweep(tmp_path, '"train.traction_delay_s" = [0.0, 1.4]')
+    real = sweep_module.run_sweep
+
+    def stopped_after_two(runs: list[SweepRun], out_dir: Path, jobs: int | None = None, **kw: Any) -> Any:
+        def rows(items: list[SweepRun]) -> Iterator[dict[str, Any]]:
+            for i, run in enumerate(items):
+                if i == 2:
+                    raise stop
+                yield no_simulation_run(run)
+
+        return real(runs, out_dir, jobs, **{**kw, "rows_of": rows})
+
+    monkeypatch.setattr(sweep_module, "run_sweep", stopped_after_two)
+    res = runner.invoke(app, ["sweep", str(path), "--out", str(tmp_path / "out")])
+    assert res.exit_code == code, res.output
+    assert f"stopped ({name}): 2 runs kept in" in " ".join(res.output.split()) and "Traceback" not in res.output
+    assert len(read_results(tmp_path / "out")) == 2
 
 
 def test_dask_local_cluster_gives_the_same_rows_as_the_local_pool(tmp_path: Path) -> None:

@@ -310,8 +310,8 @@ def record(
     on_done: Callable[[dict[str, Any]], None] | None = None,
     runs_before: int = 0,
 ) -> None:
-    """Commit ``rows`` as they come (:class:`ResultsWriter`; an interruption keeps every
-    part committed), telling ``on_done`` of each, then merge the parts into one. The code
+    """Commit ``rows`` as they come (:class:`ResultsWriter`; an interruption commits the
+    rows already given), telling ``on_done`` of each, then merge the parts into one. The code
     that makes them is noted in the campaign's history (:func:`note_code`; ``runs_before``:
     the runs already there) with the first row."""
     writer = ResultsWriter(out_dir, schema)
@@ -323,5 +323,10 @@ def record(
             if on_done is not None:
                 on_done(row)
     finally:
-        writer.close()
+        try:
+            writer.close()
+        finally:
+            close = getattr(rows, "close", None)
+            if close is not None:  # a generator left early (an interrupt): its workers end now, not at exit
+                close()
     compact(out_dir)

@@ -90,7 +90,9 @@ def local_rows(
 ) -> Iterator[dict[str, Any]]:
     """``work(item)`` for every item on ``jobs`` processes, rows as chunks finish (in order,
     in this process, with one job). A worker that dies breaks the pool: its chunks and
-    those in flight beside it go again on a new pool."""
+    those in flight beside it go again on a new pool. An interrupt, or the generator closed
+    before its end, ends the workers at once: the runs they were making are lost, not
+    waited for."""
     if jobs == 1:
         for item in items:
             yield work(item)
@@ -127,8 +129,22 @@ def local_rows(
                 pending.clear()
                 pool.shutdown(wait=False, cancel_futures=True)
                 pool = ProcessPoolExecutor(max_workers=jobs)
+    except BaseException:  # an interrupt, or the rows no longer wanted: the runs in flight are not waited for
+        _stop_workers(pool)
+        raise
     finally:
         pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _stop_workers(pool: ProcessPoolExecutor) -> None:
+    """End ``pool``'s worker processes now, mid-run (``terminate_workers``, from Python 3.14;
+    before it, each of the pool's processes is terminated as that method does)."""
+    terminate = getattr(pool, "terminate_workers", None)
+    if terminate is not None:
+        terminate()
+        return
+    for process in list((getattr(pool, "_processes", None) or {}).values()):
+        process.terminate()
 
 
 def dask_rows(

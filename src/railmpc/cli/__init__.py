@@ -2,13 +2,14 @@
 commands; :mod:`railmpc.cli.app` holds the Typer app and the shared helpers)."""
 
 from railmpc.cli import campaigns, planning, reproduce, run
-from railmpc.cli.app import app
+from railmpc.cli.app import app, sigterm_as_interrupt
 
 __all__ = ["app", "campaigns", "main", "planning", "reproduce", "run"]
 
 
 def main() -> None:
-    app()
+    with sigterm_as_interrupt():
+        app()
 
 
 if __name__ == "__main__":

@@ -2,8 +2,13 @@
 
 from __future__ import annotations
 
+import os
+import signal
+from collections.abc import Iterator
+from contextlib import contextmanager
 from datetime import timedelta
 from pathlib import Path
+from types import FrameType
 from typing import Annotated
 
 import typer
@@ -41,6 +46,33 @@ out = Console()
 def fail(message: str) -> typer.Exit:
     err.print(f"[bold red]error:[/] {message}", highlight=False, soft_wrap=True)
     return typer.Exit(code=2)
+
+
+class Terminated(KeyboardInterrupt):
+    """A SIGTERM, raised in the main thread as an interrupt (:func:`sigterm_as_interrupt`)."""
+
+
+@contextmanager
+def sigterm_as_interrupt() -> Iterator[None]:
+    """Inside the block, a SIGTERM (what ``kill``, a batch system or a container runtime
+    sends) ends the work as Ctrl-C does: :class:`Terminated`, a KeyboardInterrupt, is
+    raised in the main thread, so every ``finally`` on the way out runs (a campaign commits
+    the runs it holds, an output folder is left whole). In a process forked inside the
+    block the signal keeps its default action: the process ends."""
+    here = os.getpid()
+
+    def handler(signum: int, frame: FrameType | None) -> None:
+        if os.getpid() != here:
+            signal.signal(signum, signal.SIG_DFL)
+            os.kill(os.getpid(), signum)
+            return
+        raise Terminated
+
+    previous = signal.signal(signal.SIGTERM, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 def check_out(target: Path, writes: tuple[str, ...] = (), force: bool = False, whole: str | None = None) -> None:

@@ -11,7 +11,7 @@ from rich.markup import escape
 from rich.progress import Progress, TaskID
 from rich.table import Table
 
-from railmpc.cli.app import ForceOption, app, check_out, counting_progress, err, fail, out
+from railmpc.cli.app import ForceOption, Terminated, app, check_out, counting_progress, err, fail, out
 from railmpc.scenario import ScenarioError, load_scenario
 
 if TYPE_CHECKING:
@@ -26,6 +26,22 @@ def _only_new(bar: Progress, task: TaskID, total: int) -> Callable[[int], None]:
         bar.update(task, total=total - skipped, info=f"{skipped} already done" if skipped else "")
 
     return start
+
+
+def _stopped(target: Path, key: str, why: KeyboardInterrupt) -> typer.Exit:
+    """The line of a campaign stopped by an interrupt or a SIGTERM, and the shell's exit
+    code for it (128 + the signal's number)."""
+    from railmpc.campaigns.dataset import done_ids
+
+    kept = len(done_ids(target, key))
+    name, code = ("SIGTERM", 143) if isinstance(why, Terminated) else ("interrupt", 130)
+    err.print(
+        f"[bold yellow]stopped[/] ({name}): {kept} runs kept in {target / 'results'}; "
+        "the same command goes on from there",
+        highlight=False,
+        soft_wrap=True,
+    )
+    return typer.Exit(code=code)
 
 
 def _report_campaign(campaign: Campaign, name: str, seeds: int, target: Path) -> None:
@@ -106,7 +122,8 @@ def montecarlo_cmd(
     results/ as they finish: the same command again (after a kill, or with more seeds)
     makes only the seeds not yet there.
 
-    Exit codes: 0 every run finished, 1 some run raised (its row has the error), 2 bad input.
+    Exit codes: 0 every run finished, 1 some run raised (its row has the error), 2 bad input,
+    130 interrupted, 143 stopped by SIGTERM (both keep every run finished until then).
     """
     from railmpc.montecarlo import run_campaign
     from railmpc.sweep import check_scheduler
@@ -147,6 +164,9 @@ def montecarlo_cmd(
             )  # fmt: skip
         except CampaignMismatch as e:
             raise fail(f"--out {e}") from None
+        except KeyboardInterrupt as e:
+            bar.stop()
+            raise _stopped(target, "seed", e) from None
     _report_campaign(campaign, spec.name, seeds, target)
 
 
@@ -169,7 +189,11 @@ def sweep_cmd(
     """Run a parameter sweep: every combination of the grid, every seed; one row per run in
     results.parquet, written as runs finish. Running it again skips the runs already done
     (more seeds into the same folder add runs). By default on a local process pool; with
-    --scheduler on a Dask distributed cluster."""
+    --scheduler on a Dask distributed cluster.
+
+    Exit codes: 0 every run finished, 1 some run raised (its row has the error), 2 bad input,
+    130 interrupted, 143 stopped by SIGTERM (both keep every run finished until then).
+    """
     from railmpc.campaigns.dataset import CampaignMismatch
     from railmpc.sweep import SWEEP_FILES, check_scheduler, dask_rows, expand, load_sweep, run_sweep
 
@@ -212,6 +236,9 @@ def sweep_cmd(
             )  # fmt: skip
         except CampaignMismatch as e:
             raise fail(f"--out {e}") from None
+        except KeyboardInterrupt as e:
+            bar.stop()
+            raise _stopped(target, "run_id", e) from None
         bar.update(task, completed=result.ran)
     from railmpc.campaigns.columns import Columns
     from railmpc.report.sweep import write_summary
