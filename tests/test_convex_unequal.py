@@ -25,7 +25,6 @@ from railmpc.formulations.convex.window import (
     committed_output,
     time_plan,
     window_of,
-    without_solver_zeros,
 )
 from railmpc.plant import Command
 from railmpc.scenario import ScenarioSpec, build
@@ -83,42 +82,31 @@ def _tp2_equalized_2km() -> ScenarioSpec:
     return scenario_from_dict(shortened_data(name, 2000.0, 400.0, nodes=81), f"{name} over 2 km")
 
 
-def _without_tails(plan: Plan) -> Plan:
-    """``plan`` with its node forces at the solver's zero set to zero, as :func:`time_plan`
-    sets them (the interval reader reads them as they are)."""
-    assert plan.node_force_n is not None
-    return dataclasses.replace(plan, node_force_n=without_solver_zeros(plan.node_force_n))
-
-
 def test_reading_by_channel_with_equal_delays_is_the_interval_reading(monkeypatch: pytest.MonkeyPatch) -> None:
     """thesis-tp2-min-energy-short-equalize over 2 km (rate-limited; equalised, so both
     channels act after the longer delay): its plans, put in time and read channel by
     channel at that one delay, give the interval reader's command at every period, to the
     last digit, and drive the same run: the channel path adds nothing of its own.
 
-    Both readers read the plans with the solver's zeros (about 1e-9 N on a 0.35 N traction
-    tail) set to zero, as :func:`time_plan` sets them: read as they are, the interval reader
-    takes such a tail for traction still on, so its final ramp-down does not start a period
-    early and this run arrives 2.9 ms sooner. (With the channel reader's default, which
-    takes a force under half a period's ramp for off, the 10 km run arrived 0.76 s later:
-    the minimum-energy plan's last traction is a few thousandths of a newton.)"""
+    The plans' channels that are off are exactly zero (the formulation sets its solver's
+    zeros, about 1e-9 N on a 0.35 N traction tail, to zero): read as the solver returns
+    them, the interval reader took such a tail for traction still on, so its final
+    ramp-down did not start a period early and this run arrived 2.9 ms sooner. (With the
+    channel reader's default, which takes a force under half a period's ramp for off, the
+    10 km run arrived 0.76 s later: the minimum-energy plan's last traction is a few
+    thousandths of a newton.)"""
     spec = _tp2_equalized_2km()
     solve = convex_formulation.ConvexFormulation._solve
     source: dict[int, Plan] = {}  # each plan in time -> the position plan it was put from
 
-    def without_tails(self: convex_formulation.ConvexFormulation, *a: object, **kw: object) -> SolveResult:
-        res: SolveResult = solve(self, *a, **kw)  # type: ignore[arg-type]
-        return res if res.plan is None else dataclasses.replace(res, plan=_without_tails(res.plan))  # type: ignore[arg-type]
-
     def in_time(self: convex_formulation.ConvexFormulation, *a: object, **kw: object) -> SolveResult:
-        res = without_tails(self, *a, **kw)
+        res: SolveResult = solve(self, *a, **kw)  # type: ignore[arg-type]
         if res.plan is None:
             return res
         tp = time_plan(res.plan)  # type: ignore[arg-type]
         source[id(tp)] = res.plan  # type: ignore[assignment]
         return dataclasses.replace(res, plan=tp)
 
-    monkeypatch.setattr(convex_formulation.ConvexFormulation, "_solve", without_tails)
     plain = build(spec)
     ref = simulate(plain.plant, plain.controller, plain.timeout_s, None, plain.guard)
 

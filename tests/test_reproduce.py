@@ -21,8 +21,9 @@ from railmpc.scenario import load_scenario
 DATA = Path(__file__).parent / "data"
 
 # The regression reference: tests/data/thesis-kpis.json is the kpis.json of a full
-# `railmpc reproduce thesis` on this machine (2026-12-21, 39 cases in 7.6 min, idle), reviewed
-# against the thesis in docs/reproduction.md. The tolerances are what may move between machines, not what
+# `railmpc reproduce thesis` on this machine (that of `pytest -m slow`, 2026-12-22, 43 cases;
+# its solve times are a loaded machine's and are not compared), reviewed against the thesis
+# in docs/reproduction.md. The tolerances are what may move between machines, not what
 # makes a test pass: the runs are deterministic (noise-free, or seeded; no wall clock limits a
 # re-solve), but the solvers' floating point and iteration counts may differ with the BLAS and the CPU.
 STOP_TOL_M = 0.02  # the final approach re-plans on 1 cm / 1 cm/s of difference

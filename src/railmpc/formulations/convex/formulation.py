@@ -65,6 +65,7 @@ from railmpc.formulations.convex.window import (
     committed_window_rows,
     time_plan,
     window_of,
+    without_solver_zeros,
 )
 
 _Hats = tuple[FloatArray, FloatArray, FloatArray, FloatArray]  # rho, v_bar, f_bar per interval; v per node
@@ -466,7 +467,9 @@ class ConvexFormulation(_Rows):
         node_force_n: FloatArray | None,
         grades: FloatArray,
     ) -> tuple[Plan, float]:
-        """The plan of the solution ``x``, and its relaxation gap max |rho v_bar - 1|.
+        """The plan of the solution ``x``, and its relaxation gap max |rho v_bar - 1|. Its
+        forces at the solver's zero are exactly zero (:func:`without_solver_zeros`), so that
+        a reader, the interlock and the plant see a channel that is off as off.
 
         An interval's force is m gamma / rho while the relaxation is tight. Where it is open
         (rho v_bar > 1), the momentum form lets gamma exceed what the force can do over the
@@ -489,4 +492,7 @@ class ConvexFormulation(_Rows):
         if np.any(open_):
             honest = np.maximum(self._m * (gam * vbar - (self._ca - grades) * slack), -self._bmax * self._m)
             force = np.where(open_, np.minimum(honest, force), force)
-        return Plan(s_nodes, t_nodes, np.maximum(v, 0.0), force, float(x[0]), node_force_n), gap
+        if node_force_n is not None:
+            node_force_n = without_solver_zeros(node_force_n)
+        plan = Plan(s_nodes, t_nodes, np.maximum(v, 0.0), without_solver_zeros(force), float(x[0]), node_force_n)
+        return plan, gap

@@ -239,13 +239,13 @@ def without_solver_zeros(f: FloatArray) -> FloatArray:
 def time_plan(plan: Plan) -> TimePlan:
     """A position-domain plan as a plan in time, read channel by channel: its node forces
     ramp between its node times (rate-limited), or its interval forces hold over each
-    interval's time."""
+    interval's time. A channel that is off in ``plan`` is exactly zero there (the convex
+    formulation's plans are :func:`without_solver_zeros`)."""
     t = plan.t_s
     if plan.node_force_n is not None:
         kt, f = t, plan.node_force_n
     else:
         kt, f = np.repeat(t, 2)[1:-1], np.repeat(plan.force_n, 2)
-    f = without_solver_zeros(f)
     if plan.node_force_n is not None:  # a ramp from traction to braking passes zero between nodes:
         # a knot there, or each channel's own ramp would overlap the other's
         cross = np.flatnonzero(f[:-1] * f[1:] < 0.0)
