@@ -21,6 +21,7 @@ from railmpc.history import CommandHistory
 from railmpc.metrics import Metrics, compute_metrics
 from railmpc.plant import Command, Measurement
 from railmpc.predictor import Predictor
+from railmpc.report.reproduce import OVERSPEED_MPS
 from railmpc.scenario.build import build, make_train
 from railmpc.scenario.builtins import BUILTINS
 from railmpc.scenario.loader import scenario_from_dict
@@ -138,12 +139,13 @@ def test_the_guard_never_acts_in_a_nominal_run(formulation: str) -> None:
 )
 def test_the_guard_keeps_a_wrong_controller_under_the_limit(error: dict[str, float], margin: dict[str, float]) -> None:
     """A controller planning at the limits with a wrong model (a train 15 % heavier than it
-    thinks, or delays 0.3 s longer) breaks the 50 km/h restriction; with the guard, given
+    thinks, or delays 0.3 s longer) breaks the 50 km/h restriction by more than the
+    reproduction allows (``OVERSPEED_MPS``; 0.20 and 0.097 m/s); with the guard, given
     margins that cover the error (0.45 x 1.5 s holds its brake back 0.7 s), it does not."""
     blind = {"speed_margin_mps": 0.0, "estimator": "none", "estimate_mass": False, "planning_mass_sigmas": 0.0}
     off, _ = _run(_short("convex", controller=blind, simulation=error, guard={"enabled": False}))
     on, log = _run(_short("convex", controller=blind, simulation=error, guard=margin))
-    assert off.max_overspeed_mps > 0.1 and off.guard_interventions == 0
+    assert off.max_overspeed_mps > OVERSPEED_MPS and off.guard_interventions == 0
     assert on.max_overspeed_mps <= 0.0 and on.guard_interventions > 0
     assert log.guard is not None and np.count_nonzero(log.guard) * 0.1 == pytest.approx(on.guard_s)
 

@@ -28,6 +28,22 @@ def _only_new(bar: Progress, task: TaskID, total: int) -> Callable[[int], None]:
     return start
 
 
+def _rate_and_errors(bar: Progress, task: TaskID) -> Callable[[dict[str, object]], None]:
+    """The sweep bar's ``on_done``: a step per run, with the runs per minute and the errors."""
+    import time
+
+    t_start, finished, errors = time.perf_counter(), 0, 0
+
+    def done(row: dict[str, object]) -> None:
+        nonlocal errors, finished
+        errors += row.get("status") == "error"
+        finished += 1
+        rate = 60.0 * finished / max(time.perf_counter() - t_start, 1e-9)
+        bar.update(task, advance=1, info=f"{rate:.1f} runs/min" + (f", {errors} errors" if errors else ""))
+
+    return done
+
+
 def _stopped(target: Path, key: str, why: KeyboardInterrupt) -> typer.Exit:
     """The line of a campaign stopped by an interrupt or a SIGTERM, and the shell's exit
     code for it (128 + the signal's number)."""
@@ -216,23 +232,10 @@ def sweep_cmd(
         raise fail(str(e)) from None
     with counting_progress() as bar:
         task = bar.add_task(sweep_file.stem, total=len(runs), info="")
-        errors = 0
-
-        import time
-
-        t_start, finished = time.perf_counter(), 0
-
-        def done(row: dict[str, object]) -> None:
-            nonlocal errors, finished
-            errors += row.get("status") == "error"
-            finished += 1
-            rate = 60.0 * finished / max(time.perf_counter() - t_start, 1e-9)
-            bar.update(task, advance=1, info=f"{rate:.1f} runs/min" + (f", {errors} errors" if errors else ""))
-
         try:
             result = run_sweep(
-                runs, target, jobs, on_done=done, rows_of=engine, on_start=_only_new(bar, task, len(runs)),
-                replace=force,
+                runs, target, jobs, on_done=_rate_and_errors(bar, task), rows_of=engine,
+                on_start=_only_new(bar, task, len(runs)), replace=force,
             )  # fmt: skip
         except CampaignMismatch as e:
             raise fail(f"--out {e}") from None
