@@ -39,11 +39,11 @@ def _runs(tmp_path: Path, n: int) -> list[Any]:
     return expand(SweepFile.model_validate({**sweep.model_dump(), "seeds": n // 2}), base, str(spec))
 
 
-def _raw_ids(out: Path) -> list[str]:
-    """Every run id in every committed part, duplicates kept (no deduplication on read)."""
-    ids: list[str] = []
+def _raw_ids(out: Path, key: str = "run_id") -> list[Any]:
+    """Every run id (``key``) in every committed part, duplicates kept (no deduplication on read)."""
+    ids: list[Any] = []
     for part in sorted((out / "results").glob("part-*.parquet")):
-        ids += pq.read_table(part, columns=["run_id"]).column("run_id").to_pylist()
+        ids += pq.read_table(part, columns=[key]).column(key).to_pylist()
     return ids
 
 
@@ -245,8 +245,7 @@ def test_a_montecarlo_stopped_by_sigterm_commits_what_it_was_given_and_ends_its_
                 os.kill(pid, signal.SIGKILL)
     stderr = log.read_text()
     given = [int(x) for x in (tmp_path / "given.txt").read_text().split()]
-    kept = [s for part in sorted((tmp_path / "mc" / "results").glob("part-*.parquet"))
-            for s in pq.read_table(part, columns=["seed"]).column("seed").to_pylist()]  # fmt: skip
+    kept = _raw_ids(tmp_path / "mc", "seed")
     assert child.returncode == 143, stderr
     assert given and max(given) < 200 and sorted(kept) == sorted(given) and len(set(kept)) == len(kept)
     assert f"stopped (SIGTERM): {len(kept)} runs kept in" in " ".join(stderr.split()), stderr

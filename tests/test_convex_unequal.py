@@ -20,12 +20,7 @@ from railmpc.dynamics import Actuators, Channel, KinematicState, ModeChannel, fa
 from railmpc.formulations.base import Plan, PlanRequest, SolveResult, TimePlan
 from railmpc.formulations.convex import formulation as convex_formulation
 from railmpc.formulations.convex.approach import into_stop, roll_window
-from railmpc.formulations.convex.window import (
-    CommittedWindow,
-    committed_output,
-    time_plan,
-    window_of,
-)
+from railmpc.formulations.convex.window import CommittedWindow, committed_output, time_plan, window_of
 from railmpc.plant import Command
 from railmpc.scenario import ScenarioSpec, build
 from railmpc.scenario.loader import scenario_from_dict
