@@ -132,6 +132,14 @@ def test_the_budget_stops_a_solve_and_is_reported() -> None:
     assert not res.ok and res.budget_exceeded
 
 
+def test_neither_formulation_limits_a_solve_by_the_wall_clock_unless_asked() -> None:
+    """A solve's result must not depend on the machine's load: by default only the
+    iteration limit ends it. Under the test suite's load the braking-rate-reserve problem
+    below (114 IPOPT iterations) once took 5.4 s and, with a 2 s default budget, failed."""
+    assert NonconvexSettings().budget_s is None
+    assert ConvexSettings().time_limit_s is None
+
+
 def test_a_braking_rate_reserve_is_refused_outside_the_nonconvex_formulation() -> None:
     data = short_tp3_data()  # the convex controller
     data["controller"]["braking_rate_reserve"] = 0.15

@@ -246,8 +246,7 @@ def plan_nonconvex(train: Train, track: Track, req: SectionRequest) -> PlannedSe
         w_t=w_t + w_e * model.auxiliary_power_w,
         w_e=w_e,
         arrival_max_s=limit if req.objective is not Objective.MIN_TIME else math.inf,
-        budget_s=120.0,
-        max_iter=3000,
+        max_iter=3000,  # the solve's only limit: a plan does not depend on the machine's load
         energy_at=EnergyAt.PANTOGRAPH,
         final_speed_mps=req.v_end_mps,
     )

@@ -36,8 +36,10 @@ class NonconvexSettings:
     arrival_min_s, arrival_max_s: the arrival window [s] (soft, as in the convex case).
     lateness_weight: cost per second outside the window; None = 1000 (w_t + w_e * P_max).
     tol: IPOPT's tolerance.
-    budget_s: wall-clock limit of one solve [s] (IPOPT max_wall_time); None: none, the
-        iteration limit alone (a result that does not depend on the machine's load).
+    budget_s: wall-clock limit of one solve [s] (IPOPT max_wall_time); None (the default,
+        as the convex formulation's ``time_limit_s``): none, the iteration limit alone, so
+        a result does not depend on the machine's load. A caller who must bound a solve's
+        wall time (the planner) sets one; the closed loop bounds a re-solve by its deadline.
     max_iter: IPOPT's iteration limit.
     braking_reserve: a share of the braking limit the plan keeps in hand: braking beyond
         (1 - reserve) B_max costs (a slack per tau node, weighted like lateness), so the
@@ -64,7 +66,7 @@ class NonconvexSettings:
     arrival_max_s: float = math.inf
     lateness_weight: float | None = None
     tol: float = 1e-6
-    budget_s: float | None = 2.0
+    budget_s: float | None = None
     max_iter: int = 500
     braking_reserve: float = 0.0
     braking_rate_reserve: float = 0.0
