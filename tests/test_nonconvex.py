@@ -134,8 +134,7 @@ def test_the_budget_stops_a_solve_and_is_reported() -> None:
 
 def test_neither_formulation_limits_a_solve_by_the_wall_clock_unless_asked() -> None:
     """A solve's result must not depend on the machine's load: by default only the
-    iteration limit ends it. Under the test suite's load the braking-rate-reserve problem
-    below (114 IPOPT iterations) once took 5.4 s and, with a 2 s default budget, failed."""
+    iteration limit ends it, and a wall-clock budget is the caller's to set."""
     assert NonconvexSettings().budget_s is None
     assert ConvexSettings().time_limit_s is None
 

@@ -39,7 +39,8 @@ class NonconvexSettings:
     budget_s: wall-clock limit of one solve [s] (IPOPT max_wall_time); None (the default,
         as the convex formulation's ``time_limit_s``): none, the iteration limit alone, so
         a result does not depend on the machine's load. A caller who must bound a solve's
-        wall time (the planner) sets one; the closed loop bounds a re-solve by its deadline.
+        wall time sets one (``benchmarks/scaling.py``); the closed loop's real-time mode
+        bounds a re-solve by its deadline instead.
     max_iter: IPOPT's iteration limit.
     braking_reserve: a share of the braking limit the plan keeps in hand: braking beyond
         (1 - reserve) B_max costs (a slack per tau node, weighted like lateness), so the
