@@ -149,11 +149,14 @@ def test_a_train_left_short_with_no_creep_to_take_it_on_is_reported(monkeypatch:
     assert m.creeps == 0 and m.creep_failed
 
 
+@pytest.mark.slow
 def test_a_train_whose_plan_ended_before_it_stopped_still_creeps_on() -> None:
     """TP4-A equalised with the filter, seed 0: the plan (its end predicted a delay ahead)
-    was over 3 s before the train stopped 0.45 m short, and the trip ended as it stopped,
-    before its estimate read at rest. With an estimator the controller now waits for the
-    estimate to read at rest, and creeps on."""
+    is over 3 s before the train stops 0.45 m short, and the trip would end as it stops,
+    before its estimate reads at rest. With an estimator the controller waits for the
+    estimate to read at rest, and creeps on. A whole 10 km row (about a minute), so it runs
+    with ``-m slow``; the whole reproduction's regression holds this row's stop to 2 cm of
+    its creep's +0.06 m as well."""
     m = run(load_scenario("thesis-tp4a-min-time-equalize-kalman")).metrics
     assert m.first_stop_error_m < -0.3  # the short stop this is about
     assert m.creeps >= 1 and not m.creep_failed

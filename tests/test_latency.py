@@ -29,8 +29,13 @@ from railmpc.track import Track, flat_track
 from railmpc.train import EnvelopeKind, TractionEnvelope, Train
 
 
-def _with(name: str, controller: dict | None = None, simulation: dict | None = None) -> ScenarioSpec:  # type: ignore[type-arg]
-    spec = load_scenario(name)
+def _with(
+    scenario: str | ScenarioSpec,
+    controller: dict | None = None,  # type: ignore[type-arg]
+    simulation: dict | None = None,  # type: ignore[type-arg]
+) -> ScenarioSpec:
+    """``scenario`` (a built-in's name, or a spec) with those controller and simulation fields changed."""
+    spec = load_scenario(scenario) if isinstance(scenario, str) else scenario
     return spec.model_copy(
         update={
             "controller": spec.controller.model_copy(update=controller or {}),
@@ -67,8 +72,10 @@ def test_a_budget_latency_run_plans_from_the_state_it_will_reach(periods: int) -
     perfect model that is the state the train reaches then (within 1e-6: the loop's
     periods are summed in floating point); and the run still stops on the mark, on time,
     under every limit. The departure plan, made at rest before the train has any, is
-    charged no latency (it is computed while the train waits), so the run leaves at once."""
-    spec = _with("thesis-tp1-min-time-2.8", {"compute_periods": periods}, {"compute_latency": "budget"})
+    charged no latency (it is computed while the train waits), so the run leaves at once.
+    TP1 over 2 km (81 nodes)."""
+    tp1 = scenario_from_dict(shortened_data("thesis-tp1-min-time-2.8", 2000.0, 1000.0, nodes=81), "TP1 over 2 km")
+    spec = _with(tp1, {"compute_periods": periods}, {"compute_latency": "budget"})
     res = run(spec)
     m, log = res.metrics, res.log
     assert abs(m.stop_error_m) <= 0.3 and m.lateness_s == 0.0 and m.max_overspeed_mps < 0.0
