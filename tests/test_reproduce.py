@@ -30,8 +30,10 @@ STOP_TOL_M = 0.02  # the final approach re-plans on 1 cm / 1 cm/s of difference
 TRIP_TOL_S = 0.1  # a period is 0.07 s: one period more or less
 ENERGY_TOL_REL = 2e-3  # 0.2 %: a period's traction at cruise is ~0.1 % of the trip's energy
 FAILED_SOLVES_TOL = 1  # a nonconvex re-solve near IPOPT's iteration limit may end either way on another CPU
-# the regression subset CI re-runs: one convex (~5 s) and one nonconvex (~20 s) case
-FAST_CASES = ("thesis-tp1-min-time-2.8", "thesis-tp2-min-energy-short")
+# the regression subset CI re-runs: one convex row (Algorithm 1) and one nonconvex row
+# (Algorithm 2 at minimum time: 200 re-solves at about 0.09 s against the minimum-energy
+# rows' 0.3 s)
+FAST_CASES = ("thesis-tp1-min-time-2.8", "thesis-tp2-min-time-long")
 
 
 def _matches_the_regression(out: Path, cases: tuple[str, ...] | list[str]) -> None:
@@ -163,11 +165,13 @@ def test_a_reproduction_writes_a_whole_self_contained_folder_matching_the_regres
     assert page.count('src="data:image/png;base64,') == 2 * len(FAST_CASES)
     assert not re.search(r'src="(?!data:)', page)  # nothing loaded from disk or the network
     assert "Compensating removes the overshoot" in page
-    assert "8.1" in (out / "table.md").read_text()
+    table = (out / "table.md").read_text()
+    assert "| `thesis-tp1-min-time-2.8` | 8.1 |" in table and "| `thesis-tp2-min-time-long` | 8.15 |" in table
     _matches_the_regression(out, FAST_CASES)
     with (out / "table.csv").open() as fh:
         rows = list(csv.DictReader(fh))
     assert [r["case"] for r in rows] == list(FAST_CASES)
+    assert [r["figure"] for r in rows] == ["8.1", "8.15"]  # the thesis figures of their responses
     assert all(r["meets"].startswith("pass") for r in rows)
 
 
