@@ -203,7 +203,7 @@ def sweep_cmd(
     force: ForceOption = False,
 ) -> None:
     """Run a parameter sweep: every combination of the grid, every seed; one row per run in
-    results.parquet, written as runs finish. Running it again skips the runs already done
+    the dataset results/, written as runs finish. Running it again skips the runs already done
     (more seeds into the same folder add runs). By default on a local process pool; with
     --scheduler on a Dask distributed cluster.
 
