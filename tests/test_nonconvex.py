@@ -168,3 +168,30 @@ def test_a_train_over_the_plans_limit_inside_a_restriction_is_planned() -> None:
     assert isinstance(plan, TimePlan)
     free = (plan.t_nodes > plan.t_nodes[0] + 8 * 0.1 + 1e-9) & (plan.s_m > 1000.0) & (plan.s_m < 4000.0)
     assert free.any() and float(plan.v_mps[free].max()) <= 20.0 - 0.4 + 1e-6
+
+
+@pytest.mark.parametrize(("change_m", "intervals"), [(2400.0, 8), (2400.0, 10), (2150.0, 8)])
+def test_a_lower_limit_met_in_the_first_tau_interval_is_planned_from_its_committed_start(
+    change_m: float, intervals: int
+) -> None:
+    """A train 0.9 m/s over the plans' limit (20 m/s less a 0.4 m/s margin) of a restriction
+    ahead, with a time region of 7 periods of 0.1 s: the first tau interval of non-zero
+    length (about 25 s here) starts at the committed end of the time region and meets the
+    restriction, beyond 10 s ahead (2400 m) or within (2150 m), with collapsed intervals in
+    front of it (8 intervals of a tier of 10) or none. A lower limit an interval meets holds
+    from its start, so that committed node is over it by fact: the plan exists, and every
+    node it can still change within the restriction keeps the limit."""
+    from railmpc.track import PiecewiseConstant, Track
+
+    train = Train(1.0, 0.01, 0.0, 2e-4, TractionEnvelope(EnvelopeKind.CONSTANT, 1.0), 1.0)
+    track = Track(6000.0, PiecewiseConstant((0.0,), (0.0,)), PiecewiseConstant((0.0, change_m), (30.0, 20.0)))
+    settings = NonconvexSettings(arrival_max_s=1000.0, speed_margin_mps=0.4)
+    nlp = NonconvexFormulation(train, track, 6000.0, 0.1, 7, "traction", settings, min_tau_intervals=3)
+    res = nlp.solve(PlanRequest(100.0, 2000.0, 20.5, intervals_ahead=intervals))
+    assert res.status in (SolveStatus.OPTIMAL, SolveStatus.INACCURATE) and res.plan is not None
+    plan = res.plan
+    assert isinstance(plan, TimePlan)
+    free = plan.t_nodes > plan.t_nodes[0] + 7 * 0.1 + 1e-9
+    assert float(plan.s_m[free][0] - plan.s_m[~free][-1]) > change_m - 2000.0  # the first interval meets it
+    inside = free & (plan.s_m >= change_m)
+    assert inside.any() and float(plan.v_mps[inside].max()) <= 20.0 - 0.4 + 1e-6

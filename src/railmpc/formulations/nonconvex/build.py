@@ -153,6 +153,9 @@ def parameter_sizes(n_cc: int, n_tau: int, n_pass: int) -> dict[str, int]:
         # copy the committed first tau node: with a train predicted over a limit, hard
         # limits there would make the problem infeasible)
         "relief": n_nodes,
+        # per node: 1 for a collapsed tau interval's node beyond node n_cc + 1 (a copy of the
+        # time region's last node), which shares node n_cc + 1's speed slack
+        "copies": n_nodes,
         # passing points: each tau interval's share of its phase (phase-major), each
         # point's node (one-hot over the nodes), position, time window and speed bounds
         "phase": (n_pass + 1) * n_tau if n_pass else 0,
@@ -205,16 +208,21 @@ class _Nlp:
         L = self.layout
         self.h = x[L["h"]][0]
         self.s, self.v, self.u, self.F = x[L["s"]], x[L["v"]], x[L["u"]], x[L["F"]]
-        # how far the committed nodes (the time region and the first tau node) exceed their
-        # limits (less the margin): zero unless the train starts above them (noise, a model
-        # error, a stale plan); as hard limits they made every such re-solve infeasible, and
-        # the stale plan ran the train 0.14 m/s over a limit. The nodes beyond stay hard: with
-        # slacks there too, the plans bought their way through a restriction at 0.6 m/s over
-        self.slack = x[L["vover"]] if nm.limits_bind else ca.SX.zeros(n_cc + 2)
-        self.vover = ca.vertcat(self.slack, ca.SX.zeros(max(n_nodes - n_cc - 2, 0)))
         self.params, n_p = named_layout(parameter_sizes(n_cc, n_tau, n_pass))
         self.p = p = ca.SX.sym("p", n_p)
         self.par = {name: p[where] for name, where in self.params.items()}
+        # how far the committed nodes (the time region and the first tau node) exceed their
+        # limits (less the margin): zero unless the train starts above them (noise, a model
+        # error, a stale plan); as hard limits they made every such re-solve infeasible, and
+        # the stale plan ran the train 0.14 m/s over a limit. The collapsed tau intervals'
+        # nodes are committed too (copies of the time region's last node); those beyond node
+        # n_cc + 1 (``copies``) share its slack: the first interval of non-zero length starts
+        # at the last of them, and a lower limit that interval meets holds from its start
+        # (speed_limits). The nodes beyond stay hard: with slacks there too, the plans bought
+        # their way through a restriction at 0.6 m/s over
+        self.slack = x[L["vover"]] if nm.limits_bind else ca.SX.zeros(n_cc + 2)
+        copies = self.par["copies"][n_cc + 2 :] * self.slack[n_cc + 1]
+        self.vover = ca.vertcat(self.slack, copies)
         # the tau intervals' shares of h: parameters, or with passing points the phase shares
         # (variables) spread over each phase's intervals
         self.dtau: Any = self.par["dtau"]

@@ -191,8 +191,11 @@ class NonconvexFormulation:
         relief = np.zeros(self.n_cc + N + 1)
         if self._starts_over_limit(s0, v0, reach):  # the collapsed intervals' nodes copy the first tau node
             relief[self.n_cc + 1 : self.n_cc + 1 + N - n_tau] = 1e3
+        copies = np.zeros(self.n_cc + N + 1)  # the collapsed intervals' nodes past n_cc + 1
+        copies[self.n_cc + 2 : self.n_cc + 1 + N - n_tau] = 1.0
         p = sol.pack(
             relief=relief,
+            copies=copies,
             t_pred=t0,
             fixed=fixed,
             last_free=last_free,
@@ -270,13 +273,6 @@ class NonconvexFormulation:
         lbx[L["e"]] = 0.0 if self.settings.energy_at is not EnergyAt.PANTOGRAPH else -np.inf
         lbx[L["d"]] = 0.0
         lbx[L["late"]] = lbx[L["early"]] = lbx[L["over"]] = lbx[L["under"]] = lbx[L["vover"]] = 0.0
-        # the speed slacks are free only near a limit (within 0.5 m/s of the lowest one the
-        # train meets in the time region and 10 s after it); elsewhere they are fixed at 0 and
-        # IPOPT drops them: free everywhere they moved a planner's energy by 0.6 %
-        reach = s0 + v0 * (self.n_cc * self.period_s + 10.0)
-        low = float(self.track.speed_limit.minimum(np.array([s0]), np.array([reach]))[0])
-        if v0 < low - self.settings.speed_margin_mps - 0.5:
-            ubx[L["vover"]] = 0.0
         lbx[L["res"]] = 0.0
         lbx[L["rres"]] = 0.0
         lbx[L["pp_slack"]] = 0.0
@@ -298,6 +294,16 @@ class NonconvexFormulation:
             dtau = phase @ lam
         t_nodes[n_cc + 1 :] = tq + h * np.cumsum(dtau)
         x0[L["h"]] = h
+        # the speed slacks are free only near a limit (within 0.5 m/s of the lowest one the
+        # train meets in the time region and after it over 10 s or, if longer, twice the
+        # guess's longest tau interval, which the first one of non-zero length may be: a lower
+        # limit it meets holds from its committed start); elsewhere they are fixed at 0 and
+        # IPOPT drops them: free everywhere they moved a planner's energy by 0.6 %
+        after = max(10.0, 2.0 * h * float(np.max(dtau)))
+        reach = s0 + v0 * (n_cc * T + after)
+        low = float(self.track.speed_limit.minimum(np.array([s0]), np.array([reach]))[0])
+        if v0 < low - self.settings.speed_margin_mps - 0.5:
+            ubx[L["vover"]] = 0.0
         if w is not None:
             x0[L["s"]] = np.interp(t_nodes, w.t_nodes, w.s)
             x0[L["v"]] = np.interp(t_nodes, w.t_nodes, w.v)
