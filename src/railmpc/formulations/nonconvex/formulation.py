@@ -242,6 +242,17 @@ class NonconvexFormulation:
         low = float(self.track.speed_limit.minimum(np.array([s0]), np.array([reach]))[0])
         return v0 > low - self.settings.speed_margin_mps
 
+    def _near_a_limit(self, s0: float, v0: float, longest_interval_s: float) -> bool:
+        """Whether the speed slacks are free: the train is within 0.5 m/s of the lowest limit
+        (less the margin) it meets over the time region and then 10 s or, if longer, twice the
+        guess's longest tau interval (the first of non-zero length may be that long, and a
+        lower limit it meets holds from its committed start). Free everywhere, the slacks
+        moved a planner's energy by 0.6 %."""
+        after = max(10.0, 2.0 * longest_interval_s)
+        reach = s0 + v0 * (self.n_cc * self.period_s + after)
+        low = float(self.track.speed_limit.minimum(np.array([s0]), np.array([reach]))[0])
+        return v0 >= low - self.settings.speed_margin_mps - 0.5
+
     def _bounds_and_guess(
         self,
         sol: Solver,
@@ -294,16 +305,8 @@ class NonconvexFormulation:
             dtau = phase @ lam
         t_nodes[n_cc + 1 :] = tq + h * np.cumsum(dtau)
         x0[L["h"]] = h
-        # the speed slacks are free only near a limit (within 0.5 m/s of the lowest one the
-        # train meets in the time region and after it over 10 s or, if longer, twice the
-        # guess's longest tau interval, which the first one of non-zero length may be: a lower
-        # limit it meets holds from its committed start); elsewhere they are fixed at 0 and
-        # IPOPT drops them: free everywhere they moved a planner's energy by 0.6 %
-        after = max(10.0, 2.0 * h * float(np.max(dtau)))
-        reach = s0 + v0 * (n_cc * T + after)
-        low = float(self.track.speed_limit.minimum(np.array([s0]), np.array([reach]))[0])
-        if v0 < low - self.settings.speed_margin_mps - 0.5:
-            ubx[L["vover"]] = 0.0
+        if not self._near_a_limit(s0, v0, h * float(np.max(dtau))):
+            ubx[L["vover"]] = 0.0  # IPOPT drops them
         if w is not None:
             x0[L["s"]] = np.interp(t_nodes, w.t_nodes, w.s)
             x0[L["v"]] = np.interp(t_nodes, w.t_nodes, w.v)
