@@ -26,8 +26,8 @@ def _run(name: str) -> RunResult:
 
 # Each row's tests share one worker (pytest's --dist loadgroup), so the cache above runs the
 # compensated row once for both of its tests. The 7.0 s rows (the same controllers behind the
-# longer braking delay, about a minute of the suite's two cores each with their blind twins)
-# run with ``-m slow``, where the whole reproduction also holds every TP1 row to its regression.
+# longer delay; 57 s each in a loaded suite, their blind twins 35-43 s) run with ``-m slow``,
+# where the whole reproduction also holds every TP1 row to its regression.
 COMPENSATE = [
     pytest.param(n, marks=[pytest.mark.xdist_group(n), *([pytest.mark.slow] if n.endswith("-7.0") else [])])
     for n in builtin_names()
