@@ -188,11 +188,12 @@ class NonconvexFormulation:
         st = self.settings
         t_max = st.arrival_max_s if math.isfinite(st.arrival_max_s) else t0 + 1e6
         phase = _phases(N, n_tau, s0, self.destination_m, ahead)
+        first, end = self.n_cc + 1, self.n_cc + 1 + N - n_tau  # the collapsed intervals' nodes: copies of node n_cc
         relief = np.zeros(self.n_cc + N + 1)
-        if self._starts_over_limit(s0, v0, reach):  # the collapsed intervals' nodes copy the first tau node
-            relief[self.n_cc + 1 : self.n_cc + 1 + N - n_tau] = 1e3
-        copies = np.zeros(self.n_cc + N + 1)  # the collapsed intervals' nodes past n_cc + 1
-        copies[self.n_cc + 2 : self.n_cc + 1 + N - n_tau] = 1.0
+        if self._starts_over_limit(s0, v0, reach):
+            relief[first:end] = 1e3
+        copies = np.zeros(self.n_cc + N + 1)  # those past n_cc + 1 share its slack
+        copies[first + 1 : end] = 1.0
         p = sol.pack(
             relief=relief,
             copies=copies,
@@ -239,8 +240,11 @@ class NonconvexFormulation:
         """True if the train starts above the plans' limit (less the margin) it meets before
         ``reach``: then the committed nodes' speeds, which the collapsed tau nodes copy, may
         exceed it."""
-        low = float(self.track.speed_limit.minimum(np.array([s0]), np.array([reach]))[0])
-        return v0 > low - self.settings.speed_margin_mps
+        return v0 > self._lowest_limit(s0, reach) - self.settings.speed_margin_mps
+
+    def _lowest_limit(self, s0: float, reach: float) -> float:
+        """The lowest speed limit [m/s] between ``s0`` and ``reach``."""
+        return float(self.track.speed_limit.minimum(np.array([s0]), np.array([reach]))[0])
 
     def _near_a_limit(self, s0: float, v0: float, longest_interval_s: float) -> bool:
         """Whether the speed slacks are free: the train is within 0.5 m/s of the lowest limit
@@ -250,8 +254,7 @@ class NonconvexFormulation:
         moved a planner's energy by 0.6 %."""
         after = max(10.0, 2.0 * longest_interval_s)
         reach = s0 + v0 * (self.n_cc * self.period_s + after)
-        low = float(self.track.speed_limit.minimum(np.array([s0]), np.array([reach]))[0])
-        return v0 >= low - self.settings.speed_margin_mps - 0.5
+        return v0 >= self._lowest_limit(s0, reach) - self.settings.speed_margin_mps - 0.5
 
     def _bounds_and_guess(
         self,
