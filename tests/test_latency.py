@@ -209,8 +209,9 @@ def test_a_run_charged_no_wall_clock_gives_the_same_kpis_under_load() -> None:
     """Algorithm 2 with a 10 ms wall-clock budget, which its re-solves would pass if the
     wall clock limited them: in the deterministic mode only the iteration limit does (none
     is stopped by the clock), and the same run with a CPU-bound process beside it (and the
-    suite's other workers) gives the same KPIs to 1e-9."""
-    spec = _with("short-2km-nonconvex", {"solve_budget_s": 0.01})
+    suite's other workers) gives the same KPIs to 1e-9. With 21 mileposts, not the built-in's
+    41: each run takes half the time (6.7 s of CPU against 11.8 s)."""
+    spec = _with("short-2km-nonconvex", {"solve_budget_s": 0.01, "mileposts": 21})
     first = run(spec).metrics
     assert first.budget_exceeded == 0  # no re-solve was stopped by the wall clock
     alone = _kpis(first)

@@ -10,6 +10,7 @@ from typing import Any
 import pytest
 from typer.testing import CliRunner
 
+from conftest import short_tp1_scenario
 from railmpc.campaigns.probe import no_simulation_run
 from railmpc.cli import app
 from railmpc.cli.app import Terminated
@@ -20,18 +21,8 @@ runner = CliRunner()
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "sweep-tp1-delays.toml"
 
 
-def _short_base(tmp_path: Path) -> Path:
-    """The thesis TP1 scenario shortened to 2 km (as in test_cli), so a run takes a second."""
-    res = runner.invoke(app, ["scenarios", "--show", "thesis-tp1-min-time-2.8"])
-    text = res.stdout.replace("length_m = 10000.0", "length_m = 2000.0")
-    text = text.replace("destination_m = 10000.0", "destination_m = 2000.0").replace("nodes = 401", "nodes = 81")
-    path = tmp_path / "short.toml"
-    path.write_text(text)
-    return path
-
-
 def _sweep(tmp_path: Path, grid: str, seeds: int = 2) -> Path:
-    _short_base(tmp_path)
+    short_tp1_scenario(tmp_path)  # short.toml
     path = tmp_path / "sweep.toml"
     path.write_text(f'base = "short.toml"\nseeds = {seeds}\n[grid]\n{grid}\n')
     return path

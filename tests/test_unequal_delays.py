@@ -147,20 +147,34 @@ def test_signed_force_split_has_the_complementarity_optimum() -> None:
     assert res.plan.arrival_s == pytest.approx(t_comp, rel=2e-3)
 
 
+# The equalising rows over 2 km (81 nodes: the 10 km rows' 25 m spacing): the minimum time
+# due within 400 s (it takes 150.5 s), the minimum energy due at 240 s, 1.6 times that, as
+# the 10 km row's 1000 s is of its 621 s. The whole 10 km rows (55-73 s each in a
+# loaded suite) run with ``-m slow``, where the whole reproduction also holds every row to
+# its regression.
+SHORT_EQUALIZE = {"thesis-tp2-min-time-short-equalize": 400.0, "thesis-tp2-min-energy-long-equalize": 240.0}
+
+
 @pytest.mark.parametrize(
-    "name",
+    ("name", "length_m"),
     [
-        pytest.param("thesis-tp2-min-energy-short", marks=pytest.mark.slow),  # 35-40 s
-        "thesis-tp2-min-time-short-equalize",
-        "thesis-tp2-min-energy-long-equalize",
+        pytest.param("thesis-tp2-min-energy-short", None, marks=pytest.mark.slow),  # 35-40 s
+        *[(name, 2000.0) for name in SHORT_EQUALIZE],
+        *[pytest.param(name, None, marks=pytest.mark.slow) for name in SHORT_EQUALIZE],
     ],
 )
-def test_unequal_delay_runs_meet_the_targets(name: str) -> None:
+def test_unequal_delay_runs_meet_the_targets(name: str, length_m: float | None) -> None:
     """Issue #3 targets on the 1.4 / 2.8 s (3.5 / 7.0 s) plant with 0.2 N/s rate limits,
     for Algorithm 2 (compensate) and for the delay-equalising convex Algorithm 1 with the
     rate limits in its plan: on the mark, on time, no overspeed, never both channels at
-    the plant, issued commands within the rate limits, no failed or over-budget solve."""
-    m = run(load_scenario(name)).metrics
+    the plant, issued commands within the rate limits, no failed or over-budget solve.
+    ``length_m``: the row over that length (None: the whole row)."""
+    if length_m is None:
+        spec = load_scenario(name)
+    else:
+        data = shortened_data(name, length_m, SHORT_EQUALIZE[name], nodes=81)
+        spec = scenario_from_dict(data, f"{name} (shortened)")
+    m = run(spec).metrics
     assert m.status == "arrived"
     assert abs(m.stop_error_m) <= 0.3, f"stop error {m.stop_error_m:+.3f} m"
     assert m.lateness_s <= 0.5
