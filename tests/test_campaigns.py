@@ -184,13 +184,11 @@ def _alive(pid: int) -> bool:
         return False
 
 
-@pytest.mark.skipif(not Path("/proc/self/status").is_file(), reason="reads /proc")
-def test_a_montecarlo_stopped_by_sigterm_commits_what_it_was_given_and_ends_its_workers(tmp_path: Path) -> None:
-    """``railmpc montecarlo`` in a child process, its runs replaced by ones that take 20 ms
-    up to seed 200 and never end from there. Once both pool workers are held by a run that
-    never ends, the command gets a SIGTERM: it exits 143 with one line, every row it had
-    been given is in the dataset once (none was yet in a part: a part is written every
-    30 s), and no worker is left running."""
+def _held_montecarlo(tmp_path: Path) -> tuple[subprocess.Popen[bytes], list[int]]:
+    """``railmpc montecarlo`` in a child process (stderr to ``stderr.txt``), its runs replaced
+    by ones that take 20 ms up to seed 200 and never end from there (each writes
+    ``held-<pid>``; ``given.txt`` lists the rows the command was given): the child and
+    its two pool workers' process ids, once both are held by a run that never ends."""
     script = tmp_path / "campaign.py"
     script.write_text(
         textwrap.dedent(
@@ -229,12 +227,21 @@ def test_a_montecarlo_stopped_by_sigterm_commits_what_it_was_given_and_ends_its_
     with log.open("w") as stderr_file:
         child = subprocess.Popen([sys.executable, str(script), str(tmp_path)], stderr=stderr_file)
     held: list[int] = []
+    for _ in range(12000):  # both workers held (a guard against a hang, not a time budget)
+        held = [int(p.name.removeprefix("held-")) for p in tmp_path.glob("held-*")]
+        if len(held) == 2 or child.poll() is not None:
+            break
+        time.sleep(0.01)
+    return child, held
+
+
+@pytest.mark.skipif(not Path("/proc/self/status").is_file(), reason="reads /proc")
+def test_a_montecarlo_stopped_by_sigterm_commits_what_it_was_given_and_ends_its_workers(tmp_path: Path) -> None:
+    """The held campaign (``_held_montecarlo``) gets a SIGTERM: it exits 143 with one line,
+    every row it had been given is in the dataset once (none was yet in a part: a part is
+    written every 30 s), and no worker is left running."""
+    child, held = _held_montecarlo(tmp_path)
     try:
-        for _ in range(12000):  # both workers held (a guard against a hang, not a time budget)
-            held = [int(p.name.removeprefix("held-")) for p in tmp_path.glob("held-*")]
-            if len(held) == 2 or child.poll() is not None:
-                break
-            time.sleep(0.01)
         assert child.poll() is None and len(held) == 2, "the campaign ended before both workers were held"
         child.send_signal(signal.SIGTERM)
         child.wait(timeout=120)
@@ -243,6 +250,7 @@ def test_a_montecarlo_stopped_by_sigterm_commits_what_it_was_given_and_ends_its_
         for pid in held:
             if _alive(pid):
                 os.kill(pid, signal.SIGKILL)
+    log = tmp_path / "stderr.txt"
     stderr = log.read_text()
     given = [int(x) for x in (tmp_path / "given.txt").read_text().split()]
     kept = _raw_ids(tmp_path / "mc", "seed")
@@ -251,6 +259,28 @@ def test_a_montecarlo_stopped_by_sigterm_commits_what_it_was_given_and_ends_its_
     assert f"stopped (SIGTERM): {len(kept)} runs kept in" in " ".join(stderr.split()), stderr
     assert "Traceback" not in stderr
     assert not [pid for pid in held if _alive(pid)]
+
+
+@pytest.mark.skipif(not Path("/proc/self/status").is_file(), reason="reads /proc")
+def test_the_workers_of_a_killed_montecarlo_end_with_it(tmp_path: Path) -> None:
+    """The held campaign (``_held_montecarlo``) killed with SIGKILL, which it cannot catch:
+    its two pool workers, each in a run that never ends, end by themselves once their
+    parent is gone, instead of living on re-parented."""
+    child, held = _held_montecarlo(tmp_path)
+    try:
+        assert child.poll() is None and len(held) == 2, "the campaign ended before both workers were held"
+        child.send_signal(signal.SIGKILL)
+        child.wait(timeout=120)
+        for _ in range(12000):  # a guard against a hang, not a time budget: they poll every 0.5 s
+            if not [pid for pid in held if _alive(pid)]:
+                break
+            time.sleep(0.01)
+        left = [pid for pid in held if _alive(pid)]
+    finally:
+        for pid in held:
+            if _alive(pid):
+                os.kill(pid, signal.SIGKILL)
+    assert left == []
 
 
 def test_a_sweep_over_another_base_is_refused_in_the_same_folder(tmp_path: Path) -> None:

@@ -13,6 +13,8 @@ that still cannot complete is a row with its error (``lost``), never a lost camp
 from __future__ import annotations
 
 import itertools
+import os
+import threading
 import time
 import uuid
 from collections import deque
@@ -28,6 +30,7 @@ Lost = Callable[[Any, str], dict[str, Any]]  # the row of a run that could not c
 RETRIES = 3  # runs again of a run whose result was lost
 TARGET_S = 0.5  # a chunk's aimed duration
 MAX_CHUNK = 1000
+PARENT_POLL_S = 0.5  # how often a pool worker checks that the process it serves is alive
 
 
 def run_chunk(work: Work, items: tuple[Any, ...]) -> tuple[list[dict[str, Any]], float]:
@@ -98,7 +101,7 @@ def local_rows(
             yield work(item)
         return
     queue, chunker, window = ChunkQueue(items), Chunker(target_s), 2 * jobs
-    pool = ProcessPoolExecutor(max_workers=jobs)
+    pool = _pool(jobs)
     pending: dict[Future[tuple[list[dict[str, Any]], float]], Chunk] = {}
     try:
         while True:
@@ -128,12 +131,31 @@ def local_rows(
                         yield from queue.failed(chunk, "worker died beside it", lost)
                 pending.clear()
                 pool.shutdown(wait=False, cancel_futures=True)
-                pool = ProcessPoolExecutor(max_workers=jobs)
+                pool = _pool(jobs)
     except BaseException:  # an interrupt, or the rows no longer wanted: the runs in flight are not waited for
         _stop_workers(pool)
         raise
     finally:
         pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _pool(jobs: int) -> ProcessPoolExecutor:
+    """A pool of ``jobs`` worker processes that end with this process, however it ends."""
+    return ProcessPoolExecutor(max_workers=jobs, initializer=_exit_with_parent, initargs=(os.getpid(),))
+
+
+def _exit_with_parent(parent_pid: int) -> None:
+    """A pool worker's initializer: a daemon thread ends the worker once ``parent_pid``, the
+    process it serves, is gone (the worker is then re-parented). A process killed with
+    SIGKILL cannot end its workers; without this each would finish the run it was making
+    and then wait for another task for ever."""
+
+    def watch() -> None:
+        while os.getppid() == parent_pid:
+            time.sleep(PARENT_POLL_S)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="railmpc-parent-watch", daemon=True).start()
 
 
 def _stop_workers(pool: ProcessPoolExecutor) -> None:
