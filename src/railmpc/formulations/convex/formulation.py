@@ -51,9 +51,9 @@ from railmpc.formulations.convex.power import (
     node_force_power_rows,
     power_excess,
 )
-from railmpc.formulations.convex.rows import _Rows, reserve_brakes, reserve_speeds
+from railmpc.formulations.convex.release import hold_rows, releases
+from railmpc.formulations.convex.rows import _Rows, reserve_brakes, reserve_cost, reserve_speeds
 from railmpc.formulations.convex.settings import (
-    BEYOND_LIMIT_WEIGHT,
     LAST_RESERVE_WEIGHT,
     RELAXATION_OPEN,
     STOP_SLACK_WEIGHT,
@@ -94,6 +94,7 @@ class _SubProblem:
     # turn their kinetic energy into speed braked off (empty without the reserve's slacks)
     brakes: NDArray[np.bool_]
     v_ref: FloatArray
+    hold: float | None = None  # node forces held at or below this (release.py; None: not held)
 
 
 class ConvexFormulation(_Rows):
@@ -176,6 +177,12 @@ class ConvexFormulation(_Rows):
             return SolveResult(SolveStatus.NOTHING_TO_PLAN, None, time.perf_counter() - wall0, 0.0, 0, 0.0, np.nan)
         sub = self._sub_problem(t0, s0, v0, k0)
         status, sol, solver_time, iterations, hats = self._iterate(sub, start_force_n, deadline, t0, knots)
+        solved = status in (SolveStatus.OPTIMAL, SolveStatus.INACCURATE)
+        if solved and releases(sub.cols, np.asarray(sol.x), sub.hats[2][1:], self.settings.braking_reserve, self._bmax):
+            held = self._iterate(replace(sub, hold=start_force_n / self._m), start_force_n, deadline, t0, knots)
+            solver_time, iterations = solver_time + held[2], iterations + held[3]
+            if held[0] in (SolveStatus.OPTIMAL, SolveStatus.INACCURATE):  # else the first plan stands
+                status, sol, hats = held[0], held[1], held[4]
         wall = time.perf_counter() - wall0
         if status not in (SolveStatus.OPTIMAL, SolveStatus.INACCURATE):
             timeout = status is SolveStatus.TIMEOUT
@@ -289,18 +296,6 @@ class ConvexFormulation(_Rows):
             sub.in_b.append(np.zeros(1))
         return sub
 
-    def _sub_hats(self, v0: float, k0: int) -> _Hats:
-        """The last plan over the re-solve's intervals: the fresh first interval takes the
-        hats of the template interval it lies in (none when the train stands before the
-        first node)."""
-        first = (lambda h: h[k0 - 1 : k0]) if k0 > 0 else (lambda h: np.full(1, np.nan))
-        return (
-            np.concatenate((first(self._rho_hat), self._rho_hat[k0:])),
-            np.concatenate((first(self._vbar_hat), self._vbar_hat[k0:])),
-            np.concatenate((first(self._fbar_hat), self._fbar_hat[k0:])),
-            np.concatenate(([v0], self._vnode_hat[k0:])),
-        )
-
     def _sub_cost(
         self, ds0: FloatArray, k0: int, ds_all: FloatArray, kappa: float, cols: Columns, brakes: NDArray[np.bool_]
     ) -> FloatArray:
@@ -315,7 +310,7 @@ class ConvexFormulation(_Rows):
                 self._cost(ds0)[:npr],
                 self._q_template[npr * k0 :],
                 np.zeros(cols.ng),
-                np.full(cols.nr, late) if cols.ng else self._reserve_cost(brakes, late, cols.nr),
+                np.full(cols.nr, late) if cols.ng else reserve_cost(brakes, late, cols.nr),
                 # sigma / (2 ds) is the braking it stands for (per unit mass); ds is floored
                 # (a few centimetres from the stop the weight would wreck the scaling:
                 # Clarabel then reports the problem infeasible)
@@ -328,17 +323,6 @@ class ConvexFormulation(_Rows):
             last = [cols.ng - 2, cols.ng - 1] if cols.ng else [cols.n_int - 1, 2 * cols.n_int - 1]
             q[cols.reserves.start + np.array(last)] *= LAST_RESERVE_WEIGHT
         return q
-
-    @staticmethod
-    def _reserve_cost(brakes: NDArray[np.bool_], late: float, nr: int) -> FloatArray:
-        """The cost of a piecewise-constant plan's reserve slacks (``nr``: none, or three
-        per interval), per metre per second braked off: like lateness, beyond B_max
-        ``STOP_SLACK_WEIGHT`` times that; gamma's slack costs nothing where a cone bounds
-        the braking instead."""
-        if not nr:
-            return np.zeros(0)
-        one = np.ones(brakes.size)
-        return late * np.concatenate((np.where(brakes, 0.0, 1.0), one, BEYOND_LIMIT_WEIGHT * one))
 
     def _iterate(
         self,
@@ -420,6 +404,10 @@ class ConvexFormulation(_Rows):
             e_b.append(b_eq)
             i_A.append(A_in)
             i_b.append(b_in)
+        if sub.hold is not None:
+            h_A, h_b = hold_rows(cols, sub.hold)
+            i_A.append(h_A)
+            i_b.append(h_b)
         if lin and knots is not None:
             w_A, w_b = committed_window_rows(
                 knots, t0, sub.dt_per_rho, rho_hat, cols, self._m, self._bmax, s.rate_limit_n_per_s

@@ -12,6 +12,7 @@ from numpy.typing import NDArray
 
 from railmpc.formulations.base import PassingPoint
 from railmpc.formulations.convex.layout import Columns
+from railmpc.formulations.convex.settings import BEYOND_LIMIT_WEIGHT
 from railmpc.formulations.convex.template import FloatArray, _Template
 
 # a cone w^2 <= z: (z's constant, z's (columns, coefficients), w's column)
@@ -434,6 +435,17 @@ def reserve_speeds(vbar_hat: FloatArray) -> FloatArray:
 def reserve_brakes(f_hat: FloatArray, v_hat: FloatArray) -> NDArray[np.bool_]:
     """The intervals given a reserve cone: where the last plan brakes (none without one)."""
     return np.asarray((np.nan_to_num(f_hat, nan=0.0) < 0.0) & bool(np.all(np.isfinite(v_hat))))
+
+
+def reserve_cost(brakes: NDArray[np.bool_], late: float, nr: int) -> FloatArray:
+    """The cost of a piecewise-constant plan's reserve slacks (``nr``: none, or three per
+    interval), per metre per second braked off: like lateness (``late``), beyond B_max
+    ``BEYOND_LIMIT_WEIGHT`` times that; gamma's slack costs nothing in the intervals
+    ``brakes``, where a cone bounds the braking instead."""
+    if not nr:
+        return np.zeros(0)
+    one = np.ones(brakes.size)
+    return late * np.concatenate((np.where(brakes, 0.0, 1.0), one, BEYOND_LIMIT_WEIGHT * one))
 
 
 def _distance_mean_weights(v_hat: FloatArray) -> FloatArray:

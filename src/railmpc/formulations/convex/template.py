@@ -310,6 +310,18 @@ class _Template:
             vals.append(np.array([w, -w, w if k0 == 0 else 0.0]))
         return sp.csc_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(ncols, ncols))
 
+    def _sub_hats(self, v0: float, k0: int) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+        """The last plan over the re-solve's intervals: the fresh first interval takes the
+        hats of the template interval it lies in (none when the train stands before the
+        first node)."""
+        first = (lambda h: h[k0 - 1 : k0]) if k0 > 0 else (lambda h: np.full(1, np.nan))
+        return (
+            np.concatenate((first(self._rho_hat), self._rho_hat[k0:])),
+            np.concatenate((first(self._vbar_hat), self._vbar_hat[k0:])),
+            np.concatenate((first(self._fbar_hat), self._fbar_hat[k0:])),
+            np.concatenate(([v0], self._vnode_hat[k0:])),
+        )
+
     def _tail(self, blk: _Block, k0: int, shift: int, ncols: int) -> tuple[sp.csr_matrix, FloatArray]:
         r0 = int(blk.row_start[k0])
         A = blk.A

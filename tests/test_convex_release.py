@@ -1,0 +1,72 @@
+"""The final braking is not released to be made up beyond the reserve (``release.py``)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import pytest
+
+import railmpc.formulations.convex.formulation as cf
+from railmpc import load_scenario, run
+from railmpc.formulations.base import SolveStatus
+from railmpc.formulations.convex.layout import Columns
+from railmpc.formulations.convex.release import hold_rows, releases, releases_into_reserve
+from railmpc.montecarlo import seeded
+
+SOFT, TOL = 0.9, 1e-6  # the braking the reserve leaves, per unit mass (B_max = 1)
+
+
+@pytest.mark.parametrize(
+    ("forces", "released"),
+    [
+        ([-0.3, 0.1, -0.95, -1.0], True),  # released, then beyond the reserve
+        ([-0.3, -0.2, -0.95], True),  # eased off, then beyond
+        ([-0.3, -0.5, -0.95, -1.0], False),  # not released
+        ([-0.3, 0.1, -0.9, -0.9], False),  # released, within the reserve
+        ([0.0, 0.2, -0.95, -1.0], False),  # no braking at the start
+        ([-0.3, 0.1], False),  # the interval into the stop alone
+    ],
+)
+def test_a_release_into_the_reserve_is_told_from_the_plan_s_node_forces(forces: list[float], released: bool) -> None:
+    assert releases_into_reserve(np.array(forces), SOFT, TOL) is released
+
+
+def test_only_a_plan_in_the_final_brake_with_a_reserve_is_held() -> None:
+    """The same released plan: held in the final brake (the last plan braked over every
+    interval ahead), not where the last plan coasted over one of them, nor without a
+    reserve; the hold rows bound every node force after the first."""
+    cols = Columns(n_per=3, n_int=3, ng=4)
+    x = np.zeros(cols.nx)
+    x[cols.node_forces] = [-0.3, 0.1, -0.95, -0.95]
+    assert releases(cols, x, np.array([-0.2, -0.9, -0.9]), 0.1, 1.0)
+    assert not releases(cols, x, np.array([-0.2, 0.0, -0.9]), 0.1, 1.0)
+    assert not releases(cols, x, np.array([-0.2, -0.9, -0.9]), 0.0, 1.0)
+    A, b = hold_rows(cols, -0.3)
+    assert A.shape == (3, cols.nx) and np.all(b == -0.3)
+    assert list(A.indices) == list(range(cols.node_forces.start + 1, cols.node_forces.start + 4))
+
+
+def test_a_re_plan_that_releases_the_committed_braking_is_held_and_the_train_stops_on_the_mark(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """``short-2km-convex``, seed 1514 of its campaign: released at the last moment, its
+    braking was gone at the wheels for a second and the train stopped 4.9 m past the
+    mark. Held, every re-plan solved so keeps at least the braking at its start, and the
+    train stops within 0.3 m of the mark, no re-solve failing."""
+    held: list[tuple[float, np.ndarray]] = []
+    iterate = cf.ConvexFormulation._iterate
+
+    def recording(self: cf.ConvexFormulation, sub: Any, *args: Any) -> Any:
+        out = iterate(self, sub, *args)
+        if sub.hold is not None and out[0] in (SolveStatus.OPTIMAL, SolveStatus.INACCURATE):
+            held.append((sub.hold, np.asarray(out[1].x)[sub.cols.node_forces]))
+        return out
+
+    monkeypatch.setattr(cf.ConvexFormulation, "_iterate", recording)
+    m = run(seeded(load_scenario("short-2km-convex"), 1514)).metrics
+    assert held  # the rule acted
+    for hold, g in held:
+        assert np.all(g[1:] <= hold + 1e-9)
+    assert abs(m.stop_error_m) <= 0.3, f"stop error {m.stop_error_m:+.3f} m"
+    assert m.failed_solves == 0 and m.both_applied_s == 0.0 and m.max_overspeed_mps <= 0.0
