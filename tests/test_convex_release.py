@@ -50,10 +50,11 @@ def test_only_a_plan_in_the_final_brake_with_a_reserve_is_held() -> None:
 def test_a_re_plan_that_releases_the_committed_braking_is_held_and_the_train_stops_on_the_mark(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
-    """``short-2km-convex``, seed 1514 of its campaign: released at the last moment, its
-    braking was gone at the wheels for a second and the train stopped 4.9 m past the
-    mark. Held, every re-plan solved so keeps at least the braking at its start, and the
-    train stops within 0.3 m of the mark, no re-solve failing."""
+    """``short-2km-convex``, seed 1514 of its campaign: a re-plan 232 m from the stop
+    releases the braking committed at its start; without the hold the braking at the
+    wheels is gone for a second and the train stops 4.9 m past the mark. Held, every
+    re-plan solved so keeps at least the braking at its start, and the train stops within
+    0.3 m of the mark, no re-solve failing."""
     held: list[tuple[float, np.ndarray]] = []
     iterate = cf.ConvexFormulation._iterate
 
