@@ -25,16 +25,17 @@ from railmpc.track import flat_track
 from railmpc.train import EnvelopeKind, TractionEnvelope, Train
 
 
-def _short_tp2(name: str, length_m: float, t_max: float, mileposts: int) -> Any:
-    """A TP2 built-in on a shorter track (keeps the closed loop inside CI's budget)."""
-    return scenario_from_dict(shortened_data(name, length_m, t_max, mileposts=mileposts), f"{name} (shortened)")
+def _short_tp2(name: str, length_m: float, t_max: float, **controller: int) -> Any:
+    """A TP2 built-in on a shorter track, with the ``controller`` fields changed (fewer
+    mileposts or nodes; keeps the closed loop inside CI's budget)."""
+    return scenario_from_dict(shortened_data(name, length_m, t_max, **controller), f"{name} (shortened)")
 
 
 def test_compensate_follows_its_own_plan() -> None:
     """Perfect model, delays 1.4 / 2.8 s: every prediction is the state the plant reaches
     (to 1e-6), and until the next re-plan the plant runs along the plan just made, within
     the plan's own discretisation error (the plan is the plant's future, not a wish)."""
-    spec = _short_tp2("thesis-tp2-min-time-short", 2000.0, 400.0, 41)
+    spec = _short_tp2("thesis-tp2-min-time-short", 2000.0, 400.0, mileposts=41)
     b = build(spec)
     ctl = b.controller
     assert isinstance(ctl, EmpcController) and isinstance(ctl.reader, ChannelReader)
@@ -169,11 +170,7 @@ def test_unequal_delay_runs_meet_the_targets(name: str, length_m: float | None) 
     rate limits in its plan: on the mark, on time, no overspeed, never both channels at
     the plant, issued commands within the rate limits, no failed or over-budget solve.
     ``length_m``: the row over that length (None: the whole row)."""
-    if length_m is None:
-        spec = load_scenario(name)
-    else:
-        data = shortened_data(name, length_m, SHORT_EQUALIZE[name], nodes=81)
-        spec = scenario_from_dict(data, f"{name} (shortened)")
+    spec = load_scenario(name) if length_m is None else _short_tp2(name, length_m, SHORT_EQUALIZE[name], nodes=81)
     m = run(spec).metrics
     assert m.status == "arrived"
     assert abs(m.stop_error_m) <= 0.3, f"stop error {m.stop_error_m:+.3f} m"
@@ -191,8 +188,8 @@ def test_ignoring_unequal_delays_overshoots() -> None:
     delay at 16.8 m/s is 47 m at speed before braking starts; 10 m is a floor well short
     of that, so the check does not hinge on how much the re-plans recover. On 2 km: the
     train reaches 16.8 m/s there too (the full 10 km rows are in the reproduction)."""
-    blind = run(_short_tp2("thesis-tp2-min-time-short-ignore", 2000.0, 400.0, 41)).metrics
-    aware = run(_short_tp2("thesis-tp2-min-time-short", 2000.0, 400.0, 41)).metrics
+    blind = run(_short_tp2("thesis-tp2-min-time-short-ignore", 2000.0, 400.0, mileposts=41)).metrics
+    aware = run(_short_tp2("thesis-tp2-min-time-short", 2000.0, 400.0, mileposts=41)).metrics
     assert abs(aware.stop_error_m) <= 0.3
     assert blind.stop_error_m >= 10.0, f"ignore stopped at {blind.stop_error_m:+.2f} m"
 
