@@ -53,8 +53,8 @@ def test_a_re_plan_that_releases_the_committed_braking_is_held_and_the_train_sto
     """``short-2km-convex``, seed 1514 of its campaign: a re-plan 232 m from the stop
     releases the braking committed at its start; without the hold the braking at the
     wheels is gone for a second and the train stops 4.9 m past the mark. Held, every
-    re-plan solved so keeps at least the braking at its start, and the train stops within
-    0.3 m of the mark, no re-solve failing."""
+    re-plan solved so keeps at least the braking at its start, each is counted in the run's
+    metrics, and the train stops within 0.3 m of the mark, no re-solve failing."""
     held: list[tuple[float, np.ndarray]] = []
     iterate = cf.ConvexFormulation._iterate
 
@@ -67,6 +67,7 @@ def test_a_re_plan_that_releases_the_committed_braking_is_held_and_the_train_sto
     monkeypatch.setattr(cf.ConvexFormulation, "_iterate", recording)
     m = run(seeded(load_scenario("short-2km-convex"), 1514)).metrics
     assert held  # the rule acted
+    assert m.braking_holds == len(held)
     for hold, g in held:
         assert np.all(g[1:] <= hold + 1e-9)
     assert abs(m.stop_error_m) <= 0.3, f"stop error {m.stop_error_m:+.3f} m"

@@ -15,6 +15,7 @@ from enum import StrEnum
 
 class EventKind(StrEnum):
     SOLVE_FAILED = "solve_failed"  # a re-solve gave no plan (the solver failed or found none)
+    BRAKING_HELD = "braking_held"  # a re-plan that released the final braking was solved again holding it
     INJECTED_FAULT = "injected_fault"  # fault injection made a re-solve fail or time out
     BUDGET_EXCEEDED = "budget_exceeded"  # a re-solve was stopped by its wall-clock budget
     DEADLINE_MISS = "deadline_miss"  # a re-solve passed its deadline and was abandoned (real-time mode)

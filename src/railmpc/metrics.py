@@ -50,6 +50,7 @@ class Metrics:
     nodes_first: int
     relaxation_gap_max: float  # worst |rho v_bar - 1| over all accepted plans
     budget_exceeded: int = 0  # re-solves stopped by their wall-clock budget
+    braking_holds: int = 0  # re-plans solved again holding the final braking (convex, rate limits and a reserve)
     deadline_misses: int = 0  # re-solves abandoned past their deadline (simulation.compute_latency = "measured")
     max_overrun_s: float = 0.0  # the longest a re-solve ran past its deadline [s]
     max_traction_cmd_rate_n_per_s: float = 0.0  # max |change of the issued command| / T_S
@@ -140,6 +141,7 @@ def compute_metrics(
         nodes_first=real[0].nodes if real else 0,
         relaxation_gap_max=max(gaps) if gaps else math.nan,
         budget_exceeded=log.events.number(EventKind.BUDGET_EXCEEDED),
+        braking_holds=log.events.number(EventKind.BRAKING_HELD),
         deadline_misses=log.events.number(EventKind.DEADLINE_MISS),
         max_overrun_s=max((r.overrun_s for r in log.solves), default=0.0),
         max_traction_cmd_rate_n_per_s=max_rate(log.traction_cmd_n),

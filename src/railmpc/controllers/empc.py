@@ -265,6 +265,8 @@ class EmpcController:
         res = self.formulation.solve(request)
         if res.budget_exceeded:
             self._events.add(y.t, EventKind.BUDGET_EXCEEDED)
+        if res.braking_held:
+            self._events.add(y.t, EventKind.BRAKING_HELD)
         overrun = latency.overrun_s(res)
         if overrun > 0.0:  # past its deadline: abandoned, the plan in force goes on
             self._events.add(y.t, EventKind.DEADLINE_MISS)

@@ -202,6 +202,7 @@ class SolveResult:
     objective: float
     relaxation_gap: float = float("nan")  # max |rho * v_bar - 1| over the plan (convex); NaN if n/a
     budget_exceeded: bool = False  # the solver was stopped by its wall-clock budget
+    braking_held: bool = False  # the plan was solved again holding the braking at its start (convex)
 
     @property
     def ok(self) -> bool:

@@ -178,11 +178,12 @@ class ConvexFormulation(_Rows):
         sub = self._sub_problem(t0, s0, v0, k0)
         status, sol, solver_time, iterations, hats = self._iterate(sub, start_force_n, deadline, t0, knots)
         solved = status in (SolveStatus.OPTIMAL, SolveStatus.INACCURATE)
+        held_braking = False
         if solved and releases(sub.cols, np.asarray(sol.x), sub.hats[2][1:], self.settings.braking_reserve, self._bmax):
             held = self._iterate(replace(sub, hold=start_force_n / self._m), start_force_n, deadline, t0, knots)
             solver_time, iterations = solver_time + held[2], iterations + held[3]
             if held[0] in (SolveStatus.OPTIMAL, SolveStatus.INACCURATE):  # else the first plan stands
-                status, sol, hats = held[0], held[1], held[4]
+                status, sol, hats, held_braking = held[0], held[1], held[4], True
         wall = time.perf_counter() - wall0
         if status not in (SolveStatus.OPTIMAL, SolveStatus.INACCURATE):
             timeout = status is SolveStatus.TIMEOUT
@@ -200,7 +201,8 @@ class ConvexFormulation(_Rows):
         plan, gap = self._extract(x[: cols.ncols], t0, s0, k0, sub.ds, sub.dt_per_rho, node_force, sub.grades)
         self._stop_hat = (float(plan.v_mps[-2]), float(plan.force_n[-1]) / self._m)
         out = plan if self.settings.window is None else time_plan(plan)
-        return SolveResult(status, out, wall, solver_time, iterations, float(sol.obj_val) / self._qscale, gap)
+        objective = float(sol.obj_val) / self._qscale
+        return SolveResult(status, out, wall, solver_time, iterations, objective, gap, braking_held=held_braking)
 
     def _first_template_node(self, s0: float, v0: float) -> int | None:
         """The first template node ahead of ``s0`` (the sub-problem's second node); None
