@@ -1,8 +1,9 @@
 """Closed-loop runs of the built-in scenarios: the figures they must reach.
 
-Targets: compensate runs stop within +-0.3 m of 10 000 m, min-energy runs
-arrive no later than t_max + 0.5 s, never over the speed limit (<= 0.05 m/s), never
-traction and braking together; the ignore baselines overshoot visibly more.
+Targets: compensate runs stop within +-0.3 m of the stop (10 000 m; 2 000 m shortened),
+min-energy runs arrive no later than t_max + 0.5 s, never over the speed limit
+(<= 0.05 m/s), never traction and braking together; the ignore baselines overshoot
+visibly more.
 """
 
 from __future__ import annotations
@@ -11,48 +12,61 @@ from pathlib import Path
 
 import pytest
 
-from conftest import short_tp1_scenario
+from conftest import short_tp1_scenario, shortened_data
 from railmpc import builtin_names, load_scenario, run
 from railmpc.api import RunResult
+from railmpc.scenario.loader import scenario_from_dict
 
-_CACHE: dict[str, RunResult] = {}
+_CACHE: dict[tuple[str, bool], RunResult] = {}
+SHORT_M, SHORT_DUE_S = 2000.0, 200.0  # a fifth of the thesis trip, due at its mean speed
+SHORT = {"nodes": 81, "mileposts": 41}  # the thesis rows' spacing of both (25 m, 50 m)
 
 
-def _run(name: str) -> RunResult:
-    if name not in _CACHE:
-        _CACHE[name] = run(load_scenario(name))
-    return _CACHE[name]
+def _run(name: str, short: bool = False) -> RunResult:
+    if (name, short) not in _CACHE:
+        spec = load_scenario(name)
+        if short:
+            spec = scenario_from_dict(shortened_data(name, SHORT_M, SHORT_DUE_S, **SHORT), f"{name} (2 km)")
+        _CACHE[name, short] = run(spec)
+    return _CACHE[name, short]
 
 
 # Each row's tests share one worker (pytest's --dist loadgroup), so the cache above runs the
-# compensated row once for both of its tests. The 7.0 s rows (the same controllers behind the
-# longer delay; 57 s each in a loaded suite, their blind twins 35-43 s) run with ``-m slow``,
-# where the whole reproduction also holds every TP1 row to its regression.
+# compensated row once for both of its tests. Of the whole 10 km rows only minimum time at
+# 2.8 s runs by default; the others (55-57 s each in a loaded suite, their blind twins
+# 35-55 s) run with ``-m slow``, where the whole reproduction also holds every TP1 row to
+# its regression. Minimum energy at 2.8 s runs by default over 2 km as well.
 COMPENSATE = [
-    pytest.param(n, marks=[pytest.mark.xdist_group(n), *([pytest.mark.slow] if n.endswith("-7.0") else [])])
+    pytest.param(
+        n,
+        False,
+        marks=[pytest.mark.xdist_group(n), *([] if n == "thesis-tp1-min-time-2.8" else [pytest.mark.slow])],
+        id=n,
+    )
     for n in builtin_names()
     if n.startswith("thesis-tp1") and not n.endswith("-ignore")
-]
+] + [pytest.param("thesis-tp1-min-energy-2.8", True, marks=pytest.mark.xdist_group("tp1-short"), id="2km-min-energy")]
 
 
-@pytest.mark.parametrize("name", COMPENSATE)
-def test_compensated_run_stops_on_the_mark(name: str) -> None:
-    m = _run(name).metrics
+@pytest.mark.parametrize(("name", "short"), COMPENSATE)
+def test_compensated_run_stops_on_the_mark(name: str, short: bool) -> None:
+    m = _run(name, short).metrics
     assert m.status == "arrived"
     assert abs(m.stop_error_m) <= 0.3, f"stop error {m.stop_error_m:+.3f} m"
     assert m.lateness_s <= 0.5, f"{m.lateness_s:.2f} s late"
     assert m.max_overspeed_mps <= 0.05
     assert m.both_applied_s == 0.0
     assert m.failed_solves == 0
-    assert m.solves >= 399  # a re-plan at (nearly) every one of the 401 nodes
+    nodes = SHORT["nodes"] if short else 401
+    assert m.solves >= nodes - 2  # a re-plan at (nearly) every node
 
 
-@pytest.mark.parametrize("name", COMPENSATE)
-def test_ignoring_the_delay_overshoots(name: str) -> None:
+@pytest.mark.parametrize(("name", "short"), COMPENSATE)
+def test_ignoring_the_delay_overshoots(name: str, short: bool) -> None:
     """The delay-blind baseline overshoots: outside the +-0.3 m the compensated run meets,
     and at least ten times further from the mark."""
-    blind = _run(name + "-ignore").metrics
-    comp = _run(name).metrics
+    blind = _run(name + "-ignore", short).metrics
+    comp = _run(name, short).metrics
     assert blind.stop_error_m > 0.3
     assert blind.stop_error_m > 10 * abs(comp.stop_error_m)
 
