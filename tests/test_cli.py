@@ -160,6 +160,8 @@ def test_montecarlo_writes_one_row_per_seed_a_summary_and_a_histogram(tmp_path: 
     assert (out / "stop_errors.png").stat().st_size > 0
     stops = {r.split(",")[4] for r in rows[1:]}
     assert len(stops) == 2  # different seeds, different runs
+    holds = rows[0].split(",").index("braking_holds")  # none here: this controller has no reserve
+    assert [r.split(",")[holds] for r in rows[1:]] == ["0", "0"]
 
 
 def test_montecarlo_rejects_bad_input_before_running(tmp_path: Path) -> None:

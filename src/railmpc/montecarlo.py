@@ -56,6 +56,7 @@ FIELDS = (
     "solves",
     "failed_solves",
     "budget_exceeded",
+    "braking_holds",
     "creeps",
     "creep_failed",
     "first_stop_error_m",

@@ -69,6 +69,7 @@ class SectionRun:
             "solves": m.solves,
             "failed_solves": m.failed_solves,
             "budget_exceeded": m.budget_exceeded,
+            "braking_holds": m.braking_holds,
             "solve_time_median_s": m.solve_time_median_s,
             "solve_time_max_s": m.solve_time_max_s,
             "creeps": m.creeps,
