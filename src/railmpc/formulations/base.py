@@ -158,6 +158,7 @@ class PassingPoint:
 
 
 NO_PLAN = (SolveStatus.INFEASIBLE, SolveStatus.FAILED, SolveStatus.TIMEOUT)  # a re-solve that gave nothing
+SOLVED = (SolveStatus.OPTIMAL, SolveStatus.INACCURATE)  # a re-solve that gave a solution (maybe near its tolerances)
 
 
 @dataclass(frozen=True)
@@ -206,7 +207,7 @@ class SolveResult:
 
     @property
     def ok(self) -> bool:
-        return self.status in (SolveStatus.OPTIMAL, SolveStatus.INACCURATE) and self.plan is not None
+        return self.status in SOLVED and self.plan is not None
 
 
 class Formulation(Protocol):

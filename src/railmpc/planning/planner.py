@@ -25,7 +25,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from railmpc.delays import ChannelName
-from railmpc.formulations.base import PlanRequest, SolveStatus, TimePlan
+from railmpc.formulations.base import SOLVED, PlanRequest, SolveStatus, TimePlan
 from railmpc.formulations.nonconvex import EnergyAt, NonconvexFormulation, NonconvexSettings
 from railmpc.planning.runtime import max_effort
 from railmpc.planning.socp import PassingPoint, plan_socp
@@ -103,7 +103,7 @@ class PlannedSection:
 
     @property
     def ok(self) -> bool:
-        return self.status in (SolveStatus.OPTIMAL, SolveStatus.INACCURATE)
+        return self.status in SOLVED
 
 
 class PlanError(ValueError):

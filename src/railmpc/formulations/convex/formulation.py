@@ -36,6 +36,7 @@ from numpy.typing import NDArray
 from railmpc.formulations.base import (
     PASSING_SPEED_WEIGHT,
     PASSING_TIME_WEIGHT,
+    SOLVED,
     Plan,
     PlanRequest,
     SolveResult,
@@ -177,15 +178,15 @@ class ConvexFormulation(_Rows):
             return SolveResult(SolveStatus.NOTHING_TO_PLAN, None, time.perf_counter() - wall0, 0.0, 0, 0.0, np.nan)
         sub = self._sub_problem(t0, s0, v0, k0)
         status, sol, solver_time, iterations, hats = self._iterate(sub, start_force_n, deadline, t0, knots)
-        solved = status in (SolveStatus.OPTIMAL, SolveStatus.INACCURATE)
+        solved = status in SOLVED
         held_braking = False
         if solved and releases(sub.cols, np.asarray(sol.x), sub.hats[2][1:], self.settings.braking_reserve, self._bmax):
             held = self._iterate(replace(sub, hold=start_force_n / self._m), start_force_n, deadline, t0, knots)
             solver_time, iterations = solver_time + held[2], iterations + held[3]
-            if held[0] in (SolveStatus.OPTIMAL, SolveStatus.INACCURATE):  # else the first plan stands
+            if held[0] in SOLVED:  # else the first plan stands
                 status, sol, hats, held_braking = held[0], held[1], held[4], True
         wall = time.perf_counter() - wall0
-        if status not in (SolveStatus.OPTIMAL, SolveStatus.INACCURATE):
+        if status not in SOLVED:
             timeout = status is SolveStatus.TIMEOUT
             return SolveResult(status, None, wall, solver_time, iterations, np.nan, np.nan, budget_exceeded=timeout)
         x = np.asarray(sol.x)
@@ -356,13 +357,13 @@ class ConvexFormulation(_Rows):
             status, sol, spent, iters = solved
             solver_time += spent
             iterations += iters
-            if status not in (SolveStatus.OPTIMAL, SolveStatus.INACCURATE, SolveStatus.TIMEOUT) and lin and not retried:
+            if status not in (*SOLVED, SolveStatus.TIMEOUT) and lin and not retried:
                 # the last plan may be a poor linearisation point (the train left it):
                 # solve once from scratch (no linearised rows), then re-linearise
                 retried = True
                 rho_hat = np.full_like(rho_hat, np.nan)
                 continue
-            if status not in (SolveStatus.OPTIMAL, SolveStatus.INACCURATE):
+            if status not in SOLVED:
                 break
             x = np.asarray(sol.x)
             rho, v = x[cols.rhos], x[cols.speeds]

@@ -33,7 +33,7 @@ from typing import Any, cast
 import numpy as np
 
 from railmpc.delays import ChannelName
-from railmpc.formulations.base import PassingPoint, PlanRequest, SolveResult, SolveStatus, TimePlan
+from railmpc.formulations.base import SOLVED, PassingPoint, PlanRequest, SolveResult, SolveStatus, TimePlan
 from railmpc.formulations.nonconvex.build import Solver, build_nlp, ipopt_status
 from railmpc.formulations.nonconvex.knots import tau_knots
 from railmpc.formulations.nonconvex.model import NlpModel
@@ -222,7 +222,7 @@ class NonconvexFormulation:
         wall = time.perf_counter() - wall0
         iters = int(stats.get("iter_count", 0))
         status, budget = ipopt_status(stats.get("return_status", ""))
-        if status not in (SolveStatus.OPTIMAL, SolveStatus.INACCURATE):
+        if status not in SOLVED:
             return SolveResult(status, None, wall, wall, iters, math.nan, budget_exceeded=budget)
         if self.settings.dual_warm_start:
             sol.duals = (res["lam_x"], res["lam_g"])
