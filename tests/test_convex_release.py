@@ -11,7 +11,8 @@ import railmpc.formulations.convex.formulation as cf
 from railmpc import load_scenario, run
 from railmpc.formulations.base import SolveStatus
 from railmpc.formulations.convex.layout import Columns
-from railmpc.formulations.convex.release import hold_rows, releases, releases_into_reserve
+from railmpc.formulations.convex.release import hold_rows, holds_up, relaxation_gap, releases, releases_into_reserve
+from railmpc.formulations.convex.settings import HELD_RELAXATION_TOL
 from railmpc.montecarlo import seeded
 
 SOFT, TOL = 0.9, 1e-6  # the braking the reserve leaves, per unit mass (B_max = 1)
@@ -47,6 +48,30 @@ def test_only_a_plan_in_the_final_brake_with_a_reserve_is_held() -> None:
     assert list(A.indices) == list(range(cols.node_forces.start + 1, cols.node_forces.start + 4))
 
 
+def test_a_held_plan_that_opens_the_relaxation_does_not_replace_the_first() -> None:
+    """Held braking that cannot reach the stop may still "solve" by an interval that takes
+    longer than its speeds allow (rho v_bar > 1), gaining speed under the braking: that
+    plan is not drivable, and the first plan stands. A held plan as tight as the first, or
+    within the tolerance, replaces it."""
+    cols = Columns(n_per=3, n_int=2, ng=3)
+
+    def solution(v: list[float], rho: list[float]) -> np.ndarray:
+        x = np.zeros(cols.nx)
+        x[cols.speeds], x[cols.rhos] = v, rho
+        return x
+
+    tight = solution([11.25, 11.0, 0.0], [1 / 11.125, 1 / 5.5])
+    assert relaxation_gap(cols, tight) < 1e-12
+    # seed 2484's held plan: 2 m at 11.25-11.37 m/s taking 78 s (rho v_bar = 447)
+    opened = solution([11.246, 11.374, 0.0], [39.557, 1 / 5.687])
+    assert relaxation_gap(cols, opened) == pytest.approx(446.38, abs=0.01)
+    assert not holds_up(cols, tight, opened, HELD_RELAXATION_TOL)
+    assert holds_up(cols, tight, tight, HELD_RELAXATION_TOL)
+    assert holds_up(cols, opened, opened, HELD_RELAXATION_TOL)  # no looser than the first
+    almost = solution([11.25, 11.0, 0.0], [1.00025 / 11.125, 1 / 5.5])  # an "almost solved" held plan
+    assert holds_up(cols, tight, almost, HELD_RELAXATION_TOL) and not holds_up(cols, tight, almost, 1e-4)
+
+
 def test_a_re_plan_that_releases_the_committed_braking_is_held_and_the_train_stops_on_the_mark(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
@@ -72,3 +97,28 @@ def test_a_re_plan_that_releases_the_committed_braking_is_held_and_the_train_sto
         assert np.all(g[1:] <= hold + 1e-9)
     assert abs(m.stop_error_m) <= 0.3, f"stop error {m.stop_error_m:+.3f} m"
     assert m.failed_solves == 0 and m.both_applied_s == 0.0 and m.max_overspeed_mps <= 0.0
+
+
+@pytest.mark.slow
+def test_a_held_plan_is_drivable_in_closed_loop(monkeypatch: pytest.MonkeyPatch) -> None:
+    """``short-2km-convex`` seed 2484 (a run of its campaign): 82 m from the stop at
+    11.2 m/s with 248 kN of braking applied, holding that braking stops the train 12 m
+    short, and the held problem solved only with its first 2 m interval taking 78 s
+    (rho v_bar = 447). Such a plan no longer replaces the first: short of the last 10 m
+    (where the stop's own slack opens the relaxation) no plan the run takes opens it by
+    more than the few hundredths of its ordinary re-solves (most end "almost solved").
+    A closed-loop run of about 25 s, with ``-m slow``."""
+    gaps: list[tuple[float, float]] = []
+    extract = cf.ConvexFormulation._extract
+
+    def recording(self: cf.ConvexFormulation, x: Any, t0: float, s0: float, *args: Any) -> Any:
+        plan, gap = extract(self, x, t0, s0, *args)
+        gaps.append((s0, gap))
+        return plan, gap
+
+    monkeypatch.setattr(cf.ConvexFormulation, "_extract", recording)
+    m = run(seeded(load_scenario("short-2km-convex"), 2484)).metrics
+    before_the_stop = [g for s0, g in gaps if s0 < 1990.0]
+    assert len(before_the_stop) > 100 and max(before_the_stop) < 0.1, max(before_the_stop)
+    assert m.failed_solves == 0 and m.both_applied_s == 0.0 and m.max_overspeed_mps <= 0.0
+    assert abs(m.stop_error_m) <= 0.5, f"stop error {m.stop_error_m:+.3f} m"

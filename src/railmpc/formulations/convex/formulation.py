@@ -52,9 +52,10 @@ from railmpc.formulations.convex.power import (
     node_force_power_rows,
     power_excess,
 )
-from railmpc.formulations.convex.release import hold_rows, releases
+from railmpc.formulations.convex.release import hold_rows, holds_up, releases
 from railmpc.formulations.convex.rows import _Rows, reserve_brakes, reserve_cost, reserve_speeds
 from railmpc.formulations.convex.settings import (
+    HELD_RELAXATION_TOL,
     LAST_RESERVE_WEIGHT,
     RELAXATION_OPEN,
     STOP_SLACK_WEIGHT,
@@ -183,7 +184,7 @@ class ConvexFormulation(_Rows):
         if solved and releases(sub.cols, np.asarray(sol.x), sub.hats[2][1:], self.settings.braking_reserve, self._bmax):
             held = self._iterate(replace(sub, hold=start_force_n / self._m), start_force_n, deadline, t0, knots)
             solver_time, iterations = solver_time + held[2], iterations + held[3]
-            if held[0] in SOLVED:  # else the first plan stands
+            if held[0] in SOLVED and holds_up(sub.cols, np.asarray(sol.x), np.asarray(held[1].x), HELD_RELAXATION_TOL):
                 status, sol, hats, held_braking = held[0], held[1], held[4], True
         wall = time.perf_counter() - wall0
         if status not in SOLVED:

@@ -11,7 +11,10 @@ So a re-plan in the final brake (the last plan braked over every interval ahead)
 plan releases the braking applied at its start (its second node force above its first)
 and brakes beyond the reserve is solved again with every node force after the first at
 or below the braking at the start (:func:`hold_rows`). If that has no solution (the
-stop needs less braking than is applied), the first plan stands.
+stop needs less braking than is applied), or has one only where the relaxation opens
+further than the first plan's and a tolerance (:func:`holds_up`; an interval that takes
+longer than its speeds allow can "gain" the speed the held braking takes away), the first
+plan stands.
 """
 
 from __future__ import annotations
@@ -47,6 +50,19 @@ def releases_into_reserve(node_forces: FloatArray, soft_braking: float, tol: flo
     if g.size < 3 or g[0] >= -tol:
         return False
     return bool(g[1] > g[0] + tol) and float(np.min(g)) < -soft_braking - tol
+
+
+def relaxation_gap(cols: Columns, x: FloatArray) -> float:
+    """The solution's largest |rho v_bar - 1| over its intervals: 0 where every interval's
+    inverse speed is the one its node speeds give."""
+    v, rho = x[cols.speeds], x[cols.rhos]
+    return float(np.max(np.abs(rho * 0.5 * (v[:-1] + v[1:]) - 1.0)))
+
+
+def holds_up(cols: Columns, first: FloatArray, held: FloatArray, open_tol: float) -> bool:
+    """Whether the held solution ``held`` may replace the ``first``: its relaxation opens no
+    further than the first's, or than ``open_tol``."""
+    return relaxation_gap(cols, held) <= max(relaxation_gap(cols, first), open_tol)
 
 
 def hold_rows(cols: Columns, start_force: float) -> tuple[sp.csr_matrix, FloatArray]:

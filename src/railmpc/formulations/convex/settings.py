@@ -25,6 +25,11 @@ BEYOND_LIMIT_WEIGHT = 20.0
 # an interval whose |rho v_bar - 1| exceeds this has an open relaxation: its force is taken
 # from the energy balance of its planned speeds (ConvexFormulation._extract)
 RELAXATION_OPEN = 1e-4
+# a plan solved again with its final braking held is taken only if its relaxation opens by
+# no more than this, or than the first plan's (release.holds_up): held solves that end
+# "almost solved" open it by up to a few 1e-4, held braking that cannot reach the stop
+# "solves" by opening one interval by hundreds
+HELD_RELAXATION_TOL = 1e-2
 
 
 class EnergyTerm(StrEnum):
