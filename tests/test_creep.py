@@ -163,6 +163,36 @@ def test_a_train_whose_plan_ended_before_it_stopped_still_creeps_on() -> None:
     assert abs(m.stop_error_m) <= 0.3
 
 
+@pytest.mark.parametrize(
+    ("moved_m", "lo_m", "hi_m"), [(-0.05, 100.0, 100.0), (0.15, 100.05, 100.4), (0.3, 100.0, 100.0)]
+)
+def test_a_creep_that_fell_short_aims_the_next_further_one_that_went_backwards_does_not(
+    monkeypatch: pytest.MonkeyPatch, moved_m: float, lo_m: float, hi_m: float
+) -> None:
+    """The last creep was predicted to take the train 0.3 m, and the mean of the noisy rest
+    readings (0.15 m either side) says it went ``moved_m``, to 0.4 m short of the stop.
+    Half the way predicted: the next aims further past the stop, at most twice as far (the
+    readings' noise tempers it). All of it: at the stop. Backwards: a train creeps forwards,
+    the readings moved and not the train, and the next aims at the stop (learnt from, it
+    aimed 1.2 m past it)."""
+    import railmpc.controllers.filters.creep as cf
+    from railmpc.controllers.creep import CreepPlan
+    from railmpc.controllers.filters.creep import CreepFilter
+    from railmpc.controllers.final_approach import FinalApproach
+    from railmpc.plant import Measurement
+
+    aims: list[float] = []
+    monkeypatch.setattr(cf, "plan_creep", lambda pred, t0, s0, target, *a: aims.append(target))
+    creep = CreepFilter(FinalApproach(destination_m=100.0), None, 0.1, None, 1e5)
+    creep._moved = True
+    start = 99.6 - moved_m
+    creep.plan = CreepPlan(0.0, start, 0.1, 0, 1.0, 1.0, 1.0, 5.0, start + 0.3)
+    for k in range(30):  # the train rests after the creep, read with noise
+        creep.track_rest(Measurement(10.0 + 0.1 * k, 99.6 + 0.15 * (-1) ** k, 0.0), plan_done=True)
+    creep.consider(Measurement(12.9, 99.6, 0.0), None, Command(0.0, 1e5), stuck=True)  # type: ignore[arg-type]
+    assert len(aims) == 1 and lo_m - 1e-9 <= aims[0] <= hi_m + 1e-9, aims
+
+
 def test_an_estimated_crawl_is_not_a_rest() -> None:
     """An estimated speed of 0.04 m/s is a train crawling on its plan's last traction, not
     one at rest (at rest the Kalman estimate reads at most about 0.01 m/s): a creep planned

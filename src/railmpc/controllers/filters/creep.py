@@ -185,7 +185,10 @@ class CreepFilter:
     def _learn_from_last(self) -> None:
         """The last creep went this share of the way the model predicted (a resistance the
         model underrates, say): aim this one as much further; if it did not move the train
-        at all, pull twice as hard."""
+        at all, pull twice as hard. A creep that the rest positions say went backwards did
+        not: a train creeps forwards, and the estimate of a train at rest was still settling
+        (the creeps aimed on such a measurement ended up to 0.6 m past the mark); nothing
+        is learnt from it."""
         prev = self.plan
         if prev is None or prev.predicted_m - prev.start_m <= 0.05:
             return
@@ -199,7 +202,7 @@ class CreepFilter:
         trust = predicted**2 / (predicted**2 + noise**2)
         if gain < 0.1 and trust > 0.9:
             self._accel *= 2.0
-        else:
+        elif gain > 0.0:
             self._gain = float(np.clip(1.0 + trust * (gain - 1.0), 0.25, 4.0))
 
     def apply(self, t: float, cmd: Command, last: Command) -> Command:
