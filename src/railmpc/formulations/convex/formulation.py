@@ -52,7 +52,7 @@ from railmpc.formulations.convex.power import (
     node_force_power_rows,
     power_excess,
 )
-from railmpc.formulations.convex.release import hold_rows, holds_up, releases
+from railmpc.formulations.convex.release import hold_rows, holds_up, relaxation_slack, releases
 from railmpc.formulations.convex.rows import _Rows, reserve_brakes, reserve_cost, reserve_speeds
 from railmpc.formulations.convex.settings import (
     HELD_RELAXATION_TOL,
@@ -476,7 +476,7 @@ class ConvexFormulation(_Rows):
         v, rho, gam = x[cols.speeds], x[cols.rhos], x[cols.gammas]
         s_nodes = np.concatenate(([s0], self.nodes[k0:]))
         vbar = 0.5 * (v[:-1] + v[1:])
-        slack = rho * vbar - 1.0
+        slack = relaxation_slack(cols, x)
         gap = float(np.max(np.abs(slack)))
         t_nodes = t0 + np.concatenate(([0.0], np.cumsum(dt_per_rho * rho)))
         force = self._m * gam / rho

@@ -52,11 +52,16 @@ def releases_into_reserve(node_forces: FloatArray, soft_braking: float, tol: flo
     return bool(g[1] > g[0] + tol) and float(np.min(g)) < -soft_braking - tol
 
 
-def relaxation_gap(cols: Columns, x: FloatArray) -> float:
-    """The solution's largest |rho v_bar - 1| over its intervals: 0 where every interval's
-    inverse speed is the one its node speeds give."""
+def relaxation_slack(cols: Columns, x: FloatArray) -> FloatArray:
+    """rho_k v_bar_k - 1 per interval of the solution ``x``: 0 where the interval's inverse
+    speed is the one its node speeds give, > 0 where the relaxation is open."""
     v, rho = x[cols.speeds], x[cols.rhos]
-    return float(np.max(np.abs(rho * 0.5 * (v[:-1] + v[1:]) - 1.0)))
+    return rho * (0.5 * (v[:-1] + v[1:])) - 1.0
+
+
+def relaxation_gap(cols: Columns, x: FloatArray) -> float:
+    """The solution's largest |rho v_bar - 1| over its intervals (:func:`relaxation_slack`)."""
+    return float(np.max(np.abs(relaxation_slack(cols, x))))
 
 
 def holds_up(cols: Columns, first: FloatArray, held: FloatArray, open_tol: float) -> bool:
