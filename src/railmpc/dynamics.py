@@ -243,6 +243,12 @@ class ForceModel:
         self.extra_force_n = 0.0  # a disturbance force [N] (process noise), held by the caller
         env = train.traction
         self.kind = env.kind
+        # the envelope's kind as flags: an enum member's lookup costs as much as the rest of
+        # max_traction, which the integrator evaluates at every RK4 stage
+        self._constant = env.kind is EnvelopeKind.CONSTANT
+        self._quadratic = env.kind is EnvelopeKind.QUADRATIC
+        self._table = env.kind is EnvelopeKind.TABLE
+        self._field_weakening = env.kind is EnvelopeKind.FIELD_WEAKENING
         self.cap = env.max_force_n
         self.power = env.power_w or 0.0
         self.fw = (env.field_weakening_speed_mps or 0.0) * self.power
@@ -261,16 +267,16 @@ class ForceModel:
         self.g_forces = [-mass_kg * GRAVITY_MPS2 * x for x in self._sines]
 
     def max_traction(self, v: float) -> float:
-        kind, cap = self.kind, self.cap
-        if kind is EnvelopeKind.CONSTANT:
+        cap = self.cap
+        if self._constant:
             return cap
-        if kind is EnvelopeKind.QUADRATIC:
+        if self._quadratic:
             r0, rv, rv2 = self.coef
             return min(cap, max(r0 + rv * v + rv2 * v * v, 0.0))
-        if kind is EnvelopeKind.TABLE:
+        if self._table:
             return float(self.env.max_force(v))
         out = cap if v <= 0 else min(cap, self.power / v)
-        if kind is EnvelopeKind.FIELD_WEAKENING and v * v > 0.0:  # (v * v underflows below 1e-154)
+        if self._field_weakening and v * v > 0.0:  # (v * v underflows below 1e-154)
             out = min(out, self.fw / (v * v))
         return out
 
