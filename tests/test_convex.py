@@ -253,3 +253,25 @@ def test_an_open_relaxation_brakes_as_the_planned_speeds_need() -> None:
     assert gap == pytest.approx(0.3)
     assert plan.force_n[0] == pytest.approx(energy_force, rel=1e-12)
     assert plan.force_n[0] < gam / rho - 0.05  # m gamma / rho would brake less
+
+
+def test_stacking_rows_gives_scipys_csc_matrix_entry_for_entry() -> None:
+    """:func:`clarabel_solve.stack` against scipy's generic ``vstack(format="csc")``: the
+    same index arrays and values to the bit, with a block that repeats an entry (summed in
+    the same order), an explicit zero (kept) and an empty block."""
+    import scipy.sparse as sp
+
+    from railmpc.formulations.convex.clarabel_solve import stack
+
+    rng = np.random.default_rng(7)
+    dense = sp.random(30, 12, density=0.3, format="csr", random_state=rng)
+    repeated = sp.csr_matrix(
+        (np.array([0.1, 0.2, 0.7, 0.0, 1e-300]), np.array([3, 3, 5, 2, 3]), np.array([0, 3, 3, 5])), shape=(3, 12)
+    )
+    rows = [dense, repeated, sp.csr_matrix((0, 12)), dense[:4]]
+    a, b = sp.vstack(rows, format="csc"), stack(rows)
+    assert a.shape == b.shape == (37, 12)
+    assert a.indptr.dtype == b.indptr.dtype and a.indices.dtype == b.indices.dtype
+    assert np.array_equal(a.indptr, b.indptr) and np.array_equal(a.indices, b.indices)
+    assert a.data.tobytes() == b.data.tobytes()
+    assert b[30, 3] == 0.1 + 0.2 and b[32, 2] == 0.0 and b.nnz == a.nnz == dense.nnz + 4 + dense[:4].nnz

@@ -55,7 +55,7 @@ def clarabel_solve(
     rows, rhs = stacked
     eq_A, in_A, n_soc = blocks
     fast, robust = settings
-    A = sp.vstack(rows, format="csc")
+    A = stack(rows)
     b = np.concatenate(rhs)
     n_eq = sum(a.shape[0] for a in eq_A)
     n_in = sum(a.shape[0] for a in in_A)
@@ -73,6 +73,16 @@ def clarabel_solve(
         spent += float(sol.solve_time)
         iters += int(sol.iterations)
     return status, sol, spent, iters
+
+
+def stack(rows: list[sp.csr_matrix]) -> sp.csc_matrix:
+    """``rows`` one under the other, as the CSC matrix Clarabel takes: the matrix
+    ``sp.vstack(rows, format="csc")`` gives, entry for entry, without its detour through
+    COO. scipy joins CSR blocks directly, and one conversion to CSC follows;
+    ``benchmarks/convex_stacking.py`` checks the two agree and times them."""
+    A = sp.vstack(rows, format="csr").tocsc()
+    A.sum_duplicates()  # as the COO route does (a no-op on rows without repeated entries)
+    return A
 
 
 def status_of(st: object) -> SolveStatus:
