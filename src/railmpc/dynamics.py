@@ -186,7 +186,8 @@ class Actuators:
         """Split ``[t0, t0 + duration]`` into sub-steps (start, length) that end at every
         command arrival, each at most ``h_max`` long."""
         t_end = t0 + duration
-        cuts = [a for ch in (self.traction, self.braking) for a, _ in ch.queue if t0 + 1e-9 < a < t_end - 1e-9]
+        lo, hi = t0 + 1e-9, t_end - 1e-9
+        cuts = [a for ch in (self.traction, self.braking) for a, _ in ch.queue if lo < a < hi]
         edges = [t0, *sorted(set(cuts)), t_end]
         steps: list[tuple[float, float]] = []
         for a, b in itertools.pairwise(edges):
@@ -319,7 +320,7 @@ class ForceModel:
     def accel(self, s: float, v: float, f_trk: float, f_brk: float) -> tuple[float, float]:
         """(acceleration [m/s^2], applied traction [N]) of a moving train."""
         trk = min(f_trk, self.max_traction(v)) if f_trk > 0 else 0.0
-        brk = min(f_brk, self.max_braking(v))
+        brk = min(f_brk, self.max_braking(v)) if f_brk > 0 else f_brk  # (the limit is never negative)
         drag = self.a + self.b * v + self.c * v * v
         return (trk - brk - drag + self.grade(s) + self.extra_force_n) / self.m, trk
 
@@ -340,6 +341,7 @@ def integrate(
     rest until the forward force beats static friction.
     """
     trk_ch, brk_ch = actuators.traction, actuators.braking
+    accel = model.accel
     for t_start, h in actuators.substeps(state.t, duration, h_max):
         trk_ch.pull(t_start)
         brk_ch.pull(t_start)
@@ -351,14 +353,16 @@ def integrate(
                 state.moving = True
                 state.departed = True
         if state.moving:
-            k1v, p1 = model.accel(s, v, f_trk, f_brk)
-            k2v, p2 = model.accel(s + 0.5 * h * v, v + 0.5 * h * k1v, f_trk, f_brk)
-            v2 = v + 0.5 * h * k2v
-            k3v, p3 = model.accel(s + 0.5 * h * (v + 0.5 * h * k1v), v2, f_trk, f_brk)
+            half = 0.5 * h
+            k1v, p1 = accel(s, v, f_trk, f_brk)
+            v1 = v + half * k1v  # the stages' speeds
+            k2v, p2 = accel(s + half * v, v1, f_trk, f_brk)
+            v2 = v + half * k2v
+            k3v, p3 = accel(s + half * v1, v2, f_trk, f_brk)
             v3 = v + h * k3v
-            k4v, p4 = model.accel(s + h * v2, v3, f_trk, f_brk)
+            k4v, p4 = accel(s + h * v2, v3, f_trk, f_brk)
             v_new = v + h / 6.0 * (k1v + 2 * k2v + 2 * k3v + k4v)
-            s_new = s + h / 6.0 * (v + 2 * (v + 0.5 * h * k1v) + 2 * v2 + v3)
+            s_new = s + h / 6.0 * (v + 2 * v1 + 2 * v2 + v3)
             if v_new <= 0.0:
                 frac = v / (v - v_new) if v > v_new else 0.0
                 s_new = s + 0.5 * v * frac * h
@@ -366,7 +370,7 @@ def integrate(
                 state.moving = False
                 state.stopped_at_s = t_start + frac * h
             if monitor is not None:
-                power = (p1 * v + 2 * p2 * (v + 0.5 * h * k1v) + 2 * p3 * v2 + p4 * v3) / 6.0
+                power = (p1 * v + 2 * p2 * v1 + 2 * p3 * v2 + p4 * v3) / 6.0
                 monitor.energy_j += max(power, 0.0) * h
                 if model.regen_cap is not None and f_brk > 0:
                     vm = 0.5 * (v + v_new)
