@@ -243,7 +243,6 @@ class ForceModel:
         self.a, self.b, self.c = train.davis_a_n, train.davis_b_n_per_mps, train.davis_c_n_per_mps2
         self.extra_force_n = 0.0  # a disturbance force [N] (process noise), held by the caller
         env = train.traction
-        self.kind = env.kind
         # the envelope's kind as flags: an enum member's lookup costs as much as the rest of
         # max_traction, which the integrator evaluates at every RK4 stage
         self._constant = env.kind is EnvelopeKind.CONSTANT
