@@ -23,6 +23,7 @@ import numpy as np
 from railmpc import load_scenario, run
 from railmpc.montecarlo import seeded
 from railmpc.results import RunResult
+from railmpc.scenario import ScenarioError, ScenarioSpec
 
 ARRAYS = ("t_s", "s_m", "v_mps", "a_mps2", "traction_cmd_n", "braking_cmd_n", "traction_applied_n", "braking_applied_n")
 
@@ -42,14 +43,26 @@ def digest(result: RunResult) -> str:
     return h.hexdigest()[:16]
 
 
+def _spec(arg: str) -> ScenarioSpec:
+    """The scenario of ``SCENARIO`` or ``SCENARIO:SEED``."""
+    name, _, seed = arg.partition(":")
+    spec = load_scenario(name)
+    if not seed:
+        return spec
+    if not seed.isdigit():
+        raise ScenarioError(f"{arg}: the seed {seed!r} is not a non-negative integer")
+    return seeded(spec, int(seed))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("runs", nargs="+", help="SCENARIO or SCENARIO:SEED")
-    for arg in ap.parse_args().runs:
-        name, _, seed = arg.partition(":")
-        spec = load_scenario(name)
-        if seed:
-            spec = seeded(spec, int(seed))
+    args = ap.parse_args().runs
+    try:
+        specs = [_spec(arg) for arg in args]  # every argument read before any run
+    except ScenarioError as e:
+        ap.error(str(e))
+    for arg, spec in zip(args, specs, strict=True):
         t0 = time.process_time()
         result = run(spec)
         cpu = time.process_time() - t0
