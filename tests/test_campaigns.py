@@ -16,6 +16,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pyarrow.dataset as ds
 import pyarrow.parquet as pq
 import pytest
@@ -373,6 +374,20 @@ def test_a_share_short_of_all_never_reads_100_percent() -> None:
     assert share_text(1510 / 1513) == "99.80%"
     assert share_text(0.99996) == "99.99%" and share_text(1.0) == "100.00%"
     assert share_text(0.998) == "99.80%" and share_text(0.0) == "0.00%"
+
+
+def test_the_tail_is_the_share_of_runs_at_least_that_far_off() -> None:
+    """The tail panel's curve against its definition counted run by run, with ties (two
+    runs at 0.2 m share one value) and unsorted input."""
+    from railmpc.montecarlo import exceedance
+
+    errors = np.array([0.2, 0.05, 0.31, 0.2, 0.0, 0.12])
+    x, share = exceedance(errors)
+    assert x.tolist() == sorted(errors.tolist())
+    for xi, si in zip(x, share, strict=True):
+        assert si == np.count_nonzero(errors >= xi) / errors.size
+    assert share[0] == 1.0 and share[-1] == 1 / 6 and share[3] == share[4] == 3 / 6
+    assert exceedance(np.array([]))[1].size == 0
 
 
 def test_summaries_read_columns_the_same_as_rows() -> None:

@@ -6,7 +6,7 @@ committed in parts to the results dataset ``results/`` (:mod:`railmpc.campaigns.
 a crash or a run that raises is a row with its error, never a lost campaign), and the
 campaign run again into the same folder makes only the seeds not yet there. When it
 ends, ``runs.csv`` (every seed asked for, by seed), the summary (``summary.json``) and the
-histogram of stop errors (``stop_errors.png``) are written from the dataset's columns.
+histogram and tail of the stop errors (``stop_errors.png``) are written from the dataset's columns.
 """
 
 from __future__ import annotations
@@ -275,8 +275,20 @@ def share_interval(k: int, n: int, level: float = 0.95) -> list[float]:
     return [float(ci.low), float(ci.high)]
 
 
+def exceedance(abs_errors: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The tail of the stop errors: the sorted ``abs_errors`` and, at each, the share of the
+    runs whose error is at least that large (1 at the smallest, ``1 / n`` at the largest)."""
+    a = np.sort(np.asarray(abs_errors, dtype=float))
+    n = a.size
+    # ties: the share at a value counts every run at it, so the first of equal values decides
+    first_of = np.searchsorted(a, a, side="left")
+    return a, (n - first_of) / n if n else np.zeros(0)
+
+
 def histogram(cols: Columns, title: str, path: Path) -> None:
-    """A histogram of the stop errors, with the +-0.3 m tolerance marked."""
+    """The stop errors: their histogram with the +-0.3 m tolerance marked, and beside it
+    their tail (:func:`exceedance`, on a log scale down to one run in all of them), where a
+    share such as 99.9 % within the tolerance is read."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -288,23 +300,36 @@ def histogram(cols: Columns, title: str, path: Path) -> None:
 
     errs, first = values("stop_error_m"), values("first_stop_error_m")
     crept = _runs_that_crept(cols)
-    fig, ax = plt.subplots(figsize=(7, 4), constrained_layout=True)
+    fig, (ax, tail) = plt.subplots(1, 2, figsize=(11, 4), constrained_layout=True, width_ratios=(3, 2))
     if errs.size:
         lo, hi = min(errs.min(), first.min() if crept else 0.0, -0.35), max(errs.max(), 0.35)
         bins = np.linspace(lo, hi, max(10, min(60, errs.size // 2)) + 1).tolist()
         if crept:
             ax.hist(first, bins=bins, color="0.6", alpha=0.6, label="first stop (before creeping)")
         ax.hist(errs, bins=bins, color="C0", alpha=0.8, label="final stop")
-        within = float(np.mean(np.abs(errs) <= 0.3))
-        note = f"{share_text(within)} within ±0.3 m" + (f", {crept} crept on" if crept else "")
-        ax.set_title(f"{title}: stop error over {errs.size} seeds\n({note})", fontsize=10)
+        k = int(np.count_nonzero(np.abs(errs) <= 0.3))
+        low, high = share_interval(k, int(errs.size))
+        note = f"{share_text(k / errs.size)} within ±0.3 m, 95 % CI {share_text(low)}-{share_text(high)}"
+        fig.suptitle(f"{title}: stop error over {errs.size} seeds ({note})", fontsize=10)
         if crept:
             ax.legend(fontsize=8)
-    for x in (-0.3, 0.3):
-        ax.axvline(x, color="k", ls="--", lw=0.8)
+            x, share = exceedance(np.abs(first))
+            tail.step(x, share, where="post", color="0.6", label="first stop (before creeping)")
+        x, share = exceedance(np.abs(errs))
+        tail.step(x, share, where="post", color="C0", label="final stop")
+        tail.set_yscale("log")
+        tail.set_ylim(0.5 / errs.size, 1.5)
+        if crept:
+            tail.legend(fontsize=8)
+    for x0 in (-0.3, 0.3):
+        ax.axvline(x0, color="k", ls="--", lw=0.8)
+    tail.axvline(0.3, color="k", ls="--", lw=0.8)
     ax.set_xlabel("stop error [m] (positive: past the stop)")
     ax.set_ylabel("runs")
     ax.grid(True, alpha=0.3)
+    tail.set_xlabel("|stop error| [m]")
+    tail.set_ylabel("share of runs at least this far off")
+    tail.grid(True, which="both", alpha=0.3)
     tmp = path.with_suffix(".tmp.png")
     fig.savefig(tmp, dpi=110)
     plt.close(fig)
