@@ -390,6 +390,20 @@ def test_the_tail_is_the_share_of_runs_at_least_that_far_off() -> None:
     assert exceedance(np.array([]))[1].size == 0
 
 
+def test_the_worst_stops_are_named_worst_first() -> None:
+    """By |stop error|, past or short alike, ties by seed; a run without a stop is left out."""
+    from railmpc.montecarlo import worst_stops
+
+    errors = {0: 0.1, 1: -0.35, 2: None, 3: 0.35, 4: -0.02, 5: 0.2}
+    cols = Columns.of_rows([{"seed": k, "stop_error_m": e} for k, e in errors.items()])
+    assert worst_stops(cols, 3) == [
+        {"seed": 1, "stop_error_m": -0.35},
+        {"seed": 3, "stop_error_m": 0.35},
+        {"seed": 5, "stop_error_m": 0.2},
+    ]
+    assert [w["seed"] for w in worst_stops(cols)] == [1, 3, 5, 0, 4]
+
+
 def test_summaries_read_columns_the_same_as_rows() -> None:
     rows = [
         {"run_id": "a", "status": "arrived", "stop_error_m": 0.1, "x": 1.0},

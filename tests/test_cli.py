@@ -138,7 +138,8 @@ def test_a_run_that_has_not_arrived_by_its_time_out_exits_1(tmp_path: Path) -> N
 
 def test_montecarlo_writes_one_row_per_seed_a_summary_and_a_histogram(tmp_path: Path) -> None:
     """Two seeds of a short noisy run: every seed is a row, the summary counts them and
-    the seeds differ (the noise is seeded, not shared)."""
+    the seeds differ (the noise is seeded, not shared); ``railmpc run --seed`` makes a
+    row's run again, to the bit."""
     scen = _short_scenario(
         tmp_path,
         **{
@@ -158,10 +159,22 @@ def test_montecarlo_writes_one_row_per_seed_a_summary_and_a_histogram(tmp_path: 
     assert summary["runs"] == 2 and summary["by_status"] == {"arrived": 2}
     assert 0.0 <= summary["metrics"]["stop_error_m"]["within_0.3_m"] <= 1.0
     assert (out / "stop_errors.png").stat().st_size > 0
+    worst = summary["worst_stops"]
+    assert sorted(w["seed"] for w in worst) == [0, 1] and abs(worst[0]["stop_error_m"]) >= abs(worst[1]["stop_error_m"])
+    assert f"--seed {worst[0]['seed']} runs the first again" in res.output
     stops = {r.split(",")[4] for r in rows[1:]}
     assert len(stops) == 2  # different seeds, different runs
     holds = rows[0].split(",").index("braking_holds")  # none here: this controller has no reserve
     assert [r.split(",")[holds] for r in rows[1:]] == ["0", "0"]
+    # the run of one seed again, on its own with its trajectory: the campaign's row
+    again = runner.invoke(
+        app, ["run", str(scen), "--seed", "1", "--json", "--no-figures", "--out", str(tmp_path / "s1")]
+    )
+    assert again.exit_code == 0, again.output
+    m, fields = json.loads(again.stdout), rows[0].split(",")
+    for key in ("stop_error_m", "energy_j", "trip_time_s"):
+        assert m[key] == float(rows[2].split(",")[fields.index(key)]), key
+    assert (tmp_path / "s1" / "trajectory.csv").stat().st_size > 0
 
 
 def test_montecarlo_rejects_bad_input_before_running(tmp_path: Path) -> None:

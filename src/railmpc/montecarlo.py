@@ -210,7 +210,7 @@ def _runs_that_crept(cols: Columns) -> int:
 
 def summarize(cols: Columns, spec: ScenarioSpec) -> dict[str, Any]:
     """Per metric: mean, median, p95, max (over runs that finished); the fraction of stops
-    within +-0.3 m and +-0.5 m; counts by status."""
+    within +-0.3 m and +-0.5 m; counts by status; the worst stops (:func:`worst_stops`)."""
     status = cols.text("status")
     ok = cols.where(status != "error")
     kinds, counts = np.unique(status.astype(str), return_counts=True)
@@ -224,6 +224,7 @@ def summarize(cols: Columns, spec: ScenarioSpec) -> dict[str, Any]:
         ],
         "runs_that_crept": _runs_that_crept(ok),
         "runs_left_short": [int(s) for s in ok.num("seed")[ok.num("creep_failed") == 1.0]],
+        "worst_stops": worst_stops(ok),
         "metrics": {},
     }
     for name in SUMMARY_METRICS:
@@ -258,6 +259,19 @@ def summarize(cols: Columns, spec: ScenarioSpec) -> dict[str, Any]:
             )
         out["metrics"][name] = stats
     return out
+
+
+WORST_STOPS = 10  # the runs summary.json names by their stop error, the worst first
+
+
+def worst_stops(cols: Columns, count: int = WORST_STOPS) -> list[dict[str, float | int]]:
+    """The ``count`` runs furthest from the stop, the worst first (ties by seed): their seed
+    and stop error, to be run again with ``railmpc run SCENARIO --seed N``."""
+    seeds, errs = cols.num("seed"), cols.num("stop_error_m")
+    keep = np.isfinite(errs)
+    seeds, errs = seeds[keep], errs[keep]
+    order = np.lexsort((seeds, -np.abs(errs)))[:count]
+    return [{"seed": int(seeds[i]), "stop_error_m": float(errs[i])} for i in order]
 
 
 def share_text(share: float) -> str:

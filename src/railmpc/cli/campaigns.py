@@ -60,16 +60,19 @@ def _stopped(target: Path, key: str, why: KeyboardInterrupt) -> typer.Exit:
     return typer.Exit(code=code)
 
 
-def _report_campaign(campaign: Campaign, name: str, seeds: int, target: Path) -> None:
-    """The summary table and lines of a finished campaign; exit 1 if some run raised."""
+def _report_campaign(campaign: Campaign, name: str, seeds: int, target: Path, scenario: str) -> None:
+    """The summary table and lines of a finished campaign (``scenario``: as it was given, for
+    the command that runs its worst seed again); exit 1 if some run raised."""
+    import shlex
+
     from railmpc.montecarlo import share_text
 
     stats = campaign.summary["metrics"].get("stop_error_m", {})
     table = Table(title=escape(f"{name}: {seeds} seeds"), title_justify="left")
     for col in ("metric", "mean", "median", "p95", "max"):
         table.add_column(col, justify="left" if col == "metric" else "right")
-    for name, st in campaign.summary["metrics"].items():
-        table.add_row(escape(name), *(f"{st[k]:.4g}" for k in ("mean", "median", "p95", "max")))
+    for metric, st in campaign.summary["metrics"].items():
+        table.add_row(escape(metric), *(f"{st[k]:.4g}" for k in ("mean", "median", "p95", "max")))
     out.print(table)
     if stats:
         lo, hi = stats["within_0.3_m_ci95"]
@@ -79,6 +82,16 @@ def _report_campaign(campaign: Campaign, name: str, seeds: int, target: Path) ->
             f"±1 m: {share_text(stats['within_1.0_m'])}; |stop error| p95 {stats['abs_p95']:.3f} m, "
             f"max {stats['abs_max']:.3f} m",
             highlight=False,
+            soft_wrap=True,
+        )
+    worst = campaign.summary["worst_stops"][:3]
+    if worst:
+        named = ", ".join(f"seed {w['seed']} {w['stop_error_m']:+.3f} m" for w in worst)
+        out.print(
+            f"worst stops: {named} (railmpc run {escape(shlex.quote(scenario))} --seed {worst[0]['seed']} "
+            "runs the first again)",
+            highlight=False,
+            soft_wrap=True,
         )
     crept, first = campaign.summary["runs_that_crept"], campaign.summary["metrics"].get("first_stop_error_m", {})
     if crept and first:
@@ -183,7 +196,7 @@ def montecarlo_cmd(
         except KeyboardInterrupt as e:
             bar.stop()
             raise _stopped(target, "seed", e) from None
-    _report_campaign(campaign, spec.name, seeds, target)
+    _report_campaign(campaign, spec.name, seeds, target, scenario)
 
 
 @app.command("sweep")

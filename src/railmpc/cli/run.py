@@ -89,6 +89,15 @@ def run_cmd(
     check: Annotated[
         bool, typer.Option("--check", help="Validate the scenario and build its controller; run and write nothing.")
     ] = False,
+    seed: Annotated[
+        int | None,
+        typer.Option(
+            "--seed",
+            min=0,
+            help="The noise seed (simulation.seed): the run a montecarlo campaign made for it, "
+            "with its trajectory and figures [default: the scenario's].",
+        ),
+    ] = None,
     force: ForceOption = False,
 ) -> None:
     """Run one closed-loop trip; print its KPIs, write metrics, trajectory and figures.
@@ -102,6 +111,11 @@ def run_cmd(
         spec = load_scenario(scenario)
     except ScenarioError as e:
         raise fail(str(e)) from None
+    name = spec.name if seed is None else f"{spec.name}-seed{seed}"
+    if seed is not None:
+        from railmpc.montecarlo import seeded
+
+        spec = seeded(spec, seed)
     size_warnings(spec)
     try:
         _passing_notes(spec)
@@ -111,7 +125,7 @@ def run_cmd(
         _check_builds(scenario, spec)
         return
     model_notes(spec)
-    target = out_dir if out_dir is not None else Path("railmpc-out") / spec.name
+    target = out_dir if out_dir is not None else Path("railmpc-out") / name
     from railmpc.api import RUN_FILES
     from railmpc.journey import JOURNEY_FILES
 
