@@ -84,7 +84,10 @@ def test_every_builtin_is_valid_and_round_trips_through_toml(tmp_path: object) -
 def test_failed_solves_keep_the_last_plan_and_are_counted(tmp_path: Path) -> None:
     """Every third re-solve fails (injected): the controller keeps the last good plan, the
     failures are counted, and the compensated train still stops on the mark (TP1 over
-    2 km, 81 nodes)."""
+    2 km, 81 nodes). Every fifth that gives a plan is reported solved to reduced accuracy
+    only: its plan is used, and the run counts those re-plans."""
+    from dataclasses import replace
+
     from railmpc.closed_loop import simulate
     from railmpc.formulations.base import PlanRequest, SolveResult, SolveStatus
     from railmpc.metrics import compute_metrics
@@ -92,14 +95,18 @@ def test_failed_solves_keep_the_last_plan_and_are_counted(tmp_path: Path) -> Non
 
     built = build(load_scenario(short_tp1_scenario(tmp_path)))
     real = built.controller.formulation
-    calls = {"n": 0}
+    calls = {"n": 0, "inaccurate": 0}
 
     class Flaky:
         def solve(self, request: PlanRequest) -> SolveResult:
             calls["n"] += 1
             if calls["n"] % 3 == 0 and request.s_m < 1900.0:
                 return SolveResult(SolveStatus.FAILED, None, 0.0, 0.0, 0, float("nan"), float("nan"))
-            return real.solve(request)
+            res = real.solve(request)
+            if calls["n"] % 5 == 0 and res.status is SolveStatus.OPTIMAL:
+                calls["inaccurate"] += 1
+                return replace(res, status=SolveStatus.INACCURATE)
+            return res
 
         def set_mass(self, mass_kg: float) -> None:
             real.set_mass(mass_kg)
@@ -108,5 +115,6 @@ def test_failed_solves_keep_the_last_plan_and_are_counted(tmp_path: Path) -> Non
     log = simulate(built.plant, built.controller, built.timeout_s)
     m = compute_metrics(log, 2000.0, (0.0, 1000.0))
     assert m.failed_solves == sum(1 for r in log.solves if r.status is SolveStatus.FAILED) > 20
+    assert m.inaccurate_solves == calls["inaccurate"] > 10
     assert abs(m.stop_error_m) <= 0.3
     assert m.max_overspeed_mps <= 0.05

@@ -50,6 +50,7 @@ class Metrics:
     nodes_first: int
     relaxation_gap_max: float  # worst |rho v_bar - 1| over all accepted plans
     budget_exceeded: int = 0  # re-solves stopped by their wall-clock budget
+    inaccurate_solves: int = 0  # re-plans the solver met only its reduced tolerances on (their plans used)
     braking_holds: int = 0  # re-plans solved again holding the final braking (convex, rate limits and a reserve)
     deadline_misses: int = 0  # re-solves abandoned past their deadline (simulation.compute_latency = "measured")
     max_overrun_s: float = 0.0  # the longest a re-solve ran past its deadline [s]
@@ -141,6 +142,7 @@ def compute_metrics(
         nodes_first=real[0].nodes if real else 0,
         relaxation_gap_max=max(gaps) if gaps else math.nan,
         budget_exceeded=log.events.number(EventKind.BUDGET_EXCEEDED),
+        inaccurate_solves=sum(r.status is SolveStatus.INACCURATE for r in planned),
         braking_holds=log.events.number(EventKind.BRAKING_HELD),
         deadline_misses=log.events.number(EventKind.DEADLINE_MISS),
         max_overrun_s=max((r.overrun_s for r in log.solves), default=0.0),

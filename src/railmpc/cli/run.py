@@ -67,6 +67,8 @@ def _kpi_table(res: RunResult) -> Table:
     if m.deadline_misses:
         row("re-solves past their deadline", f"{m.deadline_misses} (up to {m.max_overrun_s:.3f} s over)")
     row("solves (failed)", f"{m.solves} ({m.failed_solves})")
+    if m.inaccurate_solves:
+        row("of them solved to reduced accuracy", str(m.inaccurate_solves))
     if m.braking_holds:
         row("re-plans holding the final braking", str(m.braking_holds))
     if m.creeps:
