@@ -293,7 +293,8 @@ def share_interval(k: int, n: int, level: float = 0.95) -> list[float]:
 
 def exceedance(abs_errors: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The tail of the stop errors: the sorted ``abs_errors`` and, at each, the share of the
-    runs whose error is at least that large (1 at the smallest, ``1 / n`` at the largest)."""
+    runs whose error is at least that large (1 at the smallest; ``1 / n`` at the largest,
+    unless runs share it)."""
     a = np.sort(np.asarray(abs_errors, dtype=float))
     n = a.size
     # ties: the share at a value counts every run at it, so the first of equal values decides
