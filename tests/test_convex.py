@@ -159,19 +159,6 @@ def _stopping_distance(v0: float, force_n: float, train: Train) -> float:
     return 0.5 * v0 * float(np.sum(w * v / decel))
 
 
-def _rate_limited_with_a_reserve() -> tuple[Train, ConvexFormulation]:
-    """A 1 kg train with Davis resistance, 1.25 N either way, rate limits of 0.2 N/s, on a
-    flat 10 km track, planned with the rate limit and a 3 % braking reserve, its first plan
-    (the linearisation point of the next re-plans) solved."""
-    train = Train(
-        1.0, 0.1, 0.01, 0.001, TractionEnvelope(EnvelopeKind.CONSTANT, 1.25), 1.25,
-        traction_rate_limit_n_per_s=0.2, braking_rate_limit_n_per_s=0.2,
-    )  # fmt: skip
-    f = _formulation(train, flat_track(10000.0, 100.0), rate_limit_n_per_s=0.2, braking_reserve=0.03)
-    assert f.solve(PlanRequest(0.0, 0.0, 0.0)).ok
-    return train, f
-
-
 @pytest.mark.parametrize("v0", [7.40, 7.50, 7.62])
 def test_a_plan_into_the_stop_brakes_as_hard_as_the_stop_needs(v0: float) -> None:
     """In the interval into the stop a rate-limited plan once kept braking at the edge of
@@ -180,7 +167,12 @@ def test_a_plan_into_the_stop_brakes_as_hard_as_the_stop_needs(v0: float) -> Non
     at the stop, checked by quadrature of the stopping distance: within the reserve
     (7.40 m/s over 20 m needs 1.193 N), beyond it (7.50 m/s: 1.229 N); where even the
     limit is not enough (7.62 m/s: 1.273 N) the plan brakes at the limit."""
-    train, f = _rate_limited_with_a_reserve()
+    train = Train(
+        1.0, 0.1, 0.01, 0.001, TractionEnvelope(EnvelopeKind.CONSTANT, 1.25), 1.25,
+        traction_rate_limit_n_per_s=0.2, braking_rate_limit_n_per_s=0.2,
+    )  # fmt: skip
+    f = _formulation(train, flat_track(10000.0, 100.0), rate_limit_n_per_s=0.2, braking_reserve=0.03)
+    assert f.solve(PlanRequest(0.0, 0.0, 0.0)).ok  # the first plan: the linearisation point
     s0 = 9980.0
     res = f.solve(PlanRequest(600.0, s0, v0, braking_applied_n=1.2))
     assert res.ok and res.plan is not None
@@ -204,7 +196,12 @@ def test_a_braking_interval_never_opens_the_relaxation_to_brake_harder_than_the_
     interval before the last keeps rho v_bar = 1."""
     from railmpc.formulations.convex.settings import ENERGY_CONE_OPEN_TOL
 
-    _, f = _rate_limited_with_a_reserve()
+    train = Train(
+        1.0, 0.1, 0.01, 0.001, TractionEnvelope(EnvelopeKind.CONSTANT, 1.25), 1.25,
+        traction_rate_limit_n_per_s=0.2, braking_rate_limit_n_per_s=0.2,
+    )  # fmt: skip
+    f = _formulation(train, flat_track(10000.0, 100.0), rate_limit_n_per_s=0.2, braking_reserve=0.03)
+    assert f.solve(PlanRequest(0.0, 0.0, 0.0)).ok  # the first plan: the linearisation point
     res = f.solve(PlanRequest(600.0, 9850.0, 14.0, braking_applied_n=1.2))
     assert res.ok and res.plan is not None
     p = res.plan
