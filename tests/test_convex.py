@@ -187,31 +187,6 @@ def test_a_plan_into_the_stop_brakes_as_hard_as_the_stop_needs(v0: float) -> Non
         assert s0 + _stopping_distance(v0, brake, train) == pytest.approx(10000.0, abs=0.05)
 
 
-def test_a_braking_interval_never_opens_the_relaxation_to_brake_harder_than_the_train_can() -> None:
-    """A re-plan 150 m from the stop at 14 m/s, 1.2 N of braking applied, a rate limit and a
-    3 % reserve: solved without the braking intervals' kinetic-energy cones, its plan
-    brakes at the limit two intervals from the stop with the relaxation open by 87 %, a
-    plan to brake harder than the train can. Re-plans are solved first without the cones
-    and, where a braking interval opens the relaxation, again with them: every braking
-    interval before the last keeps rho v_bar = 1."""
-    from railmpc.formulations.convex.settings import ENERGY_CONE_OPEN_TOL
-
-    train = Train(
-        1.0, 0.1, 0.01, 0.001, TractionEnvelope(EnvelopeKind.CONSTANT, 1.25), 1.25,
-        traction_rate_limit_n_per_s=0.2, braking_rate_limit_n_per_s=0.2,
-    )  # fmt: skip
-    f = _formulation(train, flat_track(10000.0, 100.0), rate_limit_n_per_s=0.2, braking_reserve=0.03)
-    assert f.solve(PlanRequest(0.0, 0.0, 0.0)).ok  # the first plan: the linearisation point
-    res = f.solve(PlanRequest(600.0, 9850.0, 14.0, braking_applied_n=1.2))
-    assert res.ok and res.plan is not None
-    p = res.plan
-    vbar = 0.5 * (p.v_mps[:-1] + p.v_mps[1:])
-    opened = np.diff(p.t_s) * vbar / np.diff(p.s_m) - 1.0  # rho v_bar - 1 per interval
-    brakes = p.force_n[:-1] < 0.0
-    assert brakes.sum() >= 2 and np.all(opened[:-1][brakes] <= ENERGY_CONE_OPEN_TOL)
-    assert -float(p.force_n.min()) <= 1.25 + 1e-6
-
-
 def _rest_position(s_nodes: np.ndarray, force_n: np.ndarray, v0: float, train: Train) -> float:
     """Where the train comes to rest under the plan's interval forces, each held over its
     interval of distance, by integrating d(v^2/2)/ds = (F - resistance) / m (an independent

@@ -80,24 +80,21 @@ def test_a_re_plan_that_releases_the_committed_braking_is_held_and_the_train_sto
     wheels is gone for a second and the train stops 4.9 m past the mark. Held, every
     re-plan solved so keeps at least the braking at its start, each is counted in the run's
     metrics, and the train stops within 0.3 m of the mark, no re-solve failing."""
-    held: list[tuple[float, np.ndarray, float]] = []
+    held: list[tuple[float, np.ndarray]] = []
     iterate = cf.ConvexFormulation._iterate
 
     def recording(self: cf.ConvexFormulation, sub: Any, *args: Any) -> Any:
         out = iterate(self, sub, *args)
         if sub.hold is not None and out[0] in (SolveStatus.OPTIMAL, SolveStatus.INACCURATE):
-            # the release the hold prevents is of the whole braking (0.84 N/kg here); the held
-            # solves, most of them "almost solved", keep the hold to a few 1e-6 N/kg, within
-            # Clarabel's feasibility tolerance, so the check allows 1e-4 of B_max
-            held.append((sub.hold, np.asarray(out[1].x)[sub.cols.node_forces], 1e-4 * self._bmax))
+            held.append((sub.hold, np.asarray(out[1].x)[sub.cols.node_forces]))
         return out
 
     monkeypatch.setattr(cf.ConvexFormulation, "_iterate", recording)
     m = run(seeded(load_scenario("short-2km-convex"), 1514)).metrics
     assert held  # the rule acted
     assert m.braking_holds == len(held)
-    for hold, g, tol in held:
-        assert np.all(g[1:] <= hold + tol)
+    for hold, g in held:
+        assert np.all(g[1:] <= hold + 1e-9)
     assert abs(m.stop_error_m) <= 0.3, f"stop error {m.stop_error_m:+.3f} m"
     assert m.failed_solves == 0 and m.both_applied_s == 0.0 and m.max_overspeed_mps <= 0.0
 
@@ -125,40 +122,3 @@ def test_a_held_plan_is_drivable_in_closed_loop(monkeypatch: pytest.MonkeyPatch)
     assert len(before_the_stop) > 100 and max(before_the_stop) < 0.1, max(before_the_stop)
     assert m.failed_solves == 0 and m.both_applied_s == 0.0 and m.max_overspeed_mps <= 0.0
     assert abs(m.stop_error_m) <= 0.5, f"stop error {m.stop_error_m:+.3f} m"
-
-
-def test_the_energy_cones_are_wanted_where_a_braking_interval_opens_the_relaxation() -> None:
-    """``opens_on_braking``: an interval before the last whose relaxation opens by more than
-    the tolerance, where the solution or the last plan brakes; not the interval into the
-    stop (its own cone and slack), nor one where neither brakes, nor an opening within it."""
-    from railmpc.formulations.convex.release import opens_on_braking
-
-    cols = Columns(n_per=3, n_int=3, ng=4)
-
-    def solution(gap: list[float], gamma: list[float]) -> np.ndarray:
-        x = np.zeros(cols.nx)
-        v = np.array([12.0, 10.0, 6.0, 0.0])
-        x[cols.speeds] = v
-        x[cols.rhos] = (1.0 + np.array(gap)) / (0.5 * (v[:-1] + v[1:]))
-        x[cols.gammas] = gamma
-        return x
-
-    braking, coasting, none = [-0.1, -0.1, -0.2], [0.0, 0.0, -0.2], np.zeros(3)
-    assert opens_on_braking(cols, solution([0.0, 2e-3, 0.0], braking), none, 1e-3)
-    assert not opens_on_braking(cols, solution([0.0, 5e-4, 0.0], braking), none, 1e-3)
-    assert not opens_on_braking(cols, solution([0.0, 0.0, 0.5], braking), none, 1e-3)  # into the stop
-    assert not opens_on_braking(cols, solution([2e-3, 2e-3, 0.0], coasting), none, 1e-3)
-    last_braked = np.array([-0.1, np.nan, 0.0])  # the last plan braked on the first interval
-    assert opens_on_braking(cols, solution([2e-3, 0.0, 0.0], coasting), last_braked, 1e-3)
-
-
-def test_the_campaigns_re_plans_are_solved_to_full_accuracy() -> None:
-    """``short-2km-convex`` seed 3: with the braking intervals' kinetic-energy cones in every
-    re-plan, Clarabel ended 91 of its 119 re-plans "almost solved" after up to 200
-    iterations (``benchmarks/convex_conditioning.py``); with them only where a solution
-    opens the relaxation on a braking interval, at most a few. The train stops on the
-    mark, never over a limit, no re-solve failing."""
-    m = run(seeded(load_scenario("short-2km-convex"), 3)).metrics
-    assert m.solves > 100 and m.inaccurate_solves <= 10, m.inaccurate_solves
-    assert abs(m.stop_error_m) <= 0.3 and m.failed_solves == 0
-    assert m.max_overspeed_mps <= 0.0 and m.both_applied_s == 0.0

@@ -34,6 +34,8 @@ import scipy.sparse as sp
 from numpy.typing import NDArray
 
 from railmpc.formulations.base import (
+    PASSING_SPEED_WEIGHT,
+    PASSING_TIME_WEIGHT,
     SOLVED,
     Plan,
     PlanRequest,
@@ -50,12 +52,13 @@ from railmpc.formulations.convex.power import (
     node_force_power_rows,
     power_excess,
 )
-from railmpc.formulations.convex.release import hold_rows, holds_up, opens_on_braking, relaxation_slack, releases
-from railmpc.formulations.convex.rows import _Rows, reserve_brakes, reserve_speeds
+from railmpc.formulations.convex.release import hold_rows, holds_up, relaxation_slack, releases
+from railmpc.formulations.convex.rows import _Rows, reserve_brakes, reserve_cost, reserve_speeds
 from railmpc.formulations.convex.settings import (
-    ENERGY_CONE_OPEN_TOL,
     HELD_RELAXATION_TOL,
+    LAST_RESERVE_WEIGHT,
     RELAXATION_OPEN,
+    STOP_SLACK_WEIGHT,
 )
 from railmpc.formulations.convex.template import FloatArray
 from railmpc.formulations.convex.window import (
@@ -297,6 +300,34 @@ class ConvexFormulation(_Rows):
             sub.in_b.append(np.zeros(1))
         return sub
 
+    def _sub_cost(
+        self, ds0: FloatArray, k0: int, ds_all: FloatArray, kappa: float, cols: Columns, brakes: NDArray[np.bool_]
+    ) -> FloatArray:
+        """The linear cost of the sub-problem's columns (``brakes``: the intervals given a
+        piecewise-constant plan's reserve cones)."""
+        npr = self.n_per
+        late = self._late_w * self._qscale
+        stop_w = STOP_SLACK_WEIGHT * self._late_w * self._qscale / (2.0 * max(float(ds_all[-1]), 0.1 * self.ds_ref))
+        q = np.concatenate(
+            (
+                [late, late],
+                self._cost(ds0)[:npr],
+                self._q_template[npr * k0 :],
+                np.zeros(cols.ng),
+                np.full(cols.nr, late) if cols.ng else reserve_cost(brakes, late, cols.nr),
+                # sigma / (2 ds) is the braking it stands for (per unit mass); ds is floored
+                # (a few centimetres from the stop the weight would wreck the scaling:
+                # Clarabel then reports the problem infeasible)
+                np.full(cols.nstop, stop_w),
+                np.tile([PASSING_TIME_WEIGHT * late] * 2 + [PASSING_SPEED_WEIGHT * late] * 2, cols.npass),
+            )
+        )
+        q[cols.rho(cols.n_int - 1)] *= kappa
+        if cols.nr:  # braking beyond the reserve costs more into the stop: correct early
+            last = [cols.ng - 2, cols.ng - 1] if cols.ng else [cols.n_int - 1, 2 * cols.n_int - 1]
+            q[cols.reserves.start + np.array(last)] *= LAST_RESERVE_WEIGHT
+        return q
+
     def _iterate(
         self,
         sub: _SubProblem,
@@ -316,7 +347,15 @@ class ConvexFormulation(_Rows):
         for _ in range(max(1, s.rate_iterations) if self._sequential else 1):
             lin = self._sequential and bool(np.all(np.isfinite(rho_hat)))
             hats = (rho_hat, vbar_hat, fbar_hat, vnode_hat)
-            status, sol, spent, iters = self._solve_linearised(sub, hats, lin, start_force_n, t0, knots, deadline)
+            e_A, e_b, i_A, i_b = self._linear_rows(sub, hats, lin, start_force_n, t0, knots)
+            s_A, s_b, n_s = self._cones(sub, hats, lin)
+            # the reserve's slacks keep a piecewise-constant re-solve feasible but for a hard
+            # speed limit, and without equilibration Clarabel can call such problems primal
+            # or dual infeasible: a verdict of infeasibility is retried too
+            doubt = bool(cols.nr and not cols.ng)
+            stacked, blocks = (e_A + i_A + s_A, e_b + i_b + s_b), (e_A, i_A, n_s)
+            solved = clarabel_solve(sub.P, sub.q, stacked, blocks, self._both_settings, deadline, doubt)
+            status, sol, spent, iters = solved
             solver_time += spent
             iterations += iters
             if status not in (*SOLVED, SolveStatus.TIMEOUT) and lin and not retried:
@@ -347,38 +386,6 @@ class ConvexFormulation(_Rows):
             if done:
                 break
         return status, sol, solver_time, iterations, (rho_hat, vbar_hat, fbar_hat, vnode_hat)
-
-    def _solve_linearised(
-        self,
-        sub: _SubProblem,
-        hats: _Hats,
-        lin: bool,
-        start_force_n: float,
-        t0: float,
-        knots: CommittedOutput | None,
-        deadline: Deadline,
-    ) -> tuple[SolveStatus, Any, float, int]:
-        """The sub-problem linearised at ``hats``, solved first without the braking
-        intervals' kinetic-energy cones and, if that solution opens the relaxation on a
-        braking interval before the last, once more with them: (status, solution, time in
-        the solver, iterations), the time and iterations of both solves together."""
-        cols = sub.cols
-        e_A, e_b, i_A, i_b = self._linear_rows(sub, hats, lin, start_force_n, t0, knots)
-        # the reserve's slacks keep a piecewise-constant re-solve feasible but for a hard
-        # speed limit, and without equilibration Clarabel can call such problems primal or
-        # dual infeasible: a verdict of infeasibility is retried too
-        doubt = bool(cols.nr and not cols.ng)
-        spent, iters, energy = 0.0, 0, False
-        while True:
-            s_A, s_b, n_s = self._cones(sub, hats, lin, energy)
-            stacked, blocks = (e_A + i_A + s_A, e_b + i_b + s_b), (e_A, i_A, n_s)
-            status, sol, t, k = clarabel_solve(sub.P, sub.q, stacked, blocks, self._both_settings, deadline, doubt)
-            spent, iters = spent + t, iters + k
-            if energy or not (lin and cols.nstop) or status not in SOLVED:
-                return status, sol, spent, iters
-            if not opens_on_braking(cols, np.asarray(sol.x), hats[2], ENERGY_CONE_OPEN_TOL):
-                return status, sol, spent, iters
-            energy = True
 
     def _linear_rows(
         self,
@@ -424,16 +431,13 @@ class ConvexFormulation(_Rows):
             i_b.append(pw_b)
         return e_A, e_b, i_A, i_b
 
-    def _cones(
-        self, sub: _SubProblem, hats: _Hats, lin: bool, energy: bool
-    ) -> tuple[list[sp.csr_matrix], list[FloatArray], int]:
-        """The sub-problem's second-order cones, with those linearised at ``hats`` (with
-        ``energy``, the braking intervals' kinetic-energy cones too)."""
+    def _cones(self, sub: _SubProblem, hats: _Hats, lin: bool) -> tuple[list[sp.csr_matrix], list[FloatArray], int]:
+        """The sub-problem's second-order cones, with those linearised at ``hats``."""
         cols = sub.cols
         _, _, fbar_hat, vnode_hat = hats
         s_A, s_b, n_s = list(sub.soc_A), list(sub.soc_b), sub.n_soc
         extra = []
-        if energy and lin and cols.nstop:
+        if lin and cols.nstop:
             extra.append(self._braking_energy_cones(sub.ds, sub.grades, fbar_hat, vnode_hat, cols))
         if sub.brakes.any():
             extra.append(self._reserve_cones(sub.ds, sub.grades, sub.brakes, vnode_hat, sub.v_ref, cols))

@@ -59,15 +59,6 @@ def relaxation_slack(cols: Columns, x: FloatArray) -> FloatArray:
     return rho * (0.5 * (v[:-1] + v[1:])) - 1.0
 
 
-def opens_on_braking(cols: Columns, x: FloatArray, f_hat: FloatArray, tol: float) -> bool:
-    """Whether the solution ``x`` opens the relaxation by more than ``tol`` on an interval
-    before the last where it or the last plan (``f_hat``, per interval) brakes: where the
-    braking intervals' kinetic-energy cones would have bound (``rows._braking_energy_cones``)."""
-    slack = relaxation_slack(cols, x)[:-1]
-    brakes = (x[cols.gammas][:-1] < 0.0) | (np.nan_to_num(f_hat[: slack.size], nan=0.0) < 0.0)
-    return bool(np.any(slack[brakes] > tol))
-
-
 def relaxation_gap(cols: Columns, x: FloatArray) -> float:
     """The solution's largest |rho v_bar - 1| over its intervals (:func:`relaxation_slack`)."""
     return float(np.max(np.abs(relaxation_slack(cols, x))))

@@ -2,7 +2,7 @@
 traction pieces, the rate-limited (first-order-hold) node forces, and the kinetic-energy
 cones of the braking intervals and of the interval into the stop; the learned duration
 of the interval into the stop; and the rows of the arrival window and the passing points
-over the re-solve's inverse speeds; the re-solve's linear cost."""
+over the re-solve's inverse speeds."""
 
 from __future__ import annotations
 
@@ -10,9 +10,9 @@ import numpy as np
 import scipy.sparse as sp
 from numpy.typing import NDArray
 
-from railmpc.formulations.base import PASSING_SPEED_WEIGHT, PASSING_TIME_WEIGHT, PassingPoint
+from railmpc.formulations.base import PassingPoint
 from railmpc.formulations.convex.layout import Columns
-from railmpc.formulations.convex.settings import BEYOND_LIMIT_WEIGHT, LAST_RESERVE_WEIGHT, STOP_SLACK_WEIGHT
+from railmpc.formulations.convex.settings import BEYOND_LIMIT_WEIGHT
 from railmpc.formulations.convex.template import FloatArray, _Template
 
 # a cone w^2 <= z: (z's constant, z's (columns, coefficients), w's column)
@@ -20,34 +20,6 @@ _Cone = tuple[float, tuple[list[int], list[float]], int]
 
 
 class _Rows(_Template):
-    def _sub_cost(
-        self, ds0: FloatArray, k0: int, ds_all: FloatArray, kappa: float, cols: Columns, brakes: NDArray[np.bool_]
-    ) -> FloatArray:
-        """The linear cost of the sub-problem's columns (``brakes``: the intervals given a
-        piecewise-constant plan's reserve cones)."""
-        npr = self.n_per
-        late = self._late_w * self._qscale
-        stop_w = STOP_SLACK_WEIGHT * self._late_w * self._qscale / (2.0 * max(float(ds_all[-1]), 0.1 * self.ds_ref))
-        q = np.concatenate(
-            (
-                [late, late],
-                self._cost(ds0)[:npr],
-                self._q_template[npr * k0 :],
-                np.zeros(cols.ng),
-                np.full(cols.nr, late) if cols.ng else reserve_cost(brakes, late, cols.nr),
-                # sigma / (2 ds) is the braking it stands for (per unit mass); ds is floored
-                # (a few centimetres from the stop the weight would wreck the scaling:
-                # Clarabel then reports the problem infeasible)
-                np.full(cols.nstop, stop_w),
-                np.tile([PASSING_TIME_WEIGHT * late] * 2 + [PASSING_SPEED_WEIGHT * late] * 2, cols.npass),
-            )
-        )
-        q[cols.rho(cols.n_int - 1)] *= kappa
-        if cols.nr:  # braking beyond the reserve costs more into the stop: correct early
-            last = [cols.ng - 2, cols.ng - 1] if cols.ng else [cols.n_int - 1, 2 * cols.n_int - 1]
-            q[cols.reserves.start + np.array(last)] *= LAST_RESERVE_WEIGHT
-        return q
-
     def _secant_rows(self, vbar_hat: FloatArray, ncols: int) -> tuple[sp.csr_matrix, FloatArray]:
         """Rows ``A x <= b``: the binding traction pieces in secant form.
 
@@ -320,11 +292,8 @@ class _Rows(_Template):
                      + 2 ds (a + b v_bar + c (2 v_bar_hat v_bar - v_bar_hat^2))
 
         It is added where the last plan brakes (f_hat < 0): elsewhere the limits do not
-        bind in that direction. And only to a re-plan whose solution without it opens the
-        relaxation on a braking interval (``ConvexFormulation._solve_linearised``): where
-        the relaxation is tight, the momentum form is the balance already, and with both
-        Clarabel stalls. The stop cone's slack sigma relaxes these cones too, so that a
-        poor linearisation point never makes the re-plan infeasible.
+        bind in that direction. The stop cone's slack sigma relaxes these cones too, so
+        that a poor linearisation point never makes the re-plan infeasible.
         """
         n = ds.size
         ks = np.flatnonzero(f_hat[: n - 1] < 0.0)

@@ -30,12 +30,6 @@ RELAXATION_OPEN = 1e-4
 # "almost solved" open it by up to a few 1e-4, held braking that cannot reach the stop
 # "solves" by opening one interval by hundreds
 HELD_RELAXATION_TOL = 1e-2
-# a re-plan is solved first without the braking intervals' kinetic-energy cones; where its
-# solution opens the relaxation by more than this on a braking interval before the last, it
-# is solved again with them (ConvexFormulation._solve_linearised). Where the relaxation is
-# tight the cones say what the momentum form already says, and Clarabel, given both, ends
-# two re-plans in three "almost solved" after up to 200 iterations (docs/benchmarks.md)
-ENERGY_CONE_OPEN_TOL = 1e-3
 
 
 class EnergyTerm(StrEnum):
