@@ -326,7 +326,7 @@ def histogram(cols: Columns, title: str, path: Path) -> None:
         ax.hist(errs, bins=bins, color="C0", alpha=0.8, label="final stop")
         k = int(np.count_nonzero(np.abs(errs) <= 0.3))
         low, high = share_interval(k, int(errs.size))
-        note = f"{share_text(k / errs.size)} within ±0.3 m, 95 % CI {share_text(low)}-{share_text(high)}"
+        note = f"{share_text(k / errs.size)} within ±0.3 m, 95 % CI {low:.2%}-{high:.2%}"
         fig.suptitle(f"{title}: stop error over {errs.size} seeds ({note})", fontsize=10)
         if crept:
             ax.legend(fontsize=8)
