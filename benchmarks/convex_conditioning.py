@@ -8,9 +8,10 @@ Per scenario and settings: how the solves ended (Clarabel's statuses), their ite
 (mean, median, max; Clarabel stops at 200), Clarabel's CPU time, the worst violation of
 the constraints by a solution (the residual of Ax + s = b, s in the cones, in the rows'
 own units), and how far the objective is from the run's own solve (``max_rel_obj``,
-relative). ``fast`` is what the controller uses; ``equilibrate`` adds Clarabel's
-equilibration, ``defaults`` is Clarabel's defaults at the controller's tolerances (the
-controller's retry), ``tol_1e-6`` the fast settings at looser tolerances.
+relative). ``fast`` is what the controller used, its settings as it gave them but for
+its time limit; ``equilibrate`` adds Clarabel's equilibration, ``defaults`` is Clarabel's
+defaults at the controller's tolerances (the controller's retry), ``tol_1e-6`` the fast
+settings at looser tolerances.
 """
 
 from __future__ import annotations
@@ -42,19 +43,21 @@ class _Problem:
     def __init__(self, P: Any, q: Any, A: Any, b: Any, cones: list[Any], settings: Any) -> None:
         self.data = (P.copy(), np.array(q), A.copy(), np.array(b))
         self.cones = [(type(c).__name__, int(c.dim)) for c in cones]
-        self.tol = float(settings.tol_feas)
+        # the settings as the controller gave them, but the re-solve's time limit (the
+        # replays run to their end)
+        self.settings = {
+            k: getattr(settings, k)
+            for k in dir(settings)
+            if not k.startswith("_") and k != "time_limit" and not callable(getattr(settings, k))
+        }
         self.fast = not settings.equilibrate_enable  # the retry runs at Clarabel's defaults
-        self.objective = np.nan
 
     def solve(self, **kw: Any) -> tuple[str, int, float, float, np.ndarray]:
-        """(status, iterations, Clarabel's CPU time [s], objective, solution) at the fast
-        settings changed by ``kw``."""
+        """(status, iterations, Clarabel's CPU time [s], objective, solution) at the
+        controller's settings changed by ``kw``."""
         P, q, A, b = self.data
         st = clarabel.DefaultSettings()
-        st.verbose = False
-        st.tol_gap_abs = st.tol_gap_rel = st.tol_feas = self.tol
-        st.equilibrate_enable = st.iterative_refinement_enable = False
-        for k, v in kw.items():
+        for k, v in {**self.settings, **kw}.items():
             setattr(st, k, v)
         cones = [getattr(clarabel, name)(dim) for name, dim in self.cones]
         t0 = time.process_time()
