@@ -188,7 +188,7 @@ def run_campaign(
     cols = Columns.of(table)
     summary = {**summarize(cols, spec), "code": code_history(out_dir)}
     write_atomic(out_dir / "summary.json", json_text(summary))
-    histogram(cols, spec.name, out_dir / "stop_errors.png")
+    histogram(cols, spec.name, out_dir / "stop_errors.png", summary["metrics"].get("stop_error_m", {}))
     return Campaign(summary, out_dir, wanted, len(todo))
 
 
@@ -302,10 +302,11 @@ def exceedance(abs_errors: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return a, (n - first_of) / n if n else np.zeros(0)
 
 
-def histogram(cols: Columns, title: str, path: Path) -> None:
+def histogram(cols: Columns, title: str, path: Path, stats: dict[str, Any]) -> None:
     """The stop errors: their histogram with the +-0.3 m tolerance marked, and beside it
     their tail (:func:`exceedance`, on a log scale down to one run in all of them), where a
-    share such as 99.9 % within the tolerance is read."""
+    share such as 99.9 % within the tolerance is read; the title gives the share and its
+    interval from ``stats``, the summary's stop-error entry (:func:`summarize`)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -324,9 +325,8 @@ def histogram(cols: Columns, title: str, path: Path) -> None:
         if crept:
             ax.hist(first, bins=bins, color="0.6", alpha=0.6, label="first stop (before creeping)")
         ax.hist(errs, bins=bins, color="C0", alpha=0.8, label="final stop")
-        k = int(np.count_nonzero(np.abs(errs) <= 0.3))
-        low, high = share_interval(k, int(errs.size))
-        note = f"{share_text(k / errs.size)} within ±0.3 m, 95 % CI {low:.2%}-{high:.2%}"
+        low, high = stats["within_0.3_m_ci95"]
+        note = f"{share_text(stats['within_0.3_m'])} within ±0.3 m, 95 % CI {low:.2%}-{high:.2%}"
         fig.suptitle(f"{title}: stop error over {errs.size} seeds ({note})", fontsize=10)
         if crept:
             ax.legend(fontsize=8)

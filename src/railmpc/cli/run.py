@@ -113,11 +113,11 @@ def run_cmd(
         spec = load_scenario(scenario)
     except ScenarioError as e:
         raise fail(str(e)) from None
-    name = spec.name if seed is None else f"{spec.name}-seed{seed}"
+    name = spec.name
     if seed is not None:
         from railmpc.montecarlo import seeded
 
-        spec = seeded(spec, seed)
+        name, spec = f"{spec.name}-seed{seed}", seeded(spec, seed)
     size_warnings(spec)
     try:
         _passing_notes(spec)
