@@ -118,3 +118,17 @@ def test_failed_solves_keep_the_last_plan_and_are_counted(tmp_path: Path) -> Non
     assert m.inaccurate_solves == calls["inaccurate"] > 10
     assert abs(m.stop_error_m) <= 0.3
     assert m.max_overspeed_mps <= 0.05
+
+
+def test_force_reversals_count_traction_followed_by_braking_or_back() -> None:
+    """Pull, coast, brake, pull, brake: three reversals; coasting between two pulls, or two
+    brakings, is none, and a force under 5 % of the trip's largest is no force."""
+    import numpy as np
+
+    from railmpc.metrics import force_reversals
+
+    traction = np.array([0, 100, 100, 0, 0, 0, 0, 80, 0, 100, 0, 0, 0, 4, 0], dtype=float)
+    braking = np.array([0, 0, 0, 0, 50, 0, 0, 0, 0, 0, 0, 90, 90, 0, 4], dtype=float)
+    assert force_reversals(traction, braking) == 3
+    assert force_reversals(traction, np.zeros_like(braking)) == 0
+    assert force_reversals(np.zeros(3), np.zeros(3)) == 0

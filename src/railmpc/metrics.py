@@ -72,12 +72,30 @@ class Metrics:
     guard_interventions: int = 0  # times the overspeed guard cut traction and braked
     guard_s: float = 0.0  # how long it overrode the controller [s]
     interlock_cuts: int = 0  # commands the plant's interlock cut (traction and braking would overlap)
+    force_reversals: int = 0  # applied traction followed by braking or back (:func:`force_reversals`)
 
     def to_dict(self) -> dict[str, object]:
         d = asdict(self)
         d["arrival_window_s"] = list(self.arrival_window_s)
         out: dict[str, object] = plain(d, finite=True)
         return out
+
+
+REVERSAL_SHARE = 0.05  # a channel counts as on above this share of the trip's largest force
+
+
+def force_reversals(traction_n: np.ndarray, braking_n: np.ndarray) -> int:
+    """How often the applied force went from traction to braking or back. A channel is on
+    above ``REVERSAL_SHARE`` of the larger of the trip's largest traction and braking, so a
+    solver's residue is no force; coasting between two pulls, or two brakings, is no
+    reversal."""
+    scale = max(float(np.max(traction_n, initial=0.0)), float(np.max(braking_n, initial=0.0)))
+    if scale <= 0.0:
+        return 0
+    on = REVERSAL_SHARE * scale
+    sign = (traction_n > on).astype(np.int8) - (braking_n > on).astype(np.int8)
+    acting = sign[sign != 0]
+    return int(np.count_nonzero(acting[1:] != acting[:-1]))
 
 
 def _mass_at_braking(log: TripLog) -> float:
@@ -163,5 +181,6 @@ def compute_metrics(
         measurements_lost=log.measurements_lost,
         guard_interventions=log.guard_interventions,
         guard_s=float(np.count_nonzero(log.guard)) * period if log.guard is not None else 0.0,
+        force_reversals=force_reversals(log.traction_applied_n, log.braking_applied_n),
         interlock_cuts=log.interlock_cuts,
     )

@@ -36,9 +36,9 @@ TEXT_COLUMNS = frozenset(
 )
 INT_COLUMNS = frozenset(
     {
-        "seed", "solves", "failed_solves", "inaccurate_solves", "budget_exceeded", "braking_holds", "creeps",
-        "injected_faults", "fallback_events", "measurements_lost", "guard_interventions", "interlock_cuts",
-        "deadline_misses", "stops", "stops_within_0_3_m", "timing_points", "timing_points_kept",
+        "seed", "solves", "failed_solves", "inaccurate_solves", "force_reversals", "budget_exceeded",
+        "braking_holds", "creeps", "injected_faults", "fallback_events", "measurements_lost", "guard_interventions",
+        "interlock_cuts", "deadline_misses", "stops", "stops_within_0_3_m", "timing_points", "timing_points_kept",
     }
 )  # fmt: skip
 BOOL_COLUMNS = frozenset({"creep_failed"})

@@ -62,6 +62,7 @@ def _kpi_table(res: RunResult) -> Table:
         row("of which auxiliaries [kWh]", f"{m.auxiliary_kwh:.2f}")
     row("max overspeed [m/s]", f"{m.max_overspeed_mps:.3f}")
     row("traction & braking together [s]", f"{m.both_applied_s:.2f}")
+    row("traction <-> braking reversals", str(m.force_reversals))
     if m.interlock_cuts:
         row("commands cut by the interlock", str(m.interlock_cuts))
     if m.deadline_misses:
