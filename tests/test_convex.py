@@ -13,7 +13,7 @@ from railmpc.formulations.convex import ConvexFormulation, ConvexSettings, Energ
 from railmpc.formulations.convex.layout import Columns
 from railmpc.formulations.envelope_fit import fit_envelope
 from railmpc.formulations.reference_cvxpy import solve_cvxpy
-from railmpc.track import Track, flat_track
+from railmpc.track import GRAVITY_MPS2, PiecewiseConstant, Track, flat_track
 from railmpc.train import EnvelopeKind, TractionEnvelope, Train
 
 NODES = np.linspace(0.0, 10000.0, 401)
@@ -232,6 +232,30 @@ def test_a_piecewise_constant_plan_keeps_its_braking_reserve(v0: float, beyond: 
         assert 1.125 + 0.01 < brake <= 1.25 + 1e-9
     else:
         assert brake <= 1.125 + 1e-6
+
+
+def test_a_rate_limited_plan_holds_the_limit_on_a_climb_with_a_steady_force() -> None:
+    """A minimum-time re-plan on a 1 % climb, 0.05 m/s under its 15 m/s limit, with the
+    applied traction 0.22 N short of what holds the limit. The dynamics see only each
+    interval's mean force, so once the first interval has regained the limit any node
+    forces alternating about the holding force keep it; the node smoothing must pick the
+    steady one. Physics: holding 15 m/s takes m g sin(theta) + a + b v + c v^2 = 0.5731 N.
+    With the smoothing weight at 1e-4 the node forces still swung by 0.11 N three nodes on
+    (in closed loop on short-2km-convex the swing grew from re-plan to re-plan until the
+    train alternated traction and braking every 1.5 s)."""
+    rate = 1.0  # N/s: one interval (1.7 s) can take the force anywhere it needs
+    train = Train(
+        1.0, 0.1, 0.01, 0.001, TractionEnvelope(EnvelopeKind.CONSTANT, 1.25), 1.25,
+        traction_rate_limit_n_per_s=rate, braking_rate_limit_n_per_s=rate,
+    )  # fmt: skip
+    track = Track(10000.0, PiecewiseConstant((0.0,), (0.01,)), PiecewiseConstant((0.0,), (15.0,)))
+    f = _formulation(train, track, rate_limit_n_per_s=rate, arrival_max_s=800.0)
+    assert f.solve(PlanRequest(0.0, 0.0, 0.0)).ok  # the first plan: the linearisation point
+    res = f.solve(PlanRequest(150.0, 2000.0, 14.95, traction_applied_n=0.35))
+    assert res.ok and res.plan is not None and res.plan.node_force_n is not None
+    holding = GRAVITY_MPS2 * 0.01 + 0.1 + 0.01 * 15.0 + 0.001 * 15.0**2
+    assert res.plan.node_force_n[2:40] == pytest.approx(holding, abs=0.01)
+    assert res.plan.v_mps[2:40] == pytest.approx(15.0, abs=1e-3)  # and so at the limit
 
 
 def test_an_open_relaxation_brakes_as_the_planned_speeds_need() -> None:

@@ -28,9 +28,9 @@ def _train(rate: float | None = None) -> Train:
     )  # fmt: skip
 
 
-def _min_time_plan(train: Train, nodes: int, pieces: int, rate: float | None = None):  # type: ignore[no-untyped-def]
+def _min_time_plan(train: Train, nodes: int, pieces: int, rate: float | None = None, node_rows: bool = True):  # type: ignore[no-untyped-def]
     track = flat_track(LENGTH_M, LIMIT_MPS)
-    settings = ConvexSettings(w_rho=1000.0, arrival_max_s=1000.0, rate_limit_n_per_s=rate)
+    settings = ConvexSettings(w_rho=1000.0, arrival_max_s=1000.0, rate_limit_n_per_s=rate, node_power_limits=node_rows)
     grid = np.linspace(0.0, LENGTH_M, nodes)
     f = ConvexFormulation(train, track, grid, fit_envelope(train.traction, LIMIT_MPS, pieces), settings)
     res = f.solve(PlanRequest(0.0, 0.0, 0.0))
@@ -56,12 +56,18 @@ def test_a_min_time_plan_keeps_both_power_limits_at_its_faster_nodes_and_does_no
 
 def test_a_rate_limited_plan_keeps_the_power_limits_at_its_node_forces() -> None:
     """A rate-limited plan holds a force per node (linear in time between them): each node
-    force is one the train can exert at that node's speed (before the node rows, up to
-    1.61 P, and braking 1.12 times what the brakes have there)."""
+    force is one the train can exert at that node's speed, and its braking reaches what the
+    brakes have there. Without the node rows (the limits at each interval's mean speed
+    only) the same plan asks 1.33 P at a node and brakes 1.11 times what the brakes have."""
     train = _train(rate=0.5)
-    plan = _min_time_plan(train, 201, 3, rate=0.5)
-    assert plan.node_force_n is not None
-    g, v = plan.node_force_n, plan.v_mps
-    assert np.max(g * v) == pytest.approx(POWER_W, rel=1e-4)  # at most P, and it does pull that hard
-    assert np.max(g * v) <= POWER_W * (1.0 + 1e-5)
-    assert np.max(-g / train.max_braking(v)) == pytest.approx(1.0, abs=1e-5)
+    for node_rows in (True, False):
+        plan = _min_time_plan(train, 201, 3, rate=0.5, node_rows=node_rows)
+        assert plan.node_force_n is not None
+        g, v = plan.node_force_n, plan.v_mps
+        pull, brake = np.max(g * v) / POWER_W, np.max(-g / train.max_braking(v))
+        if node_rows:
+            assert pull <= 1.0 + 1e-5
+            assert brake == pytest.approx(1.0, abs=1e-5)
+        else:
+            assert pull > 1.2
+            assert brake > 1.05

@@ -79,7 +79,10 @@ def test_a_re_plan_that_releases_the_committed_braking_is_held_and_the_train_sto
     releases the braking committed at its start; without the hold the braking at the
     wheels is gone for a second and the train stops 4.9 m past the mark. Held, every
     re-plan solved so keeps at least the braking at its start, each is counted in the run's
-    metrics, and the train stops within 0.3 m of the mark, no re-solve failing."""
+    metrics, and the train stops within 0.3 m of the mark, no re-solve failing. On the way it
+    holds the restriction on the climb without alternating traction and braking: 7
+    reversals in all (25 with the node forces' smoothing at 1e-4, when the plans' node
+    forces swung about the holding force and the train chattered every 1.5 s)."""
     held: list[tuple[float, np.ndarray]] = []
     iterate = cf.ConvexFormulation._iterate
 
@@ -97,6 +100,7 @@ def test_a_re_plan_that_releases_the_committed_braking_is_held_and_the_train_sto
         assert np.all(g[1:] <= hold + 1e-9)
     assert abs(m.stop_error_m) <= 0.3, f"stop error {m.stop_error_m:+.3f} m"
     assert m.failed_solves == 0 and m.both_applied_s == 0.0 and m.max_overspeed_mps <= 0.0
+    assert m.force_reversals <= 10, m.force_reversals
 
 
 @pytest.mark.slow

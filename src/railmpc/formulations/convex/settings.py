@@ -65,7 +65,10 @@ class ConvexSettings:
     speed_margin_mps: the plan's node speeds keep this far below the limits (between nodes,
         and where the plant runs ahead of the plan, the train may be faster than at the nodes).
     node_smoothing: weight of sum (g_{k+1} - g_k)^2 over the node forces per unit mass of
-        a rate-limited plan (``ConvexFormulation._node_smoothing``).
+        a rate-limited plan (``ConvexFormulation._node_smoothing``). The dynamics see only
+        interval means, and the first node force is the one applied, so node forces that
+        alternate about a steady force cost nothing wherever the speed limit fixes the
+        means; the weight must pay for the small speed dip that lets the plan settle instead.
     braking_reserve: braking beyond (1 - reserve) B_max costs a slack (weighted like
         lateness) per node force of a rate-limited plan, per interval of a piecewise-constant
         one: the plan keeps that share in hand for the re-plans (see
@@ -93,7 +96,7 @@ class ConvexSettings:
     rate_limit_n_per_s: float | None = None
     rate_iterations: int = 4
     secant_widen: float = 1.1
-    node_smoothing: float = 1e-4
+    node_smoothing: float = 1e-2
     braking_reserve: float = 0.0
     secant_halfwidth: float = 0.05
     speed_margin_mps: float = 0.0
