@@ -186,6 +186,25 @@ def test_montecarlo_rejects_bad_input_before_running(tmp_path: Path) -> None:
     assert not out.exists()
 
 
+def test_a_campaign_of_a_scenario_that_draws_nothing_at_random_is_refused(tmp_path: Path) -> None:
+    """Without noise, spreads, faults or lost readings every seed runs the same trip: montecarlo
+    says so in one line, exit 2, and writes nothing; ``run --seed`` runs it with a note."""
+    from railmpc.scenario import load_scenario
+
+    scen = _short_scenario(tmp_path)
+    assert load_scenario(scen).simulation.random_sources == ()
+    out = tmp_path / "mc"
+    res = runner.invoke(app, ["montecarlo", str(scen), "--seeds", "2", "--jobs", "1", "--out", str(out)])
+    assert res.exit_code == 2
+    assert res.stderr.count("\n") == 1 and "draws nothing at random" in res.stderr
+    assert not out.exists()
+    one = runner.invoke(app, ["run", str(scen), "--seed", "4", "--check"])
+    assert one.exit_code == 0 and "draws nothing at random: --seed 4" in one.stderr
+    noisy = _short_scenario(tmp_path, **{"measurement_loss_rate = 0.0": "measurement_loss_rate = 0.01"})
+    assert load_scenario(noisy).simulation.random_sources == ("measurement_loss_rate",)
+    assert "at random" not in runner.invoke(app, ["run", str(noisy), "--seed", "4", "--check"]).stderr
+
+
 def test_a_run_that_raises_is_a_row_not_a_lost_campaign(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     import railmpc.api
     from railmpc.montecarlo import run_campaign

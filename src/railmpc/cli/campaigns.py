@@ -170,6 +170,11 @@ def montecarlo_cmd(
         raise fail(str(e)) from None
     if spec.schedule.is_journey:
         raise fail(f"{scenario}: montecarlo runs single trips; this schedule is a journey of several sections")
+    if not spec.simulation.random_sources:
+        raise fail(
+            f"{scenario}: simulation draws nothing at random (no sensor or process noise, model-error spread, "
+            "solver faults or lost readings), so every seed would run the same trip"
+        )
     target = out_dir if out_dir is not None else Path("railmpc-out") / "montecarlo" / spec.name
     from railmpc.campaigns.dataset import CampaignMismatch
     from railmpc.montecarlo import MONTECARLO_FILES

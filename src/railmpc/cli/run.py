@@ -118,6 +118,13 @@ def run_cmd(
     if seed is not None:
         from railmpc.montecarlo import seeded
 
+        if not spec.simulation.random_sources:
+            err.print(
+                f"[yellow]note:[/] {escape(spec.name)} draws nothing at random: --seed {seed} runs the trip "
+                "every other seed runs",
+                highlight=False,
+                soft_wrap=True,
+            )
         name, spec = f"{spec.name}-seed{seed}", seeded(spec, seed)
     size_warnings(spec)
     try:

@@ -141,6 +141,18 @@ STATION_TOLERANCE_M = 1.0
 PERIOD_RANGE_S = (1e-3, 1.0)
 
 
+# the fields of SimulationSpec that draw from the seed's streams when positive
+RANDOM_SOURCES = (
+    "sensor_position_var_m2",
+    "sensor_speed_var_m2ps2",
+    "process_accel_bound_mps2",
+    "mass_error_spread",
+    "delay_error_spread",
+    "solver_fault_rate",
+    "measurement_loss_rate",
+)
+
+
 class SimulationSpec(Strict):
     period_s: float = Field(
         0.07, ge=PERIOD_RANGE_S[0], le=PERIOD_RANGE_S[1], description="T_S, the control period (1 ms to 1 s)"
@@ -199,6 +211,13 @@ class SimulationSpec(Strict):
     def noisy(self) -> bool:
         """Sensor or process noise: one seed is one draw."""
         return self.sensor_position_var_m2 > 0 or self.sensor_speed_var_m2ps2 > 0 or self.process_accel_bound_mps2 > 0
+
+    @property
+    def random_sources(self) -> tuple[str, ...]:
+        """The fields that make a run draw from its seed (``railmpc.streams``: the sensor
+        noise, the process noise, the model errors' spread, the solver faults, the lost
+        readings); with none, every seed runs the same trip."""
+        return tuple(f for f in RANDOM_SOURCES if getattr(self, f) > 0)
 
 
 class GuardSpec(Strict):
