@@ -22,9 +22,9 @@ from dataclasses import replace
 import numpy as np
 
 from railmpc import load_scenario
-from railmpc.closed_loop import simulate
+from railmpc.api import run_built
 from railmpc.formulations.convex import ConvexFormulation
-from railmpc.metrics import Metrics, compute_metrics
+from railmpc.metrics import Metrics
 from railmpc.montecarlo import seeded
 from railmpc.scenario import ScenarioError, build
 
@@ -41,9 +41,7 @@ def one(job: tuple[str, int | None, float]) -> tuple[float, int | None, Metrics,
         raise ScenarioError(f"{scenario}: not a convex controller with rate limits, which has no node forces")
     f.settings = replace(f.settings, node_smoothing=weight)
     t0 = time.process_time()
-    log = simulate(built.plant, built.controller, built.timeout_s, None, built.guard)
-    sch = spec.schedule
-    m = compute_metrics(log, sch.destination_m, (sch.arrival_min_s, sch.arrival_max_s), built.true_train.mass_kg)
+    m = run_built(built).metrics
     return weight, seed, m, time.process_time() - t0
 
 

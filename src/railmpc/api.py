@@ -22,13 +22,14 @@ from railmpc.plain import json_text
 from railmpc.plant import Measurement
 from railmpc.records import TripLog
 from railmpc.results import RunResult
-from railmpc.scenario import ScenarioError, ScenarioSpec, build, scenario_to_toml
+from railmpc.scenario import Built, ScenarioError, ScenarioSpec, build, scenario_to_toml
 
 __all__ = [
     "RUN_FILES",
     "RunResult",
     "current_umask",
     "run",
+    "run_built",
     "staged",
     "trajectory_csv",
     "write_atomic",
@@ -44,12 +45,17 @@ def run(spec: ScenarioSpec, on_period: Callable[[Measurement], None] | None = No
             f"{spec.name}: the schedule is a journey of several sections; run it with railmpc run "
             "(railmpc.journey.run_journey), not as one trip"
         )
-    built = build(spec)
+    return run_built(build(spec), on_period)
+
+
+def run_built(built: Built, on_period: Callable[[Measurement], None] | None = None) -> RunResult:
+    """Run the trip ``built`` was built for (:func:`railmpc.scenario.build`), with whatever
+    its parts were changed to since, and compute its metrics as :func:`run` does."""
     log = simulate(built.plant, built.controller, built.timeout_s, on_period, built.guard)
-    sch = spec.schedule
+    sch = built.spec.schedule
     window = (sch.arrival_min_s, sch.arrival_max_s)
     metrics = compute_metrics(log, sch.destination_m, window, built.true_train.mass_kg)
-    return RunResult(spec, log, metrics)
+    return RunResult(built.spec, log, metrics)
 
 
 TRAJECTORY_COLUMNS = (
