@@ -5,11 +5,14 @@ out now and full service braking follows from the next period on, does the train
 within every speed limit, the one it is under and every lower one ahead? If not, it sends
 the mildest command that does: traction cut, then graded service braking, then full. It
 answers from its own state estimate (its own Kalman filter on the raw readings when the
-sensors are noisy, two of its standard deviations added to the speed), its own mirror of
+sensors are noisy, two of its standard deviations added to the speed), its own mirrors of
 the delay lines (fed the commands that actually reach the plant) and worst-case
-assumptions: the disturbance bound pushes the train on, and the delays and the mass may
-be longer and heavier than the model's by the margins it is given. It shares no state
-with the controller; the loop tells the controller what went out.
+assumptions: the disturbance bound pushes the train on, and the mass may be heavier than
+the model's by the margin it is given. The delays may be anywhere from the model's to
+``1 + delay_margin`` times them: it keeps one mirror with each and clears a command only
+if it is safe from both, the commands in flight included (a braking that builds up late
+brakes less than the model's, a released one may still be on in the longer mirror). It
+shares no state with the controller; the loop tells the controller what went out.
 
 The plans keep :func:`plan_margin_mps` under the limits, so that a train on its plan is
 outside the guard's band and the guard acts only when the limit is really threatened.
@@ -27,7 +30,6 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg
 
-from railmpc.delays import DelaySplit
 from railmpc.dynamics import KinematicState, ModeChannel, integrate
 from railmpc.estimation import KalmanEstimator, KalmanSettings
 from railmpc.events import EventKind, Events
@@ -48,7 +50,7 @@ BRAKE_GRADES = (0.25, 0.5, 0.75)  # the shares of full service braking it tries 
 @dataclass(frozen=True)
 class GuardSettings:
     """Args:
-    delay_margin: the delays it assumes are the model's times ``1 + delay_margin``.
+    delay_margin: the delays may be up to the model's times ``1 + delay_margin``.
     mass_margin: the braking it counts on is that of a train ``1 + mass_margin`` heavier.
     tolerance_mps: it keeps the speed this far under every limit (what its estimate and
         model may be off by).
@@ -110,18 +112,19 @@ class OverspeedGuard:
         self, model: Train, track: Track, period_s: float, substeps: int, settings: GuardSettings, origin_m: float
     ) -> None:
         self.settings = settings
-        # its mirror of the delay lines keeps the model's delays (its best guess of what acts
-        # now; with longer ones it took a released brake for one still on and let a train
-        # 0.1 m/s over a limit). The delay margin holds its own brake back instead: in a
-        # roll-out the command goes on for that much longer before the brake is called.
         slow = model
-        longest = DelaySplit.of(model, period_s).longest_s
-        self._late_periods = math.ceil(settings.delay_margin * longest / period_s - 1e-9)
         # its roll-outs brake a heavier train (with the model's mass, a train 15 % heavier
         # than it ran 0.2 m/s over a limit under an intervention that came too late)
         heavy = slow.with_mass_factor(1.0 + settings.mass_margin)
         self.model, self.track, self.period_s = slow, track, period_s
+        # its mirrors of the delay lines: the model's delays (its best guess of what acts
+        # now, and the state a lost reading is rolled on from) and, with a delay margin, the
+        # longest delays it allows for
         self.predictor = Predictor(heavy, track, period_s, substeps)
+        self.mirrors = [self.predictor]
+        if settings.delay_margin > 0.0:
+            late = heavy.with_delay_factor(1.0 + settings.delay_margin)
+            self.mirrors.append(Predictor(late, track, period_s, substeps))
         self.estimator: KalmanEstimator | None = None
         if settings.sensor_position_var_m2 > 0 or settings.sensor_speed_var_m2ps2 > 0:
             ks = KalmanSettings(
@@ -135,7 +138,7 @@ class OverspeedGuard:
         self.brake_n = model.safety_braking_cap_n
         mu = model.braking_rate_limit_n_per_s
         # from a brake command to full braking, less its delay: the ramp, a period of hold
-        self._ramp_s = (self.brake_n / mu if mu else 0.0) + (2 + self._late_periods) * period_s
+        self._ramp_s = (self.brake_n / mu if mu else 0.0) + 2 * period_s
         # the steepest descent's pull, and the weakest deceleration anywhere (for how far ahead to look)
         self._downhill = GRAVITY_MPS2 * slow.gravity_share * max(-float(np.min(track.gradient.values)), 0.0)
         v_top = max(track.max_limit_mps, 1.0)
@@ -201,24 +204,30 @@ class OverspeedGuard:
             s, v = s1, v1
         return False
 
-    def _brake_delay_s(self, t: float, cmd: Command) -> float:
-        """The delay of full braking issued one period after ``cmd``: the braking channel's
-        own (:meth:`railmpc.dynamics.Channel.delay_for`), the long one of a mode-dependent
-        brake when traction is on, queued or asked for then."""
-        if not isinstance(self.predictor.actuators.braking, ModeChannel):
-            return self.predictor.actuators.braking.delay_s  # one delay: nothing to roll on
-        acts = self.predictor.actuators.copy()
-        acts.issue(t, cmd.traction_n, cmd.braking_n)
-        return acts.braking.delay_for(self.brake_n, acts.traction)
+    def _horizon_s(self, mirror: Predictor, t: float, cmd: Command) -> float:
+        """How long a roll-out from ``mirror`` runs: until full braking, issued one period
+        after ``cmd``, has built up and held a period. Its delay is the braking channel's own
+        (:meth:`railmpc.dynamics.Channel.delay_for`), the long one of a mode-dependent brake
+        when traction is on, queued or asked for then."""
+        if not isinstance(mirror.actuators.braking, ModeChannel):
+            delay = mirror.actuators.braking.delay_s  # one delay: nothing to roll on
+        else:
+            acts = mirror.actuators.copy()
+            acts.issue(t, cmd.traction_n, cmd.braking_n)
+            delay = acts.braking.delay_for(self.brake_n, acts.traction)
+        return delay + self._ramp_s + self.period_s
 
     def _safe(self, t: float, s: float, v: float, cmd: Command) -> bool:
-        """``cmd`` now and full braking from the next period keep the train within the limits."""
+        """``cmd`` now and full braking from the next period keep the train within the limits,
+        whichever of its mirrors' delays the train has."""
         m, st = self.model, self.settings
-        H = self._brake_delay_s(t, cmd) + self._ramp_s + self.period_s
+        H = max(self._horizon_s(mirror, t, cmd) for mirror in self.mirrors)
         # the most traction that can act before the brake does: applied, queued or asked for
-        trk = self.predictor.actuators.traction
-        f_up = max([trk.applied, trk.target, cmd.traction_n, *(f for _, f in trk.queue)])
-        f_up = min(f_up, float(m.max_traction(np.array([max(v, 0.0)]))[0]))
+        pulls = [cmd.traction_n]
+        for mirror in self.mirrors:
+            trk = mirror.actuators.traction
+            pulls += [trk.applied, trk.target, *(f for _, f in trk.queue)]
+        f_up = min(max(pulls), float(m.max_traction(np.array([max(v, 0.0)]))[0]))
         a_up = f_up / m.inertial_mass_kg + self._downhill + st.accel_bound_mps2
         v_up = v + a_up * H
         s_up = s + v_up * H
@@ -228,23 +237,26 @@ class OverspeedGuard:
         if self._lowest_limit(s, s_up) - tol >= v_up and self._braked(s_up, v_up):
             return True
         self.checks += 1
-        acts = self.predictor.actuators.copy()
-        fm = self.predictor.fast
-        fm.extra_force_n = m.inertial_mass_kg * st.accel_bound_mps2  # the disturbance pushes on
+        return all(self._rolled_out(mirror, t, s, v, cmd) for mirror in self.mirrors)
+
+    def _rolled_out(self, mirror: Predictor, t: float, s: float, v: float, cmd: Command) -> bool:
+        """From ``mirror``'s delay lines, ``cmd`` now and full braking from the next period
+        keep the train within the limits until the brake is full, and the brake then does."""
+        H = self._horizon_s(mirror, t, cmd)
+        acts = mirror.actuators.copy()
+        fm = mirror.fast
+        fm.extra_force_n = self.model.inertial_mass_kg * self.settings.accel_bound_mps2  # the disturbance pushes on
         state = KinematicState(t, s, max(v, 0.0), moving=v > 0, departed=v > 0)
         acts.issue(t, cmd.traction_n, cmd.braking_n)
-        tk, k = t, 0
+        tk = t
         try:
             while tk < t + H - 1e-9:
                 s0, v0 = state.s, state.v
-                integrate(fm, state, acts, self.period_s, self.predictor.h_max)
-                tk, k = tk + self.period_s, k + 1
+                integrate(fm, state, acts, self.period_s, mirror.h_max)
+                tk += self.period_s
                 if not self._within(s0, v0, state.s, state.v):
                     return False
-                if k <= self._late_periods:  # the delays may be longer: the command goes on
-                    acts.issue(tk, cmd.traction_n, cmd.braking_n)
-                else:
-                    acts.issue(tk, 0.0, self.brake_n)
+                acts.issue(tk, 0.0, self.brake_n)
         finally:
             fm.extra_force_n = 0.0
         return self._braked(state.s, state.v)
@@ -284,7 +296,8 @@ class OverspeedGuard:
     def follow(self, history: CommandHistory) -> None:
         """Its mirror and its filter follow what reached the plant since it last looked."""
         for entry in history.since(self._read):
-            self.predictor.record(entry.t_s, entry.sent)
+            for mirror in self.mirrors:
+                mirror.record(entry.t_s, entry.sent)
             if self.estimator is not None:
                 self.estimator.record(entry.t_s, entry.sent)
         self._read = len(history)

@@ -244,6 +244,17 @@ class Train:
         """The same train with its mass scaled by ``factor`` (model mismatch)."""
         return replace(self, mass_kg=self.mass_kg * factor)
 
+    def with_delay_factor(self, factor: float) -> Train:
+        """The same train with every delay scaled by ``factor``."""
+        return replace(
+            self,
+            traction_delay_s=self.traction_delay_s * factor,
+            braking_delay_s=self.braking_delay_s * factor,
+            braking_delay_from_traction_s=None
+            if self.braking_delay_from_traction_s is None
+            else self.braking_delay_from_traction_s * factor,
+        )
+
     def perturbed(self, mass_factor: float = 1.0, davis_factor: float = 1.0, delay_offset_s: float = 0.0) -> Train:
         """The true train of a model-mismatch study: mass and Davis coefficients scaled,
         both delays shifted."""
