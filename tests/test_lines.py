@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
+from types import SimpleNamespace
 
 import pytest
 from typer.testing import CliRunner
@@ -40,7 +41,8 @@ def test_the_campaign_covers_every_track_train_and_controller(monkeypatch: pytes
     """The grid's combinations, without validating each run (each validation makes the
     run's timetable from a minimum-time integration: about 100 s for the 90 runs; the slow
     test below does it)."""
-    monkeypatch.setattr(sweep_module, "scenario_from_dict", lambda data, source: None)
+    unchecked = SimpleNamespace(simulation=SimpleNamespace(random_sources=()))
+    monkeypatch.setattr(sweep_module, "scenario_from_dict", lambda data, source: unchecked)
     _assert_every_track_train_and_controller(_lines_campaign_runs())
 
 

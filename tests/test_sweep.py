@@ -15,7 +15,7 @@ from railmpc.campaigns.probe import no_simulation_run
 from railmpc.cli import app
 from railmpc.cli.app import Terminated
 from railmpc.scenario import ScenarioError
-from railmpc.sweep import SweepRun, execute_run, expand, load_sweep, read_results, run_sweep
+from railmpc.sweep import SweepRun, execute_run, expand, load_sweep, read_results, repeated_points, run_sweep
 
 runner = CliRunner()
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "sweep-tp1-delays.toml"
@@ -28,10 +28,10 @@ def _sweep(tmp_path: Path, grid: str, seeds: int = 2) -> Path:
     return path
 
 
-def test_example_expands_to_twelve_valid_runs() -> None:
+def test_example_expands_to_six_valid_runs() -> None:
     sweep, base = load_sweep(EXAMPLE)
     runs = expand(sweep, base, str(EXAMPLE))
-    assert len(runs) == 12 and len({r.run_id for r in runs}) == 12
+    assert len(runs) == 6 and len({r.run_id for r in runs}) == 6
     assert {(r.overrides["train.braking_delay_s"], r.overrides["simulation.mass_error"]) for r in runs} == {
         (d, e) for d in (0.0, 1.4, 2.8) for e in (-0.05, 0.05)
     }
@@ -52,6 +52,35 @@ def test_a_bad_value_stops_the_sweep_before_it_starts(tmp_path: Path) -> None:
     path.write_text('base = "short.toml"\nseed = 3\n')
     res = runner.invoke(app, ["sweep", str(path)])
     assert res.exit_code == 2 and "seed: unknown key" in res.output
+
+
+def test_seeds_over_points_that_draw_nothing_at_random_are_noted(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Two seeds of a noise-free point run the same trip twice: before it runs, the sweep
+    says how many of its points do; a point with process noise is not one of them, and one
+    seed is no repetition."""
+    path = _sweep(tmp_path, '"simulation.process_accel_bound_mps2" = [0.0, 0.1]')
+    sweep, base = load_sweep(path)
+    runs = expand(sweep, base, str(path))
+    assert [r.random for r in runs] == [False, False, True, True]
+    assert repeated_points(runs) == (2, 1)
+
+    class Ran(Exception):
+        pass
+
+    def ran(*args: object, **kwargs: object) -> None:
+        raise Ran
+
+    monkeypatch.setattr("railmpc.sweep.run_sweep", ran)
+    res = runner.invoke(app, ["sweep", str(path), "--out", str(tmp_path / "a")])
+    assert isinstance(res.exception, Ran)
+    assert "1 of its 2 grid points draw nothing at random" in res.stderr and "2 seeds" in res.stderr
+    path = _sweep(tmp_path, '"simulation.mass_error" = [0.0, 0.05]')
+    res = runner.invoke(app, ["sweep", str(path), "--out", str(tmp_path / "b")])
+    assert isinstance(res.exception, Ran) and "no grid point draws anything at random" in res.stderr
+    res = runner.invoke(app, ["sweep", str(path), "--out", str(tmp_path / "c"), "--seeds", "1"])
+    assert isinstance(res.exception, Ran) and "note" not in res.stderr
 
 
 def test_interrupted_sweep_resumes_with_one_row_per_run(tmp_path: Path) -> None:

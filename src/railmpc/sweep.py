@@ -84,6 +84,7 @@ class SweepRun:
     seed: int
     base: dict[str, Any] = field(repr=False, compare=False)
     plan_energy: bool = False
+    random: bool = field(default=True, compare=False)  # its scenario draws something from the seed
 
     @property
     def data(self) -> dict[str, Any]:
@@ -170,10 +171,24 @@ def expand(sweep: SweepFile, base: dict[str, Any], source: str) -> list[SweepRun
             data = with_overrides(base, overrides)
         except KeyError as e:
             raise ScenarioError(f"{source}: grid: {e.args[0]}") from None
-        scenario_from_dict(data, f"{source} ({label})")
+        random = bool(scenario_from_dict(data, f"{source} ({label})").simulation.random_sources)
         for seed in range(sweep.seed0, sweep.seed0 + sweep.seeds):
-            runs.append(SweepRun(run_id(overrides, seed), overrides, seed, base, sweep.plan_energy))
+            runs.append(SweepRun(run_id(overrides, seed), overrides, seed, base, sweep.plan_energy, random))
     return runs
+
+
+def repeated_points(runs: list[SweepRun]) -> tuple[int, int]:
+    """(grid points run with more than one seed, of them those whose scenario draws nothing
+    at random: each of their seeds runs the same trip)."""
+    seeds: dict[str, set[int]] = {}
+    fixed: set[str] = set()
+    for r in runs:
+        key = json.dumps(r.overrides, sort_keys=True)
+        seeds.setdefault(key, set()).add(r.seed)
+        if not r.random:
+            fixed.add(key)
+    several = {k for k, s in seeds.items() if len(s) > 1}
+    return len(several), len(several & fixed)
 
 
 def execute_run(run: SweepRun) -> dict[str, Any]:

@@ -16,6 +16,7 @@ from railmpc.scenario import ScenarioError, load_scenario
 
 if TYPE_CHECKING:
     from railmpc.montecarlo import Campaign
+    from railmpc.sweep import SweepRun
 
 
 def _only_new(bar: Progress, task: TaskID, total: int) -> Callable[[int], None]:
@@ -42,6 +43,26 @@ def _rate_and_errors(bar: Progress, task: TaskID) -> Callable[[dict[str, object]
         bar.update(task, advance=1, info=f"{rate:.1f} runs/min" + (f", {errors} errors" if errors else ""))
 
     return done
+
+
+def _note_repeated_trips(sweep_file: Path, runs: list[SweepRun], seeds: int) -> None:
+    """A note when some of the sweep's points run several seeds of a scenario that draws
+    nothing at random (each seed then runs the same trip)."""
+    from railmpc.sweep import repeated_points
+
+    points, fixed = repeated_points(runs)
+    if fixed:
+        which = (
+            "no grid point draws anything at random"
+            if fixed == points
+            else f"{fixed} of its {points} grid points draw nothing at random"
+        )
+        err.print(
+            f"[yellow]note:[/] {escape(str(sweep_file))}: {which} (no noise, model-error spread, solver faults or lost "
+            f"readings): the {seeds} seeds of such a point run the same trip",
+            highlight=False,
+            soft_wrap=True,
+        )
 
 
 def _stopped(target: Path, key: str, why: KeyboardInterrupt) -> typer.Exit:
@@ -242,6 +263,7 @@ def sweep_cmd(
         runs = expand(sweep, base, str(sweep_file))
     except ScenarioError as e:
         raise fail(str(e)) from None
+    _note_repeated_trips(sweep_file, runs, sweep.seeds)
     target = out_dir if out_dir is not None else Path("railmpc-out") / "sweep" / sweep_file.stem
     check_out(target, SWEEP_FILES, force)
     try:
