@@ -328,6 +328,9 @@ def test_montecarlo_resumes_into_its_folder_and_refuses_another_scenario(
     more = runner.invoke(app, ["montecarlo", str(scen), "--seeds", "2", "--jobs", "1", "--out", str(out)])
     assert more.exit_code == 0, more.output
     assert "(2 runs, 1 run now)" in more.stdout
+    assert "runs the first again with the code that made it (summary.json: code; this railmpc is 0123456789ab)" in (
+        " ".join(more.stdout.split())
+    )
     note = " ".join(more.stderr.split())  # as one line, however the console wrapped it
     assert f"more than one railmpc (summary.json: code): {ours}, then 0123456789ab after 1 runs" in note
     lines = (out / "runs.csv").read_text().splitlines()

@@ -107,10 +107,17 @@ def _report_campaign(campaign: Campaign, name: str, seeds: int, target: Path, sc
         )
     worst = campaign.summary["worst_stops"][:3]
     if worst:
+        from railmpc.campaigns.dataset import code_digest
+
         named = ", ".join(f"seed {w['seed']} {w['stop_error_m']:+.3f} m" for w in worst)
+        makers = {c["digest"] for c in campaign.summary.get("code", [])}
+        ours = code_digest()
+        with_code = (
+            "" if makers == {ours} else f" with the code that made it (summary.json: code; this railmpc is {ours})"
+        )
         out.print(
             f"worst stops: {named} (railmpc run {escape(shlex.quote(scenario))} --seed {worst[0]['seed']} "
-            "runs the first again)",
+            f"runs the first again{with_code})",
             highlight=False,
             soft_wrap=True,
         )
