@@ -141,11 +141,11 @@ STATION_TOLERANCE_M = 1.0
 PERIOD_RANGE_S = (1e-3, 1.0)
 
 
-# the fields of SimulationSpec that draw from the seed's streams when positive
+# the fields of SimulationSpec that draw from the seed's streams when positive: the noise,
+# then the rest
+NOISE_SOURCES = ("sensor_position_var_m2", "sensor_speed_var_m2ps2", "process_accel_bound_mps2")
 RANDOM_SOURCES = (
-    "sensor_position_var_m2",
-    "sensor_speed_var_m2ps2",
-    "process_accel_bound_mps2",
+    *NOISE_SOURCES,
     "mass_error_spread",
     "delay_error_spread",
     "solver_fault_rate",
@@ -210,7 +210,7 @@ class SimulationSpec(Strict):
     @property
     def noisy(self) -> bool:
         """Sensor or process noise: one seed is one draw."""
-        return self.sensor_position_var_m2 > 0 or self.sensor_speed_var_m2ps2 > 0 or self.process_accel_bound_mps2 > 0
+        return any(getattr(self, f) > 0 for f in NOISE_SOURCES)
 
     @property
     def random_sources(self) -> tuple[str, ...]:
