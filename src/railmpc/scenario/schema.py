@@ -224,7 +224,9 @@ class GuardSpec(Strict):
     """The overspeed guard (``railmpc.guard``): an ATP-like supervisor between controller and plant."""
 
     enabled: bool = Field(True, description="cut traction and brake before any speed limit can be exceeded")
-    delay_margin: float = Field(0.0, ge=0.0, le=1.0, description="it assumes delays this share longer than the model's")
+    delay_margin: float = Field(
+        0.0, ge=0.0, le=1.0, description="the true delays may be up to this share longer than the model's, every delay"
+    )
     mass_margin: float = Field(0.0, ge=0.0, le=0.5, description="it counts on the braking of a train this much heavier")
     accel_bound_mps2: NonNegative = Field(
         0.0,
