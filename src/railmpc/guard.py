@@ -123,7 +123,7 @@ class OverspeedGuard:
         self.predictor = Predictor(heavy, track, period_s, substeps)
         self.mirrors = [self.predictor]
         if settings.delay_margin > 0.0:
-            late = heavy.with_delay_factor(1.0 + settings.delay_margin)
+            late = heavy.with_delay_factors(1.0 + settings.delay_margin, 1.0 + settings.delay_margin)
             self.mirrors.append(Predictor(late, track, period_s, substeps))
         self.estimator: KalmanEstimator | None = None
         if settings.sensor_position_var_m2 > 0 or settings.sensor_speed_var_m2ps2 > 0:
@@ -221,7 +221,8 @@ class OverspeedGuard:
         """``cmd`` now and full braking from the next period keep the train within the limits,
         whichever of its mirrors' delays the train has."""
         m, st = self.model, self.settings
-        H = max(self._horizon_s(mirror, t, cmd) for mirror in self.mirrors)
+        horizons = [self._horizon_s(mirror, t, cmd) for mirror in self.mirrors]
+        H = max(horizons)
         # the most traction that can act before the brake does: applied, queued or asked for
         pulls = [cmd.traction_n]
         for mirror in self.mirrors:
@@ -237,12 +238,12 @@ class OverspeedGuard:
         if self._lowest_limit(s, s_up) - tol >= v_up and self._braked(s_up, v_up):
             return True
         self.checks += 1
-        return all(self._rolled_out(mirror, t, s, v, cmd) for mirror in self.mirrors)
+        return all(self._rolled_out(mirror, h, t, s, v, cmd) for mirror, h in zip(self.mirrors, horizons, strict=True))
 
-    def _rolled_out(self, mirror: Predictor, t: float, s: float, v: float, cmd: Command) -> bool:
+    def _rolled_out(self, mirror: Predictor, H: float, t: float, s: float, v: float, cmd: Command) -> bool:
         """From ``mirror``'s delay lines, ``cmd`` now and full braking from the next period
-        keep the train within the limits until the brake is full, and the brake then does."""
-        H = self._horizon_s(mirror, t, cmd)
+        keep the train within the limits for ``H`` (:meth:`_horizon_s`: until the brake is
+        full), and the brake then does."""
         acts = mirror.actuators.copy()
         fm = mirror.fast
         fm.extra_force_n = self.model.inertial_mass_kg * self.settings.accel_bound_mps2  # the disturbance pushes on

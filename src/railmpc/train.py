@@ -244,15 +244,16 @@ class Train:
         """The same train with its mass scaled by ``factor`` (model mismatch)."""
         return replace(self, mass_kg=self.mass_kg * factor)
 
-    def with_delay_factor(self, factor: float) -> Train:
-        """The same train with every delay scaled by ``factor``."""
+    def with_delay_factors(self, traction: float, braking: float) -> Train:
+        """The same train with its traction delay scaled by ``traction`` and its braking
+        delays (both, with mode-dependent delays) by ``braking``."""
         return replace(
             self,
-            traction_delay_s=self.traction_delay_s * factor,
-            braking_delay_s=self.braking_delay_s * factor,
+            traction_delay_s=self.traction_delay_s * traction,
+            braking_delay_s=self.braking_delay_s * braking,
             braking_delay_from_traction_s=None
             if self.braking_delay_from_traction_s is None
-            else self.braking_delay_from_traction_s * factor,
+            else self.braking_delay_from_traction_s * braking,
         )
 
     def perturbed(self, mass_factor: float = 1.0, davis_factor: float = 1.0, delay_offset_s: float = 0.0) -> Train:

@@ -184,12 +184,8 @@ def true_train_of(spec: ScenarioSpec, model: Train) -> Train:
     if sim.mass_error_spread > 0 or sim.delay_error_spread > 0:
         u_mass, u_trk, u_brk = rng(sim.seed, Stream.MODEL_ERROR).uniform(-1.0, 1.0, 3)
         mass_error += sim.mass_error_spread * u_mass
-        long = true_train.braking_delay_from_traction_s
-        true_train = replace(
-            true_train,
-            traction_delay_s=true_train.traction_delay_s * (1.0 + sim.delay_error_spread * u_trk),
-            braking_delay_s=true_train.braking_delay_s * (1.0 + sim.delay_error_spread * u_brk),
-            braking_delay_from_traction_s=None if long is None else long * (1.0 + sim.delay_error_spread * u_brk),
+        true_train = true_train.with_delay_factors(
+            1.0 + sim.delay_error_spread * u_trk, 1.0 + sim.delay_error_spread * u_brk
         )
     return true_train.perturbed(1.0 + mass_error)
 
