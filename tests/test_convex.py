@@ -4,11 +4,12 @@ formulation, and its own relaxation (rho * v_bar = 1 at the optimum)."""
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 import pytest
 
-from railmpc.formulations.base import PlanRequest, SolveStatus
+from railmpc.formulations.base import SOLVED, PlanRequest, SolveStatus
 from railmpc.formulations.convex import ConvexFormulation, ConvexSettings, EnergyTerm
 from railmpc.formulations.convex.layout import Columns
 from railmpc.formulations.envelope_fit import fit_envelope
@@ -299,3 +300,32 @@ def test_stacking_rows_gives_scipys_csc_matrix_entry_for_entry() -> None:
     assert np.array_equal(a.indptr, b.indptr) and np.array_equal(a.indices, b.indices)
     assert a.data.tobytes() == b.data.tobytes()
     assert b[30, 3] == 0.1 + 0.2 and b[32, 2] == 0.0 and b.nnz == a.nnz == dense.nnz + 4 + dense[:4].nnz
+
+
+def test_a_later_linearisation_that_fails_leaves_the_plan_before_it(
+    train: Train, track: Track, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A rate-limited plan is solved again at its own plan until consistent (the first from
+    rest takes all four solves). When a later solve fails, and the solve from scratch after
+    it too, the last linearised plan stands: to the bit the plan of a formulation allowed
+    two solves (before, the whole re-plan failed and left no plan)."""
+    import railmpc.formulations.convex.formulation as cf
+
+    rate = 0.2 * train.max_braking_force_n  # [N/s]
+    two = _formulation(train, track, rate_limit_n_per_s=rate, rate_iterations=2)
+    ref = two.solve(PlanRequest(0.0, 0.0, 0.0))
+    assert ref.status in SOLVED and ref.plan is not None
+    real, calls = cf.clarabel_solve, []
+
+    def fails_after_the_second(*args: Any, **kwargs: Any) -> Any:
+        calls.append(1)
+        status, *rest = real(*args, **kwargs)
+        return (status if len(calls) <= 2 else SolveStatus.FAILED, *rest)
+
+    monkeypatch.setattr(cf, "clarabel_solve", fails_after_the_second)
+    res = _formulation(train, track, rate_limit_n_per_s=rate).solve(PlanRequest(0.0, 0.0, 0.0))
+    assert len(calls) == 4  # two that solve, a failed re-linearisation, a failed solve from scratch
+    assert res.status is ref.status and res.plan is not None
+    for got, want in zip(res.plan.nodes, ref.plan.nodes, strict=True):
+        np.testing.assert_array_equal(got, want)
+    np.testing.assert_array_equal(res.plan.force_n, ref.plan.force_n)

@@ -169,7 +169,8 @@ class ConvexFormulation(_Rows):
         it matters only with a rate limit (:meth:`_foh_rows`). Rate limits and secant rows
         (:meth:`_secant_rows`) are linearised at the previous plan; a first plan, or one
         whose inverse speeds moved more than 5 % from the linearisation point, is solved
-        again from its own (at most ``rate_iterations`` solves). No Clarabel solve starts
+        again from its own (at most ``rate_iterations`` solves; when a later one fails, the
+        last linearised plan stands). No Clarabel solve starts
         past ``deadline``, and each is given the time left. ``knots``: with unequal delays,
         the slow channel's output over its committed window (:func:`committed_output`).
         """
@@ -336,14 +337,16 @@ class ConvexFormulation(_Rows):
         t0: float,
         knots: CommittedOutput | None,
     ) -> _Iterated:
-        """Solve, re-linearised at its own plan until consistent (sequential rows only):
-        (status, Clarabel's solution, time in the solver, iterations, the plan's hats).
+        """Solve, re-linearised at its own plan until consistent (sequential rows only; when a
+        later solve fails, the last linearised plan stands): (status, Clarabel's solution,
+        time in the solver, iterations, the plan's hats).
         ``knots``: the slow channel's committed output (unequal delays), tied to the plan
         from the first linearised solve on."""
         s, cols = self.settings, sub.cols
         rho_hat, vbar_hat, fbar_hat, vnode_hat = sub.hats
         solver_time, iterations = 0.0, 0
         retried = False
+        last: tuple[SolveStatus, Any, _Hats] | None = None  # the last linearised solve's plan, its hats
         for _ in range(max(1, s.rate_iterations) if self._sequential else 1):
             lin = self._sequential and bool(np.all(np.isfinite(rho_hat)))
             hats = (rho_hat, vbar_hat, fbar_hat, vnode_hat)
@@ -383,8 +386,15 @@ class ConvexFormulation(_Rows):
             if done and self._power_limits and not cols.ng:  # no row where the plan switched
                 done = power_excess(self._power_limits, fbar_hat, v) <= POWER_EXCESS_TOL
             rho_hat, vbar_hat = rho, vbar
+            if lin:  # (a solve from scratch lacks the linearised rows: not a plan to stand)
+                last = (status, sol, (rho_hat, vbar_hat, fbar_hat, vnode_hat))
             if done:
                 break
+        if status not in (*SOLVED, SolveStatus.TIMEOUT) and last is not None:
+            # a later linearisation failed (and its solve from scratch): the last linearised
+            # plan is one that ran out of solves before it was consistent, taken all the same
+            status, sol, hats = last
+            return status, sol, solver_time, iterations, hats
         return status, sol, solver_time, iterations, (rho_hat, vbar_hat, fbar_hat, vnode_hat)
 
     def _linear_rows(
