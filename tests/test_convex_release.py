@@ -78,13 +78,15 @@ def test_a_re_plan_that_releases_the_committed_braking_is_held_and_the_train_sto
     """``short-2km-convex``, seed 1514 of its campaign: a re-plan 232 m from the stop
     releases the braking committed at its start; without the hold the braking at the
     wheels is gone for a second and the train stops 4.9 m past the mark. Held, every
-    re-plan solved so keeps at least the braking at its start, each is counted in the run's
-    metrics, and the train stops within 0.3 m of the mark, no re-solve failing. On the way it
+    re-plan solved so keeps at least the braking at its start, each that replaces the
+    first (``holds_up``) is counted in the run's metrics, and the train stops within 0.3 m
+    of the mark, no re-solve failing. On the way it
     holds the restriction on the climb without alternating traction and braking: 7
     reversals in all (25 with the node forces' smoothing at 1e-4, when the plans' node
     forces swung about the holding force and the train chattered every 1.5 s)."""
     held: list[tuple[float, np.ndarray]] = []
-    iterate = cf.ConvexFormulation._iterate
+    taken: list[bool] = []  # whether each held plan replaced the first (release.holds_up)
+    iterate, holds = cf.ConvexFormulation._iterate, cf.holds_up
 
     def recording(self: cf.ConvexFormulation, sub: Any, *args: Any) -> Any:
         out = iterate(self, sub, *args)
@@ -92,10 +94,15 @@ def test_a_re_plan_that_releases_the_committed_braking_is_held_and_the_train_sto
             held.append((sub.hold, np.asarray(out[1].x)[sub.cols.node_forces]))
         return out
 
+    def judged(*args: Any) -> bool:
+        taken.append(holds(*args))
+        return taken[-1]
+
     monkeypatch.setattr(cf.ConvexFormulation, "_iterate", recording)
+    monkeypatch.setattr(cf, "holds_up", judged)
     m = run(seeded(load_scenario("short-2km-convex"), 1514)).metrics
-    assert held  # the rule acted
-    assert m.braking_holds == len(held)
+    assert any(taken)  # the rule acted
+    assert m.braking_holds == sum(taken) and len(taken) == len(held)
     for hold, g in held:
         assert np.all(g[1:] <= hold + 1e-9)
     assert abs(m.stop_error_m) <= 0.3, f"stop error {m.stop_error_m:+.3f} m"
