@@ -64,21 +64,25 @@ if os.environ.get(OUT_ENV):  # loaded as the suite's plugin
     _install(Path(os.environ[OUT_ENV]))
 
 
+def _repeat_cpu_s(runs: list[dict[str, Any]]) -> float:
+    """The CPU time of a scenario's repeats: every run of it but the longest."""
+    cpu = [r["cpu_s"] for r in runs]
+    return sum(cpu) - max(cpu)
+
+
 def report(out_dir: Path) -> None:
     rows = [json.loads(line) for f in sorted(out_dir.glob("runs-*.jsonl")) for line in f.open()]
     by: dict[str | None, list[dict[str, Any]]] = defaultdict(list)
     for r in rows:
         by[r["scenario"]].append(r)
     print(f"closed-loop runs seen: {len(rows)}, {sum(r['cpu_s'] for r in rows):.1f} s of CPU")
-    repeated = [(h, rs) for h, rs in by.items() if h is not None and len(rs) > 1]
-    repeated.sort(key=lambda x: -(sum(r["cpu_s"] for r in x[1]) - max(r["cpu_s"] for r in x[1])))
-    extra_total = 0.0
-    for h, rs in repeated:
-        extra = sum(r["cpu_s"] for r in rs) - max(r["cpu_s"] for r in rs)
-        extra_total += extra
+    repeated = sorted(
+        ((_repeat_cpu_s(rs), h, rs) for h, rs in by.items() if h is not None and len(rs) > 1), key=lambda x: -x[0]
+    )
+    for extra, h, rs in repeated:
         tests = ", ".join(f"{r['test'].split('::', 1)[-1]} ({r['cpu_s']:.1f} s)" for r in rs)
         print(f"  {h}: {len(rs)} runs, repeats {extra:.1f} s: {tests}")
-    print(f"CPU in repeats: {extra_total:.1f} s")
+    print(f"CPU in repeats: {sum(extra for extra, _, _ in repeated):.1f} s")
 
 
 def main() -> None:

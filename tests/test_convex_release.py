@@ -80,10 +80,10 @@ def test_a_re_plan_that_releases_the_committed_braking_is_held_and_the_train_sto
     wheels is gone for a second and the train stops 4.9 m past the mark. Held, every
     re-plan solved so keeps at least the braking at its start, each that replaces the
     first (``holds_up``) is counted in the run's metrics, and the train stops within 0.3 m
-    of the mark, no re-solve failing. On the way it
-    holds the restriction on the climb without alternating traction and braking: 7
-    reversals in all (25 with the node forces' smoothing at 1e-4, when the plans' node
-    forces swung about the holding force and the train chattered every 1.5 s)."""
+    of the mark, no re-solve failing. On the way it holds the restriction on the climb
+    without alternating traction and braking: 7 reversals in all (25 with the node forces'
+    smoothing at 1e-4, when the plans' node forces swung about the holding force and the
+    train chattered every 1.5 s)."""
     held: list[tuple[float, np.ndarray]] = []
     taken: list[bool] = []  # whether each held plan replaced the first (release.holds_up)
     iterate, holds = cf.ConvexFormulation._iterate, cf.holds_up

@@ -393,8 +393,7 @@ class ConvexFormulation(_Rows):
         if status not in (*SOLVED, SolveStatus.TIMEOUT) and last is not None:
             # a later linearisation failed (and its solve from scratch): the last linearised
             # plan is one that ran out of solves before it was consistent, taken all the same
-            status, sol, hats = last
-            return status, sol, solver_time, iterations, hats
+            status, sol, (rho_hat, vbar_hat, fbar_hat, vnode_hat) = last
         return status, sol, solver_time, iterations, (rho_hat, vbar_hat, fbar_hat, vnode_hat)
 
     def _linear_rows(
