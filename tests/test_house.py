@@ -1,9 +1,11 @@
-"""The shape of the code: no import cycle between railmpc's modules, and no tracked file
-that points outside the repository."""
+"""The shape of the code: no import cycle between railmpc's modules, no tracked file
+that points outside the repository, no overlong file or function, and every module on
+the design map."""
 
 from __future__ import annotations
 
 import ast
+import re
 import subprocess
 from pathlib import Path
 
@@ -144,3 +146,25 @@ def test_no_function_is_over_80_lines() -> None:
                 if n > MAX_FUNCTION_LINES:
                     long.append(f"{path.relative_to(SRC)}:{node.lineno} {node.name} ({n} lines)")
     assert long == []
+
+
+def test_every_module_is_on_the_design_map() -> None:
+    """docs/design.md names every module of railmpc (its path under ``src/railmpc/``, or
+    the file's name as ``name.py``, ``name.Thing`` or ``name`` in a row of its package),
+    so that a module added without its place on the map fails here."""
+    doc = (ROOT / "docs" / "design.md").read_text()
+    missing = []
+    for path in sorted((SRC / "railmpc").rglob("*.py")):
+        rel = path.relative_to(SRC / "railmpc")
+        if rel.name == "__init__.py":
+            continue
+        stem = re.escape(rel.stem)
+        named = (
+            re.escape(rel.as_posix()),
+            re.escape(rel.with_suffix("").as_posix()) + r"[.`]",
+            rf"[`/ (]{stem}(\.py|\.[A-Za-z_])",
+            rf"`{stem}`",
+        )
+        if not any(re.search(pattern, doc) for pattern in named):
+            missing.append(rel.as_posix())
+    assert missing == []
