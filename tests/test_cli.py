@@ -248,3 +248,34 @@ def test_a_run_interrupted_while_writing_leaves_the_previous_results_whole(
         write_outputs(first, out)
     assert {p.name: p.read_bytes() for p in out.iterdir()} == before
     assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".out.partial")] == []
+
+
+def test_with_no_terminal_the_progress_is_a_plain_line_a_minute() -> None:
+    """Under ``nohup`` or a batch system the bar is off. A line says how far the work is at
+    most once a minute (a fake clock: a run every 25 s), with the time left at the average
+    rate so far (7 runs at 25 s after 3 in 75 s: 175 s), and once more when the work ends;
+    work done within the minute prints nothing."""
+    import io
+
+    from rich.console import Console
+
+    from railmpc.cli.app import CountingProgress
+
+    buf, clock = io.StringIO(), [0.0]
+    bar = CountingProgress(Console(file=buf), every_s=60.0, get_time=lambda: clock[0])
+    with bar:
+        quick = bar.add_task("quick", total=2, info="")
+        for _ in range(2):
+            clock[0] += 1.0
+            bar.update(quick, advance=1)
+        t0 = clock[0]
+        task = bar.add_task("short-2km-convex", total=10, info="")
+        for k in range(10):
+            clock[0] = t0 + 25.0 * (k + 1)
+            bar.update(task, advance=1, info=f"{k + 1}/{k + 1} within ±0.3 m")
+    assert buf.getvalue().splitlines() == [
+        "short-2km-convex: 3/10 (30.0%), 3/3 within ±0.3 m, 0:01:15 elapsed, about 0:02:55 left",
+        "short-2km-convex: 6/10 (60.0%), 6/6 within ±0.3 m, 0:02:30 elapsed, about 0:01:40 left",
+        "short-2km-convex: 9/10 (90.0%), 9/9 within ±0.3 m, 0:03:45 elapsed, about 0:00:25 left",
+        "short-2km-convex: 10/10 (100.0%), 10/10 within ±0.3 m, 0:04:10 elapsed",
+    ]

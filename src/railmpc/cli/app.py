@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import os
 import signal
 from collections.abc import Iterator
@@ -9,7 +10,7 @@ from contextlib import contextmanager
 from datetime import timedelta
 from pathlib import Path
 from types import FrameType
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 from rich.console import Console
@@ -20,6 +21,7 @@ from rich.progress import (
     Progress,
     ProgressColumn,
     Task,
+    TaskID,
     TextColumn,
     TimeElapsedColumn,
 )
@@ -105,19 +107,58 @@ class AverageRemainingColumn(ProgressColumn):
         return Text(text, style="progress.remaining")
 
 
-def counting_progress() -> Progress:
+PLAIN_PROGRESS_S = 60.0  # with no terminal, a progress line at most this often [s]
+
+
+class CountingProgress(Progress):
     """A progress bar of counted work (runs, cases) with its rate of completion: done/total,
-    a free info field, elapsed and remaining time; on stderr, off when it is no terminal."""
-    return Progress(
-        TextColumn("[bold]{task.description}"),
-        BarColumn(),
-        MofNCompleteColumn(),
-        TextColumn("{task.fields[info]}"),
-        TimeElapsedColumn(),
-        AverageRemainingColumn(),
-        console=err,
-        disable=not err.is_terminal,
-    )
+    a free info field, elapsed and remaining time. With no terminal (a job under ``nohup``,
+    a batch system) the bar is off, and a plain line says the same every ``every_s``
+    seconds, and once more when a task that had one completes."""
+
+    def __init__(self, console: Console, every_s: float = PLAIN_PROGRESS_S, **kwargs: Any) -> None:
+        super().__init__(
+            TextColumn("[bold]{task.description}"),
+            BarColumn(),
+            MofNCompleteColumn(),
+            TextColumn("{task.fields[info]}"),
+            TimeElapsedColumn(),
+            AverageRemainingColumn(),
+            console=console,
+            disable=not console.is_terminal,
+            **kwargs,
+        )
+        self.every_s = every_s
+        self._plain_at: dict[TaskID, float] = {}  # when each task's last plain line was written
+
+    def update(self, task_id: TaskID, **kwargs: Any) -> None:
+        super().update(task_id, **kwargs)
+        if self.disable:
+            self._plain_line(task_id)
+
+    def _plain_line(self, task_id: TaskID) -> None:
+        task = next((t for t in self.tasks if t.id == task_id), None)
+        if task is None or task.total is None or task.start_time is None:
+            return
+        now = self.get_time()
+        last = self._plain_at.get(task_id, task.start_time)
+        finished = task.completed >= task.total
+        if not (now - last >= self.every_s or (finished and task_id in self._plain_at)):
+            return
+        self._plain_at[task_id] = math.inf if finished else now  # a finished task says no more
+        left = remaining_s(task)
+        parts = [
+            f"{task.description}: {task.completed:.0f}/{task.total:.0f} ({task.completed / max(task.total, 1):.1%})",
+            *([str(task.fields["info"])] if task.fields.get("info") else []),
+            f"{timedelta(seconds=int(now - task.start_time))} elapsed",
+            *([f"about {timedelta(seconds=int(left))} left"] if left is not None and not finished else []),
+        ]
+        self.console.print(", ".join(parts), markup=False, highlight=False, soft_wrap=True)
+
+
+def counting_progress() -> Progress:
+    """The :class:`CountingProgress` of the commands, on stderr."""
+    return CountingProgress(err, PLAIN_PROGRESS_S)
 
 
 def load(scenario: str, closed_loop: bool = True) -> ScenarioSpec:
