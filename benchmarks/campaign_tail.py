@@ -1,0 +1,158 @@
+"""A Monte Carlo campaign's stop-error tail and its bookkeeping, from its folder: the
+figures docs/sweeps.md gives of a real campaign.
+
+    python benchmarks/campaign_tail.py benchmarks/campaigns/short-2km-convex-988c68e
+    python benchmarks/campaign_tail.py FOLDER --first 5320 --json
+
+The folder's results are read as committed, every part file with no run counted once
+for it (``railmpc.campaigns.dataset.read_table`` keeps a run's first row; here a run in
+two parts counts twice), so the first line says whether every seed 0..N-1 is there
+exactly once. Then: the share of stops within ±0.3 m with its exact 95 % interval, within
+±0.5 and ±1 m; the mean and standard deviation; |stop error| p95, p99, p99.9 and max;
+every stop outside ±0.3 m and every run over 0.5 s late, by seed; the seeds with a failed
+re-solve; the worst overspeed and time with both applied; and how many runs the
+interlock cut, the guard acted in, crept (and crept twice or more, by seed), or held their
+final braking in a re-plan. ``--first N``: the runs of seeds 0..N-1 only (the figures of
+the campaign when it held N runs).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow.dataset as ds
+
+from railmpc.campaigns.dataset import part_files
+from railmpc.montecarlo import share_interval, share_text
+
+COLUMNS = (
+    "seed",
+    "status",
+    "stop_error_m",
+    "lateness_s",
+    "failed_solves",
+    "max_overspeed_mps",
+    "both_applied_s",
+    "interlock_cuts",
+    "guard_interventions",
+    "creeps",
+    "braking_holds",
+)
+LATE_S = 0.5  # a run later than this is listed
+WINDOW_M = 0.3  # a stop farther than this from the mark is listed
+
+
+def read(folder: Path, first: int | None) -> dict[str, np.ndarray]:
+    """The campaign's columns, every committed row (a run in two parts twice)."""
+    files = part_files(folder)
+    if not files:
+        raise SystemExit(f"{folder}: no results (no part file in {folder / 'results'})")
+    table = ds.dataset([str(f) for f in files], format="parquet")
+    names = [c for c in COLUMNS if c in table.schema.names]
+    got = table.to_table(columns=names)
+    cols = {n: got.column(n).to_numpy(zero_copy_only=False) for n in names}
+    if first is not None:
+        keep = cols["seed"] < first
+        cols = {n: v[keep] for n, v in cols.items()}
+    return cols
+
+
+def tail(cols: dict[str, np.ndarray]) -> dict[str, Any]:
+    """The figures (see the module's description)."""
+    seeds = cols["seed"].astype(np.int64)
+    n = int(seeds.size)
+    unique = np.unique(seeds)
+    e = cols["stop_error_m"].astype(float)
+    a = np.abs(e)
+    k = int(np.count_nonzero(a <= WINDOW_M))
+    order = np.argsort(-a, kind="stable")
+    outside = [(int(seeds[i]), round(float(e[i]), 3)) for i in order if a[i] > WINDOW_M]
+    late = cols["lateness_s"].astype(float)
+    late_idx = np.argsort(seeds)[late[np.argsort(seeds)] > LATE_S]
+
+    def count(name: str) -> int:
+        return int(np.count_nonzero(cols[name] > 0)) if name in cols else 0
+
+    def seeds_where(mask: np.ndarray) -> list[int]:
+        return sorted(int(s) for s in seeds[mask])
+
+    creeps = cols.get("creeps", np.zeros(n))
+    holds = cols.get("braking_holds", np.zeros(n))
+    statuses, counts = np.unique(cols["status"].astype(str), return_counts=True)
+    return {
+        "rows": n,
+        "seeds": int(unique.size),
+        "exactly_once_0_to_n": bool(unique.size == n and n > 0 and unique[0] == 0 and unique[-1] == n - 1),
+        "statuses": {str(s): int(c) for s, c in zip(statuses, counts, strict=True)},
+        "within_0.3_m": k / n,
+        "within_0.3_m_ci95": share_interval(k, n),
+        "within_0.5_m": float(np.mean(a <= 0.5)),
+        "within_1.0_m": float(np.mean(a <= 1.0)),
+        "mean_m": float(np.mean(e)),
+        "sd_m": float(np.std(e, ddof=1)) if n > 1 else 0.0,
+        "abs_p95_m": float(np.quantile(a, 0.95)),
+        "abs_p99_m": float(np.quantile(a, 0.99)),
+        "abs_p999_m": float(np.quantile(a, 0.999)),
+        "abs_max_m": float(a.max()),
+        "outside_0.3_m": outside,
+        "late_over_0.5_s": [(int(seeds[i]), round(float(late[i]), 2)) for i in late_idx],
+        "failed_solve_seeds": seeds_where(cols["failed_solves"] > 0),
+        "max_overspeed_mps": float(np.max(cols["max_overspeed_mps"])),
+        "both_applied_s_max": float(np.max(cols["both_applied_s"])),
+        "interlock_cut_runs": count("interlock_cuts"),
+        "interlock_cuts": int(np.sum(cols.get("interlock_cuts", np.zeros(n)))),
+        "guard_acted_runs": count("guard_interventions"),
+        "crept_runs": int(np.count_nonzero(creeps > 0)),
+        "crept_twice_or_more": seeds_where(creeps > 1),
+        "held_runs": int(np.count_nonzero(holds > 0)),
+        "held_replans": int(np.sum(holds)),
+        "held_most": [int(np.max(holds)), int(seeds[int(np.argmax(holds))])] if n else [0, -1],
+    }
+
+
+def report(t: dict[str, Any]) -> str:
+    lo, hi = t["within_0.3_m_ci95"]
+
+    def pairs(xs: list[tuple[int, float]], unit: str) -> str:
+        return ", ".join(f"{s} {v:+.3f}" if unit == "m" else f"{s} {v:.2f}" for s, v in xs) or "none"
+
+    return "\n".join(
+        [
+            f"{t['rows']} rows, {t['seeds']} seeds; every seed 0..{t['rows'] - 1} exactly once: "
+            f"{'yes' if t['exactly_once_0_to_n'] else 'NO'}; statuses {t['statuses']}",
+            f"within ±0.3 m {share_text(t['within_0.3_m'])} (95 % interval {lo:.2%}-{hi:.2%}), "
+            f"±0.5 m {share_text(t['within_0.5_m'])}, ±1 m {share_text(t['within_1.0_m'])}",
+            f"mean {t['mean_m']:+.3f} m, sd {t['sd_m']:.3f} m; |error| p95 {t['abs_p95_m']:.3f}, "
+            f"p99 {t['abs_p99_m']:.3f}, p99.9 {t['abs_p999_m']:.3f}, max {t['abs_max_m']:.3f} m",
+            f"outside ±0.3 m ({len(t['outside_0.3_m'])}): {pairs(t['outside_0.3_m'], 'm')}",
+            f"over 0.5 s late ({len(t['late_over_0.5_s'])}): {pairs(t['late_over_0.5_s'], 's')}",
+            f"a failed re-solve: {t['failed_solve_seeds'] or 'none'}",
+            f"worst overspeed {t['max_overspeed_mps']:+.3f} m/s; both applied at most {t['both_applied_s_max']} s",
+            f"interlock cuts in {t['interlock_cut_runs']} runs ({t['interlock_cuts']} in all); "
+            f"the guard acted in {t['guard_acted_runs']} runs",
+            f"crept {t['crept_runs']} runs, twice or more {len(t['crept_twice_or_more'])}: "
+            f"{t['crept_twice_or_more'] or 'none'}",
+            f"held the final braking in {t['held_runs']} runs ({t['held_replans']} re-plans; "
+            f"most {t['held_most'][0]}, seed {t['held_most'][1]})",
+        ]
+    )
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("folder", type=Path, help="a railmpc montecarlo folder")
+    ap.add_argument("--first", type=int, default=None, help="only the runs of seeds 0..N-1")
+    ap.add_argument("--json", action="store_true", help="print the figures as JSON")
+    args = ap.parse_args(argv)
+    t = tail(read(args.folder, args.first))
+    print(json.dumps(t, indent=1) if args.json else report(t))
+    return 0 if t["exactly_once_0_to_n"] else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
