@@ -329,3 +329,18 @@ def test_a_later_linearisation_that_fails_leaves_the_plan_before_it(
     for got, want in zip(res.plan.nodes, ref.plan.nodes, strict=True):
         np.testing.assert_array_equal(got, want)
     np.testing.assert_array_equal(res.plan.force_n, ref.plan.force_n)
+
+
+def test_the_rate_limited_re_plans_of_a_noisy_run_are_solved_to_full_accuracy() -> None:
+    """``short-2km-convex``, thesis noise, seed 3 (rate limits, a braking reserve, power
+    limits): at most one re-plan in ten ends at Clarabel's reduced accuracy ("almost
+    solved", ``Metrics.inaccurate_solves``); it is 6 of 119. With the braking intervals'
+    energy cones active together with the momentum form wherever the relaxation was tight
+    (``ConvexSettings.energy_cone_slack`` 0) it was 88 of 119, most of them run to Clarabel's 200
+    iterations. The train stops within 0.3 m, no re-solve failing."""
+    from railmpc import load_scenario, run
+    from railmpc.montecarlo import seeded
+
+    m = run(seeded(load_scenario("short-2km-convex"), 3)).metrics
+    assert m.inaccurate_solves <= 0.1 * m.solves, (m.inaccurate_solves, m.solves)
+    assert abs(m.stop_error_m) <= 0.3 and m.failed_solves == 0

@@ -58,7 +58,8 @@ def test_a_rate_limited_plan_keeps_the_power_limits_at_its_node_forces() -> None
     """A rate-limited plan holds a force per node (linear in time between them): each node
     force is one the train can exert at that node's speed, and its braking reaches what the
     brakes have there. Without the node rows (the limits at each interval's mean speed
-    only) the same plan asks 1.33 P at a node and brakes 1.11 times what the brakes have."""
+    only) the same plan asks 1.36 P at a node and brakes 1.017 times what the brakes have
+    (at a node at 15 m/s, where the electric brake is power-limited)."""
     train = _train(rate=0.5)
     for node_rows in (True, False):
         plan = _min_time_plan(train, 201, 3, rate=0.5, node_rows=node_rows)
@@ -70,4 +71,4 @@ def test_a_rate_limited_plan_keeps_the_power_limits_at_its_node_forces() -> None
             assert brake == pytest.approx(1.0, abs=1e-5)
         else:
             assert pull > 1.2
-            assert brake > 1.05
+            assert brake > 1.01

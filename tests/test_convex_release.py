@@ -75,15 +75,12 @@ def test_a_held_plan_that_opens_the_relaxation_does_not_replace_the_first() -> N
 def test_a_re_plan_that_releases_the_committed_braking_is_held_and_the_train_stops_on_the_mark(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
-    """``short-2km-convex``, seed 1514 of its campaign: a re-plan 232 m from the stop
-    releases the braking committed at its start; without the hold the braking at the
-    wheels is gone for a second and the train stops 4.9 m past the mark. Held, every
-    re-plan solved so keeps at least the braking at its start, each that replaces the
-    first (``holds_up``) is counted in the run's metrics, and the train stops within 0.3 m
-    of the mark, no re-solve failing. On the way it holds the restriction on the climb
-    without alternating traction and braking: 7 reversals in all (25 with the node forces'
-    smoothing at 1e-4, when the plans' node forces swung about the holding force and the
-    train chattered every 1.5 s)."""
+    """``short-2km-convex``, seed 102 of its campaign: re-plans in its final braking release
+    the braking committed at their start. Held, every re-plan solved so keeps at least the
+    braking at its start, each that replaces the first (``holds_up``) is counted in the
+    run's metrics (7), and the train stops within 0.3 m of the mark, no re-solve failing.
+    On the way it holds the restriction on the climb without alternating traction and
+    braking: 7 reversals in all."""
     held: list[tuple[float, np.ndarray]] = []
     taken: list[bool] = []  # whether each held plan replaced the first (release.holds_up)
     iterate, holds = cf.ConvexFormulation._iterate, cf.holds_up
@@ -100,7 +97,7 @@ def test_a_re_plan_that_releases_the_committed_braking_is_held_and_the_train_sto
 
     monkeypatch.setattr(cf.ConvexFormulation, "_iterate", recording)
     monkeypatch.setattr(cf, "holds_up", judged)
-    m = run(seeded(load_scenario("short-2km-convex"), 1514)).metrics
+    m = run(seeded(load_scenario("short-2km-convex"), 102)).metrics
     assert any(taken)  # the rule acted
     assert m.braking_holds == sum(taken) and len(taken) == len(held)
     for hold, g in held:

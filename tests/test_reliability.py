@@ -134,16 +134,16 @@ def test_the_guard_never_acts_in_a_nominal_run(formulation: str) -> None:
     ("error", "margin"),
     [
         ({"mass_error": 0.15}, {"mass_margin": 0.15, "delay_margin": 0.0}),
-        ({"delay_error_s": 0.4}, {"mass_margin": 0.0, "delay_margin": 0.6}),
+        ({"delay_error_s": 0.45}, {"mass_margin": 0.0, "delay_margin": 0.65}),
         ({"delay_error_s": 0.5}, {"mass_margin": 0.0, "delay_margin": 0.75}),
     ],
 )
 def test_the_guard_keeps_a_wrong_controller_under_the_limit(error: dict[str, float], margin: dict[str, float]) -> None:
     """A controller planning at the limits with a wrong model (a train 15 % heavier than it
-    thinks, or delays 0.4 or 0.5 s longer) breaks the 50 km/h restriction by more than the
-    reproduction allows (``OVERSPEED_MPS``; 0.23, 0.062 and 0.126 m/s); with the guard,
-    given margins that cover the error (1.6 and 1.75 times the 0.7 s traction delay cover
-    1.1 and 1.2 s), it does not. With delays 0.5 s longer a guard that saw the commands in
+    thinks, or delays 0.45 or 0.5 s longer) breaks the 50 km/h restriction by more than the
+    reproduction allows (``OVERSPEED_MPS``; 0.22, 0.067 and 0.089 m/s); with the guard,
+    given margins that cover the error (1.65 and 1.75 times the 0.7 s traction delay cover
+    1.15 and 1.2 s), it does not. With delays 0.5 s longer a guard that saw the commands in
     flight with the model's delays ran 0.014 m/s over."""
     blind = {"speed_margin_mps": 0.0, "estimator": "none", "estimate_mass": False, "planning_mass_sigmas": 0.0}
     off, _ = _run(_short("convex", controller=blind, simulation=error, guard={"enabled": False}))

@@ -205,19 +205,21 @@ class _Rows(_Template):
         relaxation (rho v_bar > 1) to brake harder than the train can, and a plan at the
         edge of its reserve does that rather than pay for braking beyond it. The energy
         balance of the interval bounds the speed it may lose whatever the force:
-        v_k^2 <= v_k+1^2 + 2 ds ((1 - reserve) B + r_k) + 2 v_ref_k (xi_k + zeta_k), with
+        v_k^2 <= v_k+1^2 + 2 ds ((1 - reserve + eps) B + r_k) + 2 v_ref_k (xi_k + zeta_k), with
         the resistance r_k = (A/m - grade) + (B/m) v_bar + (C/m) v_bar^2 and the convex
         terms on the right replaced by their tangents at the last plan (v_hat), which only
-        understate them (as in :meth:`_braking_energy_cones`). xi_k is the speed braked off
-        beyond the reserve (kinetic energy per unit mass over 2 v_ref, the last plan's mean
-        speed); zeta_k, beyond B_max, costs more (``BEYOND_LIMIT_WEIGHT``) and keeps the
-        plan feasible where a poor linearisation point or the train itself leaves no plan
-        that stops in time. In the intervals ``brakes`` (the last plan's braking) only.
+        understate them, and eps = ``settings.energy_cone_slack`` (as in
+        :meth:`_braking_energy_cones`). xi_k is the speed braked off beyond the reserve
+        (kinetic energy per unit mass over 2 v_ref, the last plan's mean speed); zeta_k,
+        beyond B_max, costs more (``BEYOND_LIMIT_WEIGHT``) and keeps the plan feasible where
+        a poor linearisation point or the train itself leaves no plan that stops in time.
+        In the intervals ``brakes`` (the last plan's braking) only.
         """
         ks = np.flatnonzero(brakes)
         if ks.size == 0:
             return None
         b_soft = (1.0 - self.settings.braking_reserve) * self._bmax
+        slack = self.settings.energy_cone_slack * self._bmax
         cones: list[_Cone] = []
         for k in ks:
             c0, cv0, cv1 = self._tangent_balance(float(ds[k]), float(grade[k]), float(v_hat[k]), float(v_hat[k + 1]))
@@ -225,7 +227,7 @@ class _Rows(_Template):
             xi, zeta = lay.cone_slacks(int(k))
             # z = c0 + 2 ds (1 - reserve) B + cv0 v_k + cv1 v_k+1 + 2 v_ref (xi_k + zeta_k)
             z = ([lay.v(int(k)), lay.v(int(k) + 1), xi, zeta], [cv0, cv1, cx, cx])
-            cones.append((c0 + 2.0 * float(ds[k]) * b_soft, z, lay.v(int(k))))
+            cones.append((c0 + 2.0 * float(ds[k]) * (b_soft + slack), z, lay.v(int(k))))
         return _rotated_cones(cones, lay.nx)
 
     def _stop_energy_cone(self, ds: float, grade: float, lay: Columns) -> tuple[sp.csr_matrix, FloatArray]:
@@ -290,10 +292,13 @@ class _Rows(_Template):
 
             v_k^2 <= 2 v_hat_k+1 v_k+1 - v_hat_k+1^2 - 2 ds f_k
                      + 2 ds (a + b v_bar + c (2 v_bar_hat v_bar - v_bar_hat^2))
+                     + 2 ds eps B_max
 
-        It is added where the last plan brakes (f_hat < 0): elsewhere the limits do not
-        bind in that direction. The stop cone's slack sigma relaxes these cones too, so
-        that a poor linearisation point never makes the re-plan infeasible.
+        with eps = ``settings.energy_cone_slack``, so that the cone is not active where
+        the relaxation is tight. It is added where the last plan brakes
+        (f_hat < 0): elsewhere the limits do not bind in that direction. The stop cone's
+        slack sigma relaxes these cones too, so that a poor linearisation point never makes
+        the re-plan infeasible.
         """
         n = ds.size
         ks = np.flatnonzero(f_hat[: n - 1] < 0.0)
@@ -301,6 +306,7 @@ class _Rows(_Template):
             return None
         w_a = _distance_mean_weights(v_hat)
         ncols, sig = lay.ncols, lay.stop_slack
+        slack = self.settings.energy_cone_slack * self._bmax
         cones: list[_Cone] = []
         for k in ks:
             d = float(ds[k])
@@ -310,7 +316,7 @@ class _Rows(_Template):
             # z = c0 + cv0 v_k + cv1 v_k+1 + cg0 g_k + cg1 g_k+1 + sigma (the stop cone's slack)
             g = ncols + int(k)
             z = ([lay.v(int(k)), lay.v(int(k) + 1), g, g + 1, sig], [cv0, cv1, cg0, cg1, 1.0])
-            cones.append((c0, z, lay.v(int(k))))
+            cones.append((c0 + 2.0 * d * slack, z, lay.v(int(k))))
         return _rotated_cones(cones, lay.nx)
 
     def _tangent_balance(self, d: float, grade: float, v0_hat: float, v1_hat: float) -> tuple[float, float, float]:

@@ -73,6 +73,14 @@ class ConvexSettings:
         lateness) per node force of a rate-limited plan, per interval of a piecewise-constant
         one: the plan keeps that share in hand for the re-plans (see
         ``NonconvexSettings.braking_reserve``).
+    energy_cone_slack: the kinetic-energy cones of the braking intervals (``rows.py``) let
+        a plan lose speed as if it braked this share of B_max harder than its forces say.
+        Where the relaxation is tight a cone (the energy balance with tangents at the last
+        plan) and the momentum form say nearly the same and are active together: a
+        degenerate optimum, which Clarabel reaches only to reduced accuracy (with 0, 88 of
+        the 119 re-plans of ``short-2km-convex`` seed 3, most run to its 200 iterations;
+        with 1e-3, 6). Slack by this share, a cone binds only where a plan would open the
+        relaxation to brake harder than that.
     passing: passing points (each at a node): their time windows are soft like the
         arrival's, their speed bounds soft at ``PASSING_SPEED_WEIGHT``.
     node_power_limits: keep a constant-power limit (traction, electric brake) at both
@@ -98,6 +106,7 @@ class ConvexSettings:
     secant_widen: float = 1.1
     node_smoothing: float = 1e-2
     braking_reserve: float = 0.0
+    energy_cone_slack: float = 1e-3
     secant_halfwidth: float = 0.05
     speed_margin_mps: float = 0.0
     passing: tuple[PassingPoint, ...] = ()
