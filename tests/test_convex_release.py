@@ -109,13 +109,12 @@ def test_a_re_plan_that_releases_the_committed_braking_is_held_and_the_train_sto
 
 @pytest.mark.slow
 def test_a_held_plan_is_drivable_in_closed_loop(monkeypatch: pytest.MonkeyPatch) -> None:
-    """``short-2km-convex`` seed 2484 (a run of its campaign): 82 m from the stop at
-    11.2 m/s with 248 kN of braking applied, holding that braking stops the train 12 m
-    short, and the held problem solved only with its first 2 m interval taking 78 s
-    (rho v_bar = 447). Such a plan no longer replaces the first: short of the last 10 m
-    (where the stop's own slack opens the relaxation) no plan the run takes opens it by
-    more than the few hundredths of its ordinary re-solves (most end "almost solved").
-    A closed-loop run of about 25 s, with ``-m slow``."""
+    """``short-2km-convex`` seed 102 (a run of its campaign whose re-plans hold their final
+    braking 7 times). A held problem may solve only by opening its relaxation, as seed
+    2484's did (its first 2 m interval taking 78 s, rho v_bar = 447); such a plan does not
+    replace the first (``holds_up``): short of the last 10 m (where the stop's own slack
+    opens the relaxation) no plan the run takes opens it by more than a few hundredths
+    (0.018). A closed-loop run of about 25 s, with ``-m slow``."""
     gaps: list[tuple[float, float]] = []
     extract = cf.ConvexFormulation._extract
 
@@ -125,7 +124,8 @@ def test_a_held_plan_is_drivable_in_closed_loop(monkeypatch: pytest.MonkeyPatch)
         return plan, gap
 
     monkeypatch.setattr(cf.ConvexFormulation, "_extract", recording)
-    m = run(seeded(load_scenario("short-2km-convex"), 2484)).metrics
+    m = run(seeded(load_scenario("short-2km-convex"), 102)).metrics
+    assert m.braking_holds > 0  # held plans were taken
     before_the_stop = [g for s0, g in gaps if s0 < 1990.0]
     assert len(before_the_stop) > 100 and max(before_the_stop) < 0.1, max(before_the_stop)
     assert m.failed_solves == 0 and m.both_applied_s == 0.0 and m.max_overspeed_mps <= 0.0
