@@ -225,7 +225,7 @@ class _Rows(_Template):
             c0, cv0, cv1 = self._tangent_balance(float(ds[k]), float(grade[k]), float(v_hat[k]), float(v_hat[k + 1]))
             cx = 2.0 * float(v_ref[k])
             xi, zeta = lay.cone_slacks(int(k))
-            # z = c0 + 2 ds (1 - reserve) B + cv0 v_k + cv1 v_k+1 + 2 v_ref (xi_k + zeta_k)
+            # z = c0 + 2 ds (1 - reserve + eps) B + cv0 v_k + cv1 v_k+1 + 2 v_ref (xi_k + zeta_k)
             z = ([lay.v(int(k)), lay.v(int(k) + 1), xi, zeta], [cv0, cv1, cx, cx])
             cones.append((c0 + 2.0 * float(ds[k]) * (b_soft + slack), z, lay.v(int(k))))
         return _rotated_cones(cones, lay.nx)
@@ -295,10 +295,10 @@ class _Rows(_Template):
                      + 2 ds eps B_max
 
         with eps = ``settings.energy_cone_slack``, so that the cone is not active where
-        the relaxation is tight. It is added where the last plan brakes
-        (f_hat < 0): elsewhere the limits do not bind in that direction. The stop cone's
-        slack sigma relaxes these cones too, so that a poor linearisation point never makes
-        the re-plan infeasible.
+        the relaxation is tight. It is added where the last plan brakes (f_hat < 0):
+        elsewhere the limits do not bind in that direction. The stop cone's slack sigma
+        relaxes these cones too, so that a poor linearisation point never makes the re-plan
+        infeasible.
         """
         n = ds.size
         ks = np.flatnonzero(f_hat[: n - 1] < 0.0)
