@@ -336,7 +336,7 @@ def test_the_rate_limited_re_plans_of_a_noisy_run_are_solved_to_full_accuracy() 
     limits): at most one re-plan in ten ends at Clarabel's reduced accuracy ("almost
     solved", ``Metrics.inaccurate_solves``); it is 6 of 119. With the braking intervals'
     energy cones active together with the momentum form wherever the relaxation was tight
-    (``ConvexSettings.energy_cone_slack`` 0) it was 88 of 119, most of them run to Clarabel's 200
+    (``ConvexSettings.energy_cone_slack`` 0) it was 88 of 119, some of them run to Clarabel's 200
     iterations. The train stops within 0.3 m, no re-solve failing."""
     from railmpc import load_scenario, run
     from railmpc.montecarlo import seeded

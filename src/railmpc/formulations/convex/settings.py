@@ -78,7 +78,7 @@ class ConvexSettings:
         Where the relaxation is tight a cone (the energy balance with tangents at the last
         plan) and the momentum form say nearly the same and are active together: a
         degenerate optimum, which Clarabel reaches only to reduced accuracy (with 0, 88 of
-        the 119 re-plans of ``short-2km-convex`` seed 3, most run to its 200 iterations;
+        the 119 re-plans of ``short-2km-convex`` seed 3, some run to its 200 iterations;
         with 1e-3, 6). Slack by this share, a cone binds only where a plan would open the
         relaxation to brake harder than that.
     passing: passing points (each at a node): their time windows are soft like the
