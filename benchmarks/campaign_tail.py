@@ -28,7 +28,7 @@ import numpy as np
 import pyarrow.dataset as ds
 
 from railmpc.campaigns.dataset import part_files
-from railmpc.montecarlo import share_interval, share_text
+from railmpc.montecarlo import share_text, stop_error_tail
 
 COLUMNS = (
     "seed",
@@ -69,47 +69,40 @@ def tail(cols: dict[str, np.ndarray]) -> dict[str, Any]:
     unique = np.unique(seeds)
     e = cols["stop_error_m"].astype(float)
     a = np.abs(e)
-    k = int(np.count_nonzero(a <= WINDOW_M))
-    order = np.argsort(-a, kind="stable")
-    outside = [(int(seeds[i]), round(float(e[i]), 3)) for i in order if a[i] > WINDOW_M]
+    outside = [(int(seeds[i]), round(float(e[i]), 3)) for i in np.argsort(-a, kind="stable") if a[i] > WINDOW_M]
     late = cols["lateness_s"].astype(float)
-    late_idx = np.argsort(seeds)[late[np.argsort(seeds)] > LATE_S]
+    late_runs = [(int(seeds[i]), round(float(late[i]), 2)) for i in np.argsort(seeds) if late[i] > LATE_S]
 
-    def count(name: str) -> int:
-        return int(np.count_nonzero(cols[name] > 0)) if name in cols else 0
+    def column(name: str) -> np.ndarray:
+        return cols[name] if name in cols else np.zeros(n)
+
+    def runs_with(name: str) -> int:
+        return int(np.count_nonzero(column(name) > 0))
 
     def seeds_where(mask: np.ndarray) -> list[int]:
         return sorted(int(s) for s in seeds[mask])
 
-    creeps = cols.get("creeps", np.zeros(n))
-    holds = cols.get("braking_holds", np.zeros(n))
+    holds = column("braking_holds")
     statuses, counts = np.unique(cols["status"].astype(str), return_counts=True)
     return {
         "rows": n,
         "seeds": int(unique.size),
         "exactly_once_0_to_n": bool(unique.size == n and n > 0 and unique[0] == 0 and unique[-1] == n - 1),
         "statuses": {str(s): int(c) for s, c in zip(statuses, counts, strict=True)},
-        "within_0.3_m": k / n,
-        "within_0.3_m_ci95": share_interval(k, n),
-        "within_0.5_m": float(np.mean(a <= 0.5)),
-        "within_1.0_m": float(np.mean(a <= 1.0)),
+        **stop_error_tail(e),
         "mean_m": float(np.mean(e)),
         "sd_m": float(np.std(e, ddof=1)) if n > 1 else 0.0,
-        "abs_p95_m": float(np.quantile(a, 0.95)),
-        "abs_p99_m": float(np.quantile(a, 0.99)),
-        "abs_p999_m": float(np.quantile(a, 0.999)),
-        "abs_max_m": float(a.max()),
         "outside_0.3_m": outside,
-        "late_over_0.5_s": [(int(seeds[i]), round(float(late[i]), 2)) for i in late_idx],
+        "late_over_0.5_s": late_runs,
         "failed_solve_seeds": seeds_where(cols["failed_solves"] > 0),
         "max_overspeed_mps": float(np.max(cols["max_overspeed_mps"])),
         "both_applied_s_max": float(np.max(cols["both_applied_s"])),
-        "interlock_cut_runs": count("interlock_cuts"),
-        "interlock_cuts": int(np.sum(cols.get("interlock_cuts", np.zeros(n)))),
-        "guard_acted_runs": count("guard_interventions"),
-        "crept_runs": int(np.count_nonzero(creeps > 0)),
-        "crept_twice_or_more": seeds_where(creeps > 1),
-        "held_runs": int(np.count_nonzero(holds > 0)),
+        "interlock_cut_runs": runs_with("interlock_cuts"),
+        "interlock_cuts": int(np.sum(column("interlock_cuts"))),
+        "guard_acted_runs": runs_with("guard_interventions"),
+        "crept_runs": runs_with("creeps"),
+        "crept_twice_or_more": seeds_where(column("creeps") > 1),
+        "held_runs": runs_with("braking_holds"),
         "held_replans": int(np.sum(holds)),
         "held_most": [int(np.max(holds)), int(seeds[int(np.argmax(holds))])] if n else [0, -1],
     }
@@ -127,8 +120,8 @@ def report(t: dict[str, Any]) -> str:
             f"{'yes' if t['exactly_once_0_to_n'] else 'NO'}; statuses {t['statuses']}",
             f"within ±0.3 m {share_text(t['within_0.3_m'])} (95 % interval {lo:.2%}-{hi:.2%}), "
             f"±0.5 m {share_text(t['within_0.5_m'])}, ±1 m {share_text(t['within_1.0_m'])}",
-            f"mean {t['mean_m']:+.3f} m, sd {t['sd_m']:.3f} m; |error| p95 {t['abs_p95_m']:.3f}, "
-            f"p99 {t['abs_p99_m']:.3f}, p99.9 {t['abs_p999_m']:.3f}, max {t['abs_max_m']:.3f} m",
+            f"mean {t['mean_m']:+.3f} m, sd {t['sd_m']:.3f} m; |error| p95 {t['abs_p95']:.3f}, "
+            f"p99 {t['abs_p99']:.3f}, p99.9 {t['abs_p999']:.3f}, max {t['abs_max']:.3f} m",
             f"outside ±0.3 m ({len(t['outside_0.3_m'])}): {pairs(t['outside_0.3_m'], 'm')}",
             f"over 0.5 s late ({len(t['late_over_0.5_s'])}): {pairs(t['late_over_0.5_s'], 's')}",
             f"a failed re-solve: {t['failed_solve_seeds'] or 'none'}",

@@ -248,21 +248,25 @@ def summarize(cols: Columns, spec: ScenarioSpec) -> dict[str, Any]:
             if np.all(np.isfinite(truth)):
                 stats["within_1pct_of_true"] = float(np.mean(np.abs(vals / truth - 1.0) <= 0.01))
         if name in ("stop_error_m", "first_stop_error_m"):
-            a = np.abs(vals)
-            stats.update(
-                {
-                    "abs_p95": float(np.percentile(a, 95)),
-                    "abs_p99": float(np.percentile(a, 99)),
-                    "abs_p999": float(np.percentile(a, 99.9)),
-                    "abs_max": float(np.max(a)),
-                    "within_0.3_m": float(np.mean(a <= 0.3)),
-                    "within_0.3_m_ci95": share_interval(int(np.count_nonzero(a <= 0.3)), int(a.size)),
-                    "within_0.5_m": float(np.mean(a <= 0.5)),
-                    "within_1.0_m": float(np.mean(a <= 1.0)),
-                }
-            )
+            stats.update(stop_error_tail(vals))
         out["metrics"][name] = stats
     return out
+
+
+def stop_error_tail(errors_m: np.ndarray) -> dict[str, Any]:
+    """The tail of finite stop errors [m]: |error| p95, p99, p99.9 and max, and the shares
+    within +-0.3 m (with its exact 95 % interval, :func:`share_interval`), +-0.5 and +-1 m."""
+    a = np.abs(errors_m)
+    return {
+        "abs_p95": float(np.percentile(a, 95)),
+        "abs_p99": float(np.percentile(a, 99)),
+        "abs_p999": float(np.percentile(a, 99.9)),
+        "abs_max": float(np.max(a)),
+        "within_0.3_m": float(np.mean(a <= 0.3)),
+        "within_0.3_m_ci95": share_interval(int(np.count_nonzero(a <= 0.3)), int(a.size)),
+        "within_0.5_m": float(np.mean(a <= 0.5)),
+        "within_1.0_m": float(np.mean(a <= 1.0)),
+    }
 
 
 WORST_STOPS = 10  # the runs summary.json names by their stop error, the worst first
