@@ -50,8 +50,6 @@ WINDOW_M = 0.3  # a stop farther than this from the mark is listed
 def read(folder: Path, first: int | None) -> dict[str, np.ndarray]:
     """The campaign's columns, every committed row (a run in two parts twice)."""
     files = part_files(folder)
-    if not files:
-        raise SystemExit(f"{folder}: no results (no part file in {folder / 'results'})")
     table = ds.dataset([str(f) for f in files], format="parquet")
     names = [c for c in COLUMNS if c in table.schema.names]
     got = table.to_table(columns=names)
@@ -142,7 +140,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--first", type=int, default=None, help="only the runs of seeds 0..N-1")
     ap.add_argument("--json", action="store_true", help="print the figures as JSON")
     args = ap.parse_args(argv)
-    t = tail(read(args.folder, args.first))
+    if not part_files(args.folder):
+        ap.error(f"{args.folder}: no results (no part file in {args.folder / 'results'})")
+    cols = read(args.folder, args.first)
+    if cols["seed"].size == 0:
+        ap.error(f"--first {args.first}: no run of {args.folder} has a seed below it")
+    t = tail(cols)
     print(json.dumps(t, indent=1) if args.json else report(t))
     return 0 if t["exactly_once_0_to_n"] else 1
 
