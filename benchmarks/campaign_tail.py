@@ -28,6 +28,7 @@ import numpy as np
 import pyarrow.dataset as ds
 
 from railmpc.campaigns.dataset import part_files
+from railmpc.controllers.creep import STOP_WINDOW_M
 from railmpc.montecarlo import share_text, stop_error_tail
 
 COLUMNS = (
@@ -44,7 +45,6 @@ COLUMNS = (
     "braking_holds",
 )
 LATE_S = 0.5  # a run later than this is listed
-WINDOW_M = 0.3  # a stop farther than this from the mark is listed
 
 
 def read(folder: Path, first: int | None) -> dict[str, np.ndarray]:
@@ -61,13 +61,13 @@ def read(folder: Path, first: int | None) -> dict[str, np.ndarray]:
 
 
 def tail(cols: dict[str, np.ndarray]) -> dict[str, Any]:
-    """The figures (see the module's description)."""
+    """The figures (see the module's description) of at least one run."""
     seeds = cols["seed"].astype(np.int64)
     n = int(seeds.size)
     unique = np.unique(seeds)
     e = cols["stop_error_m"].astype(float)
     a = np.abs(e)
-    outside = [(int(seeds[i]), round(float(e[i]), 3)) for i in np.argsort(-a, kind="stable") if a[i] > WINDOW_M]
+    outside = [(int(seeds[i]), round(float(e[i]), 3)) for i in np.argsort(-a, kind="stable") if a[i] > STOP_WINDOW_M]
     late = cols["lateness_s"].astype(float)
     late_runs = [(int(seeds[i]), round(float(late[i]), 2)) for i in np.argsort(seeds) if late[i] > LATE_S]
 
@@ -102,7 +102,7 @@ def tail(cols: dict[str, np.ndarray]) -> dict[str, Any]:
         "crept_twice_or_more": seeds_where(column("creeps") > 1),
         "held_runs": runs_with("braking_holds"),
         "held_replans": int(np.sum(holds)),
-        "held_most": [int(np.max(holds)), int(seeds[int(np.argmax(holds))])] if n else [0, -1],
+        "held_most": [int(np.max(holds)), int(seeds[int(np.argmax(holds))])],
     }
 
 
